@@ -1,0 +1,68 @@
+"""The ``graspstate`` command: parses arguments, calls the modules, prints results.
+
+Errors in the user's input (:class:`graspstate.errors.InputError`) print one line
+``error: <file>: <field>=<value>: <reason>`` on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from graspstate import __version__
+from graspstate.cli.app import App, Output
+from graspstate.errors import FormatVersionError, InputError
+
+# Each module registers its commands; the order is the order of ``graspstate --help``.
+COMMAND_MODULES = (
+    "graspstate.cli.commands_demo",
+    "graspstate.cli.commands_data",
+    "graspstate.cli.commands_sim",
+    "graspstate.cli.commands_video",
+    "graspstate.cli.commands_supervisor",
+    "graspstate.cli.commands_predictor",
+    "graspstate.cli.commands_control",
+    "graspstate.cli.commands_tune",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graspstate",
+        description="Human-centric grasp state assessment: label grasp trials with a few human "
+                    "annotations and a supervisor, learn the grasp state predictor, and grip "
+                    "with the learned force.")
+    parser.add_argument("--version", action="version", version=f"graspstate {__version__}")
+    app = App(parser)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a command module not written yet
+            if exc.name == name:
+                continue
+            raise
+        module.register(app)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    run = getattr(args, "_run", None)
+    if run is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(run(args, Output(args)) or 0)
+    except (InputError, FormatVersionError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

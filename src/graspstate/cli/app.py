@@ -1,0 +1,109 @@
+"""The command tree, output and progress helpers shared by every subcommand module.
+
+A subcommand module exposes ``register(app: App)`` and adds its commands with
+:meth:`App.command`. A command's function takes the parsed arguments and an
+:class:`Output` and returns the exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import sys
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+RunFunc = Callable[[argparse.Namespace, "Output"], int]
+ConfigureFunc = Callable[[argparse.ArgumentParser], None]
+
+GROUP_HELP = {
+    "import": "import recordings into a dataset",
+    "export": "export a dataset to an interchange format",
+    "dataset": "inspect a dataset",
+    "evaluate": "run the paper's evaluation protocols",
+}
+
+
+class App:
+    def __init__(self, parser: argparse.ArgumentParser) -> None:
+        self.parser = parser
+        self._subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+        self._groups: dict[str, Any] = {}
+
+    def command(self, name: str, help: str, configure: ConfigureFunc, run: RunFunc, *,
+                group: str | None = None, reports: bool = True) -> None:
+        """Add ``graspstate [group] name``; ``reports`` adds ``--json``."""
+        if group is None:
+            sub = self._subparsers.add_parser(name, help=help, description=help)
+        else:
+            if group not in self._groups:
+                gp = self._subparsers.add_parser(group, help=GROUP_HELP.get(group, group),
+                                                 description=GROUP_HELP.get(group, group))
+                self._groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND",
+                                                        required=True)
+            sub = self._groups[group].add_parser(name, help=help, description=help)
+        configure(sub)
+        if reports:
+            sub.add_argument("--json", action="store_true",
+                             help="print exactly one JSON object on stdout")
+        sub.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+        sub.set_defaults(_run=run)
+
+
+class Output:
+    """Where a command's results go: a JSON object, or tables for a person."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.json_mode = bool(getattr(args, "json", False))
+        self.quiet = bool(getattr(args, "quiet", False))
+        self.console = Console(file=sys.stdout, highlight=False, soft_wrap=True)
+        self.err = Console(file=sys.stderr, highlight=False, soft_wrap=True)
+
+    def emit(self, payload: dict[str, Any],
+             render: Callable[[Console], None] | None = None) -> None:
+        """``--json``: the payload as one JSON object; otherwise ``render`` (or the JSON)."""
+        if self.json_mode or render is None:
+            sys.stdout.write(json.dumps(_jsonable(payload), indent=None if self.json_mode else 2)
+                             + "\n")
+            sys.stdout.flush()
+        else:
+            render(self.console)
+
+    def info(self, message: str) -> None:
+        """A human note on stderr (never stdout, which may carry JSON)."""
+        if not self.quiet:
+            self.err.print(message)
+
+    @contextlib.contextmanager
+    def progress(self, description: str, total: int | None) -> Iterator[Callable[[int], None]]:
+        """A progress bar on stderr when it is a TTY and ``--quiet`` is off; yields advance()."""
+        if self.quiet or not sys.stderr.isatty():
+            yield lambda n=1: None
+            return
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=self.err, transient=True) as bar:
+            task = bar.add_task(description, total=total)
+            yield lambda n=1: bar.advance(task, n)
+
+
+def _jsonable(obj: Any) -> Any:
+    """Make numpy scalars/arrays and non-finite floats JSON-safe (NaN -> null)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def fmt(value: float | None, digits: int = 2) -> str:
+    return "—" if value is None or (isinstance(value, float) and math.isnan(value)) \
+        else f"{value:.{digits}f}"

@@ -1,0 +1,264 @@
+"""The on-disk dataset store (format documented in ``docs/dataset-format.md``).
+
+::
+
+    DS/
+      dataset.json                      {"format": "graspstate-dataset", "format_version": 1}
+      <object>/<trial_id>/
+        trial.json                      metadata (format_version, units, force steps, extra)
+        samples.npz                     time_s, force_N, step, tactile (no pickle)
+        annotations.json                append-only list of annotations
+        camera.mp4                      optional hand-camera video, frame times = PTS
+      _cache/                           tool caches (e.g. supervisor responses); not trials
+
+Every write is atomic: files go through a temp file and a rename; new trials are built in a
+hidden staging folder and renamed into place, and a batch of trials lands all or nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, file_lock
+from graspstate.data.trial import NAME_PATTERN, Annotation, Trial, check_annotation_times
+from graspstate.errors import FormatVersionError, InputError
+
+DATASET_FORMAT = "graspstate-dataset"
+TRIAL_FORMAT = "graspstate-trial"
+ANNOTATIONS_FORMAT = "graspstate-annotations"
+FORMAT_VERSION = 1
+SAMPLE_ARRAYS = ("time_s", "force_N", "step", "tactile")
+
+
+def _natural_key(name: str) -> list[Any]:
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
+
+
+class Dataset:
+    """A folder of objects, each a folder of trials."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        meta = self.root / "dataset.json"
+        if not meta.is_file():
+            raise InputError("not a graspstate dataset (no dataset.json)", file=self.root)
+        info = _read_json(meta)
+        if info.get("format") != DATASET_FORMAT:
+            raise InputError("not a graspstate dataset", file=meta, field="format",
+                             value=info.get("format"), has_value=True)
+        _check_version(meta, info)
+
+    # ------------------------------------------------------------ creation
+    @classmethod
+    def create(cls, root: str | Path, *, exist_ok: bool = True) -> Dataset:
+        """Open ``root`` as a dataset, creating an empty one if the folder has none."""
+        root = Path(root)
+        meta = root / "dataset.json"
+        if meta.exists():
+            if not exist_ok:
+                raise InputError("dataset already exists", file=root)
+            return cls(root)
+        if root.exists() and any(p for p in root.iterdir() if not p.name.startswith(".")):
+            raise InputError("folder exists, is not empty and is not a dataset", file=root)
+        root.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(meta, {"format": DATASET_FORMAT, "format_version": FORMAT_VERSION})
+        return cls(root)
+
+    # ------------------------------------------------------------- reading
+    def objects(self) -> list[str]:
+        return sorted((p.name for p in self.root.iterdir()
+                       if p.is_dir() and NAME_PATTERN.fullmatch(p.name)
+                       and any(self._trial_dirs(p.name))), key=_natural_key)
+
+    def _trial_dirs(self, obj: str) -> Iterator[Path]:
+        folder = self.root / obj
+        if not folder.is_dir():
+            return iter(())
+        return (p for p in folder.iterdir()
+                if p.is_dir() and NAME_PATTERN.fullmatch(p.name) and (p / "trial.json").is_file())
+
+    def trial_ids(self, obj: str) -> list[str]:
+        return sorted((p.name for p in self._trial_dirs(obj)), key=_natural_key)
+
+    def has_trial(self, obj: str, trial_id: str) -> bool:
+        return (self.trial_dir(obj, trial_id) / "trial.json").is_file()
+
+    def trial_dir(self, obj: str, trial_id: str) -> Path:
+        return self.root / obj / trial_id
+
+    def cache_dir(self, name: str) -> Path:
+        path = self.root / "_cache" / name
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def load(self, obj: str, trial_id: str) -> Trial:
+        folder = self.trial_dir(obj, trial_id)
+        meta_path = folder / "trial.json"
+        if not meta_path.is_file():
+            raise InputError("no such trial", file=folder)
+        meta = _read_json(meta_path)
+        if meta.get("format") != TRIAL_FORMAT:
+            raise InputError("not a graspstate trial", file=meta_path, field="format",
+                             value=meta.get("format"), has_value=True)
+        _check_version(meta_path, meta)
+        samples_path = folder / "samples.npz"
+        with np.load(samples_path, allow_pickle=False) as npz:
+            missing = [k for k in SAMPLE_ARRAYS if k not in npz.files]
+            if missing:
+                raise InputError("missing array", file=samples_path, field=missing[0])
+            arrays = {k: npz[k] for k in SAMPLE_ARRAYS}
+        camera = folder / "camera.mp4"
+        trial = Trial(
+            object=meta["object"], trial_id=meta["trial_id"],
+            tactile_units=meta["tactile_units"],
+            force_steps_N=tuple(meta["force_steps_N"]),
+            sensor_model=meta.get("sensor_model", ""), notes=meta.get("notes", ""),
+            annotations=self.annotations(obj, trial_id),
+            camera_path=camera if camera.is_file() else None,
+            extra=meta.get("extra", {}), **arrays,
+        )
+        return trial.validate(folder)
+
+    def trials(self, obj: str | None = None) -> Iterator[Trial]:
+        for o in [obj] if obj is not None else self.objects():
+            for tid in self.trial_ids(o):
+                yield self.load(o, tid)
+
+    def annotations(self, obj: str, trial_id: str) -> list[Annotation]:
+        path = self.trial_dir(obj, trial_id) / "annotations.json"
+        if not path.is_file():
+            return []
+        doc = _read_json(path)
+        _check_version(path, doc)
+        return [Annotation.from_json(a, file=path) for a in doc.get("annotations", [])]
+
+    # ------------------------------------------------------------- writing
+    def add_trials(self, trials: Sequence[Trial], *, sources: Sequence[str | Path] | None = None,
+                   move_camera: bool = False) -> list[Path]:
+        """Add new trials, all or nothing.
+
+        Every trial is validated first; a trial id that already exists (in the store or twice
+        in ``trials``) is an error. ``sources`` names the file each trial came from, for error
+        messages. Cameras are copied (or moved with ``move_camera``) from ``trial.camera_path``.
+        """
+        sources = list(sources) if sources is not None else [None] * len(trials)
+        seen: set[tuple[str, str]] = set()
+        for trial, src in zip(trials, sources, strict=True):
+            trial.validate(src)
+            key = (trial.object, trial.trial_id)
+            if key in seen:
+                raise InputError("trial id appears twice in this import", file=src,
+                                 field="trial_id", value=trial.trial_id)
+            seen.add(key)
+            if trial.camera_path is not None and not trial.camera_path.is_file():
+                raise InputError("camera file not found", file=trial.camera_path)
+        with file_lock(self.root / ".lock"):
+            for trial, src in zip(trials, sources, strict=True):
+                if self.has_trial(trial.object, trial.trial_id):
+                    raise InputError("trial id already exists in the dataset", file=src,
+                                     field="trial_id", value=trial.trial_id)
+            staged: list[tuple[Path, Path]] = []
+            placed: list[Path] = []
+            try:
+                for trial in trials:
+                    parent = self.root / trial.object
+                    parent.mkdir(parents=True, exist_ok=True)
+                    stage = Path(tempfile.mkdtemp(prefix=f".stage-{trial.trial_id}-", dir=parent))
+                    staged.append((stage, parent / trial.trial_id))
+                    _write_trial_files(stage, trial, move_camera=move_camera)
+                for stage, final in staged:
+                    if final.exists():  # empty leftover folder from an old crash
+                        final.rmdir()
+                    os.rename(stage, final)
+                    placed.append(final)
+            except BaseException:
+                for final in placed:
+                    shutil.rmtree(final, ignore_errors=True)
+                for stage, _ in staged:
+                    shutil.rmtree(stage, ignore_errors=True)
+                for trial in trials:
+                    with contextlib.suppress(OSError):
+                        (self.root / trial.object).rmdir()  # only if we left it empty
+                raise
+        return [final for _, final in staged]
+
+    def add_annotation(self, obj: str, trial_id: str, annotation: Annotation) -> None:
+        """Append an annotation. Never edits or removes an existing one, human or not."""
+        folder = self.trial_dir(obj, trial_id)
+        if not (folder / "trial.json").is_file():
+            raise InputError("no such trial", file=folder)
+        with file_lock(folder / ".annotations.lock"):
+            trial = self.load(obj, trial_id)
+            check_annotation_times(annotation.t_grasp_s, annotation.t_deform_s,
+                                   trial.duration_s, folder / "annotations.json")
+            _write_annotations(folder, [*trial.annotations, annotation])
+
+
+def _write_trial_files(folder: Path, trial: Trial, *, move_camera: bool) -> None:
+    meta = {
+        "format": TRIAL_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "object": trial.object,
+        "trial_id": trial.trial_id,
+        "tactile_units": trial.tactile_units,
+        "force_steps_N": list(trial.force_steps_N),
+        "sensor_model": trial.sensor_model,
+        "notes": trial.notes,
+        "n_samples": trial.n_samples,
+        "n_steps": trial.n_steps,
+        "extra": trial.extra,
+    }
+    buf = io.BytesIO()
+    np.savez(buf, time_s=trial.time_s, force_N=trial.force_N, step=trial.step,
+             tactile=trial.tactile)
+    atomic_write_bytes(folder / "samples.npz", buf.getvalue())
+    _write_annotations(folder, trial.annotations)
+    if trial.camera_path is not None:
+        target = folder / "camera.mp4"
+        if move_camera:
+            shutil.move(trial.camera_path, target)
+        else:
+            shutil.copyfile(trial.camera_path, target)
+    atomic_write_json(folder / "trial.json", meta)  # last: marks the folder as a trial
+
+
+def _write_annotations(folder: Path, annotations: Iterable[Annotation]) -> None:
+    atomic_write_json(folder / "annotations.json", {
+        "format": ANNOTATIONS_FORMAT, "format_version": FORMAT_VERSION,
+        "annotations": [a.to_json() for a in annotations]})
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+    if not text.strip():
+        raise InputError("file is empty", file=path)
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}",
+                         file=path) from exc
+    if not isinstance(doc, dict):
+        raise InputError("must hold a JSON object", file=path)
+    return doc
+
+
+def _check_version(path: Path, doc: dict[str, Any]) -> None:
+    version = doc.get("format_version")
+    if version != FORMAT_VERSION:
+        raise FormatVersionError(
+            f"{path}: format_version={version!r}: this graspstate reads format_version "
+            f"{FORMAT_VERSION}; convert the file or use a matching graspstate version")

@@ -1,0 +1,269 @@
+"""The trial: one force ramp on one object, with its samples, video and annotations.
+
+Array layout (one name for one thing across the package):
+
+- ``time_s`` (N,) float64, seconds from trial start, strictly increasing, same clock as
+  the camera's frame times;
+- ``force_N`` (N,) float64, measured grip force;
+- ``step`` (N,) int64, force-step index, 0..K-1 contiguous and in order (K <= number of
+  force steps; a ramp trial has all of them, a closed-loop trial stops early);
+- ``tactile`` (N, 2, 16, 3) float64: sample x fingertip (``left``, ``right``) x taxel
+  (XELA numbering: taxel 1 top-left, row by row) x axis (x, y, z; z is the push direction).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from graspstate.errors import InputError
+
+FINGERS: tuple[str, str] = ("left", "right")
+N_TAXELS = 16
+AXES: tuple[str, str, str] = ("x", "y", "z")
+TACTILE_UNITS: tuple[str, str] = ("raw_counts", "displacement")
+DEFAULT_FORCE_STEPS_N: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(1, 15))
+DEFAULT_SENSOR_MODEL = "xela_uskin_4x4"
+HUMAN = "human"
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+
+TactileUnits = Literal["raw_counts", "displacement"]
+
+
+def utc_now_iso() -> str:
+    """Current UTC time as an ISO 8601 string with microseconds (sortable)."""
+    return datetime.now(UTC).isoformat(timespec="microseconds")
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """Two marked times on a trial's video and who marked them.
+
+    ``source`` is ``"human"`` or ``"supervisor:<backend>:<model>"``.
+    """
+
+    t_grasp_s: float
+    t_deform_s: float
+    source: str
+    author: str
+    created_at: str = field(default_factory=utc_now_iso)
+    reasoning: str | None = None
+
+    @property
+    def is_human(self) -> bool:
+        return self.source == HUMAN
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "t_grasp_s": float(self.t_grasp_s),
+            "t_deform_s": float(self.t_deform_s),
+            "source": self.source,
+            "author": self.author,
+            "created_at": self.created_at,
+        }
+        if self.reasoning is not None:
+            out["reasoning"] = self.reasoning
+        return out
+
+    @classmethod
+    def from_json(cls, obj: Any, *, file: str | Path | None = None) -> Annotation:
+        if not isinstance(obj, dict):
+            raise InputError("an annotation must be a JSON object", file=file,
+                             field="annotation", value=obj)
+        for key in ("t_grasp_s", "t_deform_s", "source", "author", "created_at"):
+            if key not in obj:
+                raise InputError("missing field", file=file, field=f"annotation.{key}")
+        t_grasp = _finite_float(obj["t_grasp_s"], file, "annotation.t_grasp_s")
+        t_deform = _finite_float(obj["t_deform_s"], file, "annotation.t_deform_s")
+        source = obj["source"]
+        if not isinstance(source, str) or not (
+            source == HUMAN or re.fullmatch(r"supervisor:[^:]+:.+", source)
+        ):
+            raise InputError("source must be 'human' or 'supervisor:<backend>:<model>'",
+                             file=file, field="annotation.source", value=source)
+        reasoning = obj.get("reasoning")
+        if reasoning is not None and not isinstance(reasoning, str):
+            raise InputError("must be a string", file=file, field="annotation.reasoning",
+                             value=reasoning)
+        return cls(t_grasp, t_deform, source, str(obj["author"]), str(obj["created_at"]),
+                   reasoning)
+
+
+def _finite_float(value: Any, file: str | Path | None, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError("must be a number", file=file, field=name, value=value,
+                         has_value=True)
+    out = float(value)
+    if not np.isfinite(out):
+        raise InputError("must be finite", file=file, field=name, value=value)
+    return out
+
+
+@dataclass
+class Trial:
+    """One grasp trial. Construct, then :meth:`validate` (the store always does)."""
+
+    object: str
+    trial_id: str
+    time_s: np.ndarray
+    force_N: np.ndarray
+    step: np.ndarray
+    tactile: np.ndarray
+    tactile_units: TactileUnits = "raw_counts"
+    force_steps_N: tuple[float, ...] = DEFAULT_FORCE_STEPS_N
+    sensor_model: str = DEFAULT_SENSOR_MODEL
+    notes: str = ""
+    annotations: list[Annotation] = field(default_factory=list)
+    camera_path: Path | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.time_s = np.asarray(self.time_s, dtype=np.float64)
+        self.force_N = np.asarray(self.force_N, dtype=np.float64)
+        self.step = np.asarray(self.step, dtype=np.int64)
+        self.tactile = np.asarray(self.tactile, dtype=np.float64)
+        self.force_steps_N = tuple(float(f) for f in self.force_steps_N)
+        if self.camera_path is not None:
+            self.camera_path = Path(self.camera_path)
+
+    # ----------------------------------------------------------------- labels
+    @property
+    def n_samples(self) -> int:
+        return int(self.time_s.shape[0])
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.step[-1]) + 1 if self.step.size else 0
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s[-1]) if self.time_s.size else 0.0
+
+    @property
+    def human_annotation(self) -> Annotation | None:
+        humans = [a for a in self.annotations if a.is_human]
+        return max(humans, key=lambda a: a.created_at) if humans else None
+
+    @property
+    def active_annotation(self) -> Annotation | None:
+        """The human annotation if there is one, else the newest supervisor annotation."""
+        human = self.human_annotation
+        if human is not None:
+            return human
+        machine = [a for a in self.annotations if not a.is_human]
+        return max(machine, key=lambda a: a.created_at) if machine else None
+
+    @property
+    def ground_truth(self) -> dict[str, Any] | None:
+        """Physical ground truth kept by the simulator (``extra["ground_truth"]``), if any."""
+        gt = self.extra.get("ground_truth")
+        return gt if isinstance(gt, dict) else None
+
+    def with_annotations(self, annotations: list[Annotation]) -> Trial:
+        return replace(self, annotations=list(annotations))
+
+    # ------------------------------------------------------------- validation
+    def validate(self, file: str | Path | None = None) -> Trial:
+        """Check every invariant; raise :class:`InputError` naming file, field and value."""
+        where = file if file is not None else f"{self.object}/{self.trial_id}"
+        check_name(self.object, where, "object")
+        check_name(self.trial_id, where, "trial_id")
+        if self.tactile_units not in TACTILE_UNITS:
+            raise InputError(f"must be one of {list(TACTILE_UNITS)}", file=where,
+                             field="tactile_units", value=self.tactile_units)
+        if len(self.force_steps_N) == 0:
+            raise InputError("needs at least one force step", file=where,
+                             field="force_steps_N", value=list(self.force_steps_N))
+        fs = np.asarray(self.force_steps_N)
+        if not np.all(np.isfinite(fs)) or np.any(np.diff(fs) <= 0) or fs[0] <= 0:
+            raise InputError("must be positive, finite and strictly increasing", file=where,
+                             field="force_steps_N", value=list(self.force_steps_N))
+        n = self.time_s.shape[0]
+        if n == 0:
+            raise InputError("trial has no samples", file=where, field="time_s", value=0)
+        for name, arr, shape in (
+            ("time_s", self.time_s, (n,)),
+            ("force_N", self.force_N, (n,)),
+            ("step", self.step, (n,)),
+            ("tactile", self.tactile, (n, 2, N_TAXELS, 3)),
+        ):
+            if arr.shape != shape:
+                raise InputError(f"expected shape {shape}", file=where, field=name,
+                                 value=arr.shape)
+        for name, arr in (("time_s", self.time_s), ("force_N", self.force_N)):
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                raise InputError(f"non-finite value at sample {bad[0]}", file=where,
+                                 field=name, value=float(arr[bad[0]]))
+        bad_tac = np.argwhere(~np.isfinite(self.tactile))
+        if bad_tac.size:
+            i, f, t, a = (int(v) for v in bad_tac[0])
+            raise InputError(f"non-finite value at sample {i}", file=where,
+                             field=f"{FINGERS[f]}_txl{t + 1}_{AXES[a]}",
+                             value=float(self.tactile[i, f, t, a]))
+        if self.time_s[0] < 0:
+            raise InputError("times start at 0 or later", file=where, field="time_s",
+                             value=float(self.time_s[0]))
+        dt = np.diff(self.time_s)
+        bad = np.flatnonzero(dt <= 0)
+        if bad.size:
+            raise InputError(f"must be strictly increasing (sample {bad[0] + 1})", file=where,
+                             field="time_s", value=float(self.time_s[bad[0] + 1]))
+        if self.step[0] != 0:
+            raise InputError("steps must start at 0", file=where, field="step",
+                             value=int(self.step[0]))
+        ds = np.diff(self.step)
+        bad = np.flatnonzero((ds != 0) & (ds != 1))
+        if bad.size:
+            raise InputError(f"steps must be 0..K-1 in order (sample {bad[0] + 1})",
+                             file=where, field="step", value=int(self.step[bad[0] + 1]))
+        if self.step[-1] >= len(self.force_steps_N):
+            raise InputError(f"more steps than force_steps_N ({len(self.force_steps_N)})",
+                             file=where, field="step", value=int(self.step[-1]))
+        for ann in self.annotations:
+            check_annotation_times(ann.t_grasp_s, ann.t_deform_s, self.duration_s, where)
+        return self
+
+
+def check_name(name: Any, file: str | Path | None, field_name: str) -> None:
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise InputError("must be 1-128 characters of letters, digits, '.', '_', '-' "
+                         "starting with a letter or digit", file=file, field=field_name,
+                         value=name, has_value=True)
+
+
+def check_annotation_times(t_grasp: float, t_deform: float, duration_s: float,
+                           file: str | Path | None) -> None:
+    """0 <= t_grasp <= t_deform <= duration, with named errors."""
+    if not (np.isfinite(t_grasp) and 0.0 <= t_grasp <= duration_s):
+        raise InputError(f"outside the trial [0, {duration_s:.6g}] s", file=file,
+                         field="annotation.t_grasp_s", value=t_grasp)
+    if not (np.isfinite(t_deform) and 0.0 <= t_deform <= duration_s):
+        raise InputError(f"outside the trial [0, {duration_s:.6g}] s", file=file,
+                         field="annotation.t_deform_s", value=t_deform)
+    if t_deform < t_grasp:
+        raise InputError(f"t_deform_s is before t_grasp_s={t_grasp!r}", file=file,
+                         field="annotation.t_deform_s", value=t_deform)
+
+
+def trials_equal(a: Trial, b: Trial, *, compare_created_at: bool = True) -> bool:
+    """Exact equality of two trials' data, metadata and annotations (camera by content)."""
+    if (a.object, a.trial_id, a.tactile_units, a.force_steps_N, a.sensor_model, a.notes) != (
+        b.object, b.trial_id, b.tactile_units, b.force_steps_N, b.sensor_model, b.notes
+    ):
+        return False
+    for x, y in ((a.time_s, b.time_s), (a.force_N, b.force_N), (a.step, b.step),
+                 (a.tactile, b.tactile)):
+        if x.shape != y.shape or not np.array_equal(x, y):
+            return False
+    strip = (lambda an: replace(an, created_at="")) if not compare_created_at else (lambda an: an)
+    if [strip(x) for x in a.annotations] != [strip(x) for x in b.annotations]:
+        return False
+    if (a.camera_path is None) != (b.camera_path is None):
+        return False
+    return a.camera_path is None or a.camera_path.read_bytes() == b.camera_path.read_bytes()

@@ -1,0 +1,64 @@
+"""Per-step classification metrics over the three grasp states.
+
+- accuracy: fraction of steps where prediction equals truth;
+- macro F1: unweighted mean of per-class F1 over the classes present in truth or prediction
+  (scikit-learn's ``f1_score(average="macro")`` convention; a class with no true and no
+  predicted step is left out, a class with a zero denominator scores 0);
+- IoU@Appropriate: ``|T_gt ∩ T_pred| / |T_gt ∪ T_pred|`` over the steps labelled
+  appropriate; when neither has an appropriate step the two agree and the score is 1.0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graspstate.states import APPROPRIATE, N_STATES
+
+
+def _pair(y_true: np.ndarray, y_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(y_true).ravel()
+    p = np.asarray(y_pred).ravel()
+    if t.shape != p.shape:
+        raise ValueError(f"y_true and y_pred differ in length: {t.shape[0]} != {p.shape[0]}")
+    if t.size == 0:
+        raise ValueError("metrics need at least one step")
+    return t.astype(np.int64), p.astype(np.int64)
+
+
+def confusion(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int = N_STATES) -> np.ndarray:
+    """Confusion matrix C[i, j] = number of steps with truth i predicted as j."""
+    t, p = _pair(y_true, y_pred)
+    return np.bincount(t * n_classes + p, minlength=n_classes * n_classes).reshape(
+        n_classes, n_classes)
+
+
+def accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    t, p = _pair(y_true, y_pred)
+    return float(np.mean(t == p))
+
+
+def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    c = confusion(y_true, y_pred)
+    tp = np.diag(c).astype(np.float64)
+    support_true = c.sum(axis=1)
+    support_pred = c.sum(axis=0)
+    present = (support_true + support_pred) > 0
+    denom = support_true + support_pred
+    f1 = np.where(denom > 0, 2 * tp / np.where(denom > 0, denom, 1), 0.0)
+    return float(f1[present].mean())
+
+
+def iou_appropriate(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    t, p = _pair(y_true, y_pred)
+    gt = t == APPROPRIATE
+    pr = p == APPROPRIATE
+    union = np.count_nonzero(gt | pr)
+    if union == 0:
+        return 1.0
+    return float(np.count_nonzero(gt & pr) / union)
+
+
+def score(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
+    """The paper's three figures for one sequence (or several concatenated)."""
+    return {"accuracy": accuracy(y_true, y_pred), "f1": macro_f1(y_true, y_pred),
+            "iou_appropriate": iou_appropriate(y_true, y_pred)}
