@@ -1,0 +1,119 @@
+"""Hand-camera video: H.264 MP4 via PyAV, with frame times on the trial's clock.
+
+Frame times are the frames' presentation timestamps, kept at millisecond resolution
+(stream and codec time base 1/1000 s), so ``read_frame_times(write_mp4(...))`` returns the
+times given to :func:`write_mp4` rounded to the millisecond. The first frame may start
+later than 0; the trial's ``time_s`` and these times share one clock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+
+from graspstate.errors import InputError
+
+TIME_BASE = Fraction(1, 1000)
+
+
+def write_mp4(path: str | Path, frames: Iterable[np.ndarray], times_s: Iterable[float], *,
+              fps: float = 15.0, crf: int = 20) -> Path:
+    """Encode RGB frames (H, W, 3) uint8 at the given times to a browser-playable MP4.
+
+    Written to a temp file and renamed, so ``path`` is never half written. Even sizes are
+    required by yuv420p; odd sizes are padded by one pixel of edge.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".mp4", dir=path.parent)
+    os.close(fd)
+    try:
+        _encode(tmp, frames, times_s, fps=fps, crf=crf)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float], *,
+            fps: float, crf: int) -> None:
+    container = av.open(target, mode="w", format="mp4")
+    stream = None
+    last_pts = -1
+    count = 0
+    try:
+        for frame, t in zip(frames, times_s, strict=True):
+            arr = np.ascontiguousarray(frame, dtype=np.uint8)
+            if arr.ndim != 3 or arr.shape[2] != 3:
+                raise ValueError(f"frames must be (H, W, 3) RGB, got shape {arr.shape}")
+            h, w = arr.shape[:2]
+            if h % 2 or w % 2:
+                arr = np.pad(arr, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            if stream is None:
+                stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+                stream.width, stream.height = arr.shape[1], arr.shape[0]
+                stream.pix_fmt = "yuv420p"
+                stream.time_base = TIME_BASE
+                stream.codec_context.time_base = TIME_BASE
+                stream.options = {"crf": str(crf), "preset": "veryfast", "tune": "stillimage"}
+            pts = round(float(t) * 1000)
+            if pts <= last_pts:
+                raise ValueError(f"frame times must increase by at least 1 ms (frame {count})")
+            last_pts = pts
+            vf = av.VideoFrame.from_ndarray(arr, format="rgb24")
+            vf.pts = pts
+            vf.time_base = TIME_BASE
+            for packet in stream.encode(vf):
+                container.mux(packet)
+            count += 1
+        if stream is None:
+            raise ValueError("no frames to write")
+        for packet in stream.encode():
+            container.mux(packet)
+    finally:
+        container.close()
+
+
+def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
+    """Yield (time_s, RGB frame) in presentation order."""
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError) as exc:
+        raise InputError(f"cannot open video: {exc}", file=path) from exc
+    with container:
+        if not container.streams.video:
+            raise InputError("no video stream", file=path)
+        for frame in container.decode(video=0):
+            yield float(frame.pts * frame.time_base), frame.to_ndarray(format="rgb24")
+
+
+def read_mp4(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """All frames (F, H, W, 3) uint8 and their times (F,) in seconds."""
+    times, frames = [], []
+    for t, f in iter_frames(path):
+        times.append(t)
+        frames.append(f)
+    if not frames:
+        raise InputError("video has no frames", file=path)
+    return np.stack(frames), np.asarray(times)
+
+
+def read_frame_times(path: str | Path) -> np.ndarray:
+    """Frame times (F,) in seconds, without decoding pixels."""
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError) as exc:
+        raise InputError(f"cannot open video: {exc}", file=path) from exc
+    with container:
+        stream = container.streams.video[0]
+        pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None)
+        return np.asarray(pts, dtype=np.float64) * float(stream.time_base)
