@@ -1,0 +1,229 @@
+"""CSV interchange: ``SRC/<object>/<trial_id>/{trial.json, signals.csv, camera.mp4}``.
+
+``signals.csv`` has the 99 columns ``time_s, force_N, step, left_txl1_x, left_txl1_y,
+left_txl1_z, ..., left_txl16_z, right_txl1_x, ..., right_txl16_z`` (XELA numbering: taxel 1
+top-left, row by row). Numbers are written with Python's shortest round-trip repr, so an
+export can be imported back bit for bit. See ``docs/dataset-format.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
+from graspstate.data.store import Dataset
+from graspstate.data.trial import (
+    AXES,
+    DEFAULT_FORCE_STEPS_N,
+    DEFAULT_SENSOR_MODEL,
+    FINGERS,
+    HUMAN,
+    N_TAXELS,
+    TACTILE_UNITS,
+    Annotation,
+    Trial,
+    check_name,
+    utc_now_iso,
+)
+from graspstate.errors import InputError
+
+TACTILE_COLUMNS: list[str] = [f"{finger}_txl{t}_{axis}" for finger in FINGERS
+                              for t in range(1, N_TAXELS + 1) for axis in AXES]
+SIGNAL_COLUMNS: list[str] = ["time_s", "force_N", "step", *TACTILE_COLUMNS]
+TRIAL_KEYS = {"object", "trial_id", "tactile_units", "force_steps_N", "annotation",
+              "sensor_model", "notes", "extra"}
+ANNOTATION_KEYS = {"t_grasp_s", "t_deform_s", "author", "created_at", "reasoning"}
+
+
+def read_trial_folder(folder: str | Path) -> Trial:
+    """Read one ``<object>/<trial_id>/`` interchange folder into a validated Trial."""
+    folder = Path(folder)
+    meta_path = folder / "trial.json"
+    signals_path = folder / "signals.csv"
+    for p in (meta_path, signals_path):
+        if not p.is_file():
+            raise InputError("missing file", file=p)
+    meta = _read_meta(meta_path)
+    _, cols = _read_signals(signals_path)
+    n = cols["time_s"].shape[0]
+    tactile = np.column_stack([cols[c] for c in TACTILE_COLUMNS]).reshape(n, 2, N_TAXELS, 3)
+    step = cols["step"]
+    bad = np.flatnonzero(step != np.round(step))
+    if bad.size:
+        raise InputError(f"step must be an integer (row {bad[0] + 2})", file=signals_path,
+                         field="step", value=float(step[bad[0]]))
+    annotations = []
+    if meta.get("annotation") is not None:
+        a = meta["annotation"]
+        annotations.append(Annotation(
+            t_grasp_s=a["t_grasp_s"], t_deform_s=a["t_deform_s"], source=HUMAN,
+            author=a["author"], created_at=a.get("created_at") or utc_now_iso(),
+            reasoning=a.get("reasoning")))
+    camera = folder / "camera.mp4"
+    trial = Trial(
+        object=meta["object"], trial_id=meta["trial_id"], time_s=cols["time_s"],
+        force_N=cols["force_N"], step=step.astype(np.int64), tactile=tactile,
+        tactile_units=meta["tactile_units"],
+        force_steps_N=tuple(meta.get("force_steps_N") or DEFAULT_FORCE_STEPS_N),
+        sensor_model=meta.get("sensor_model", DEFAULT_SENSOR_MODEL),
+        notes=meta.get("notes", ""), annotations=annotations,
+        camera_path=camera if camera.is_file() else None, extra=meta.get("extra", {}))
+    try:
+        trial.validate(signals_path)
+    except InputError as exc:
+        if exc.field is not None and exc.field.startswith("annotation"):
+            raise InputError(exc.reason, file=meta_path, field=exc.field, value=exc.value,
+                             has_value=True) from None
+        if exc.field in ("object", "trial_id", "tactile_units", "force_steps_N"):
+            raise InputError(exc.reason, file=meta_path, field=exc.field, value=exc.value,
+                             has_value=True) from None
+        raise
+    return trial
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        raise InputError("file is empty", file=path)
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", file=path) from None
+    if not isinstance(meta, dict):
+        raise InputError("must hold a JSON object", file=path)
+    for key in ("object", "trial_id", "tactile_units"):
+        if key not in meta:
+            raise InputError("missing field", file=path, field=key)
+    unknown = sorted(set(meta) - TRIAL_KEYS)
+    if unknown:
+        raise InputError("unknown field", file=path, field=unknown[0])
+    check_name(meta["object"], path, "object")
+    check_name(meta["trial_id"], path, "trial_id")
+    if meta["tactile_units"] not in TACTILE_UNITS:
+        raise InputError(f"must be one of {list(TACTILE_UNITS)}", file=path,
+                         field="tactile_units", value=meta["tactile_units"], has_value=True)
+    fs = meta.get("force_steps_N")
+    if fs is not None and (not isinstance(fs, list) or not fs or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in fs)):
+        raise InputError("must be a non-empty list of numbers", file=path,
+                         field="force_steps_N", value=fs, has_value=True)
+    ann = meta.get("annotation")
+    if ann is not None:
+        if not isinstance(ann, dict):
+            raise InputError("must be an object", file=path, field="annotation", value=ann)
+        for key in ("t_grasp_s", "t_deform_s", "author"):
+            if key not in ann:
+                raise InputError("missing field", file=path, field=f"annotation.{key}")
+        unknown = sorted(set(ann) - ANNOTATION_KEYS)
+        if unknown:
+            raise InputError("unknown field", file=path, field=f"annotation.{unknown[0]}")
+        for key in ("t_grasp_s", "t_deform_s"):
+            v = ann[key]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+                raise InputError("must be a finite number", file=path,
+                                 field=f"annotation.{key}", value=v, has_value=True)
+        if not isinstance(ann["author"], str) or not ann["author"]:
+            raise InputError("must be a non-empty string", file=path, field="annotation.author",
+                             value=ann["author"], has_value=True)
+    return meta
+
+
+def _read_signals(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
+    from graspstate.data.tabular import read_numeric_csv
+
+    header, cols = read_numeric_csv(path, required=SIGNAL_COLUMNS)
+    tactile_cols = [c for c in header if c.endswith(("_x", "_y", "_z"))]
+    if len(tactile_cols) != 2 * N_TAXELS * 3:  # pragma: no cover - guarded by exact header
+        raise InputError("wrong taxel count", file=path, field="columns", value=len(tactile_cols))
+    return header, cols
+
+
+def find_trial_folders(src: str | Path) -> list[Path]:
+    """``SRC/<object>/<trial_id>/`` folders holding a trial.json, sorted."""
+    src = Path(src)
+    if not src.is_dir():
+        raise InputError("not a folder", file=src)
+    folders = sorted(p.parent for p in src.glob("*/*/trial.json"))
+    if not folders:
+        raise InputError("no <object>/<trial_id>/trial.json found", file=src)
+    return folders
+
+
+def import_csv(src: str | Path, dataset: str | Path) -> list[Trial]:
+    """Import every trial under ``src`` into ``dataset`` (created if absent), all or nothing."""
+    folders = find_trial_folders(src)
+    trials = [read_trial_folder(f) for f in folders]
+    for folder, trial in zip(folders, trials, strict=True):
+        if (folder.parent.name, folder.name) != (trial.object, trial.trial_id):
+            raise InputError(f"does not match its folder {folder.parent.name}/{folder.name}",
+                             file=folder / "trial.json", field="trial_id",
+                             value=f"{trial.object}/{trial.trial_id}")
+    ds_path = Path(dataset)
+    created = not (ds_path / "dataset.json").exists()
+    ds = Dataset.create(ds_path)
+    try:
+        ds.add_trials(trials, sources=[f / "signals.csv" for f in folders])
+    except BaseException:
+        if created:
+            shutil.rmtree(ds_path, ignore_errors=True)
+        raise
+    return trials
+
+
+def signals_csv_bytes(trial: Trial) -> bytes:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(SIGNAL_COLUMNS)
+    flat = trial.tactile.reshape(trial.n_samples, -1)
+    for i in range(trial.n_samples):
+        writer.writerow([repr(float(trial.time_s[i])), repr(float(trial.force_N[i])),
+                         int(trial.step[i]), *(repr(float(v)) for v in flat[i])])
+    return buf.getvalue().encode("utf-8")
+
+
+def export_trial(trial: Trial, out: str | Path) -> Path:
+    """Write one trial as ``out/<object>/<trial_id>/`` (human annotation only)."""
+    folder = Path(out) / trial.object / trial.trial_id
+    if folder.exists():
+        raise InputError("already exists; export into an empty folder", file=folder)
+    folder.mkdir(parents=True)
+    meta: dict[str, Any] = {"object": trial.object, "trial_id": trial.trial_id,
+                            "tactile_units": trial.tactile_units,
+                            "force_steps_N": list(trial.force_steps_N),
+                            "sensor_model": trial.sensor_model}
+    if trial.notes:
+        meta["notes"] = trial.notes
+    if trial.extra:
+        meta["extra"] = trial.extra
+    human = trial.human_annotation
+    if human is not None:
+        meta["annotation"] = {"t_grasp_s": human.t_grasp_s, "t_deform_s": human.t_deform_s,
+                              "author": human.author, "created_at": human.created_at}
+        if human.reasoning is not None:
+            meta["annotation"]["reasoning"] = human.reasoning
+    atomic_write_bytes(folder / "signals.csv", signals_csv_bytes(trial))
+    if trial.camera_path is not None:
+        shutil.copyfile(trial.camera_path, folder / "camera.mp4")
+    atomic_write_json(folder / "trial.json", meta)
+    return folder
+
+
+def export_csv(dataset: str | Path, out: str | Path, objects: list[str] | None = None) -> int:
+    """Export every trial (of ``objects``) of ``dataset`` to ``out``; returns the count."""
+    ds = Dataset(dataset)
+    count = 0
+    for obj in objects or ds.objects():
+        if obj not in ds.objects():
+            raise InputError("no such object in the dataset", file=ds.root, field="object",
+                             value=obj)
+        for trial in ds.trials(obj):
+            export_trial(trial, out)
+            count += 1
+    return count
