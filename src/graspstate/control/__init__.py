@@ -1,0 +1,1 @@
+"""Grasp control: the force adjuster on the robot protocols, adapters and faults."""
