@@ -26,6 +26,9 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
     with fh:
+        if not fh.read(4096).strip() and not fh.read(1):
+            raise InputError("file is empty", file=path)
+        fh.seek(0)
         reader = csv.reader(fh)
         try:
             header = next(reader)

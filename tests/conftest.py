@@ -1,0 +1,60 @@
+"""Shared test fixtures: synthetic trials made by code, and the location of ../shared."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.data.trial import Annotation, Trial
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_dir() -> Path:
+    """``$GRASPSTATE_SHARED`` if set, else ``<repo>/../shared`` (present in CI, not for users)."""
+    env = os.environ.get("GRASPSTATE_SHARED")
+    return Path(env) if env else REPO.parent / "shared"
+
+
+@pytest.fixture
+def xela_sample_dir() -> Path:
+    path = shared_dir() / "data" / "xela_real_sample"
+    if not path.is_dir():
+        pytest.skip(f"real XELA sample not available at {path}")
+    return path
+
+
+def synthetic_trial(object_name: str = "rice_ball", trial_id: str = "trial_01", *,
+                    seed: int = 0, samples_per_step: int = 5, n_steps: int = 14,
+                    grasp_step: int = 3, deform_step: int = 9, dt: float = 0.2,
+                    units: str = "raw_counts", annotate: bool = True) -> Trial:
+    """A plausible raw-count ramp: z rises after grasp, faster after deformation."""
+    rng = np.random.default_rng(seed)
+    n = n_steps * samples_per_step
+    step = np.repeat(np.arange(n_steps), samples_per_step)
+    time_s = (np.arange(n) + 1) * dt
+    force = np.repeat(0.1 * (np.arange(n_steps) + 1), samples_per_step) + rng.normal(0, 0.005, n)
+    contact = np.clip(step - grasp_step + 1, 0, None) * 150.0
+    contact += np.clip(step - deform_step + 1, 0, None) * 400.0
+    base = 37400.0 if units == "raw_counts" else 0.0
+    tactile = base + rng.normal(0, 2.0, (n, 2, 16, 3))
+    tactile[:, 0, :, 2] += contact[:, None] * rng.uniform(0.8, 1.2, 16)
+    tactile[:, 1, :, 2] += contact[:, None] * 0.9 * rng.uniform(0.8, 1.2, 16)
+    t_step_end = time_s[samples_per_step - 1::samples_per_step]
+    annotations = []
+    if annotate:
+        annotations.append(Annotation(
+            t_grasp_s=float(t_step_end[grasp_step] - dt / 2),
+            t_deform_s=float(t_step_end[deform_step] - dt / 2),
+            source="human", author="tester", created_at="2026-01-01T00:00:00+00:00"))
+    return Trial(object=object_name, trial_id=trial_id, time_s=time_s, force_N=force,
+                 step=step, tactile=tactile, tactile_units=units, annotations=annotations)
+
+
+@pytest.fixture
+def make_trial() -> Callable[..., Trial]:
+    return synthetic_trial

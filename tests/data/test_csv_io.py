@@ -1,0 +1,197 @@
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.cli import main
+from graspstate.data.camera import write_mp4
+from graspstate.data.csv_io import SIGNAL_COLUMNS, export_trial, import_csv
+from graspstate.data.store import Dataset
+from graspstate.data.trial import trials_equal
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    if not root.exists():
+        return {}
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+@pytest.fixture
+def src(tmp_path, make_trial):
+    """An interchange folder with two trials of one object, one with a camera video."""
+    out = tmp_path / "src"
+    t1 = make_trial(trial_id="trial_01", seed=1)
+    frames = [np.full((48, 64, 3), i, np.uint8) for i in range(5)]
+    t1.camera_path = write_mp4(tmp_path / "cam.mp4", frames, [0.0, 0.5, 1.0, 1.5, 2.0])
+    export_trial(t1, out)
+    export_trial(make_trial(trial_id="trial_02", seed=2, annotate=False), out)
+    return out
+
+
+def test_import_export_import_is_identical(tmp_path, src):
+    import_csv(src, tmp_path / "a")
+    assert main(["export", "csv", str(tmp_path / "a"), str(tmp_path / "exp"), "-q"]) == 0
+    import_csv(tmp_path / "exp", tmp_path / "b")
+    a, b = Dataset(tmp_path / "a"), Dataset(tmp_path / "b")
+    assert a.trial_ids("rice_ball") == b.trial_ids("rice_ball") == ["trial_01", "trial_02"]
+    for tid in a.trial_ids("rice_ball"):
+        assert trials_equal(a.load("rice_ball", tid), b.load("rice_ball", tid))
+    assert a.load("rice_ball", "trial_01").camera_path is not None
+    assert a.load("rice_ball", "trial_01").human_annotation is not None
+    assert a.load("rice_ball", "trial_02").annotations == []
+
+
+def _signals(src: Path, tid: str = "trial_01") -> Path:
+    return src / "rice_ball" / tid / "signals.csv"
+
+
+def _meta(src: Path, tid: str = "trial_01") -> Path:
+    return src / "rice_ball" / tid / "trial.json"
+
+
+def _edit_csv(path: Path, fn) -> None:
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(fn(lines)) + "\n")
+
+
+def _edit_meta(path: Path, fn) -> None:
+    doc = json.loads(path.read_text())
+    fn(doc)
+    path.write_text(json.dumps(doc))
+
+
+def _cell(lines, row, col, value):
+    cells = lines[row].split(",")
+    cells[SIGNAL_COLUMNS.index(col)] = value
+    lines[row] = ",".join(cells)
+    return lines
+
+
+def _drop_col(lines, col):
+    i = SIGNAL_COLUMNS.index(col)
+    return [",".join(c for j, c in enumerate(line.split(",")) if j != i) for line in lines]
+
+
+def _add_col(lines):
+    return [lines[0] + ",extra_col"] + [line + ",1.0" for line in lines[1:]]
+
+
+def _wrong_taxels(lines):
+    # rename the 16th taxel's columns into a 17th taxel: count is off
+    return [lines[0].replace("left_txl16_", "left_txl17_"), *lines[1:]]
+
+
+def _swap_times(lines):
+    lines[3], lines[4] = lines[4], lines[3]
+    return lines
+
+
+def _step_skip(lines):
+    # steps 0, 0, ..., 3, 5, 5, ...: step 4 is skipped
+    return [lines[0]] + [line if i <= 20 else _bump_step(_bump_step(line)) for i, line in
+                         enumerate(lines[1:], 1) if i <= 40]
+
+
+def _bump_step(line):
+    cells = line.split(",")
+    cells[2] = str(int(cells[2]) + 1)
+    return ",".join(cells)
+
+
+BAD_SIGNALS = [
+    ("missing column", lambda ls: _drop_col(ls, "right_txl3_y"), "right_txl3_y",
+     "missing column"),
+    ("extra column", _add_col, "extra_col", "unexpected column"),
+    ("NaN", lambda ls: _cell(ls, 5, "left_txl7_z", "nan"), "left_txl7_z", "non-finite"),
+    ("inf", lambda ls: _cell(ls, 6, "force_N", "inf"), "force_N", "non-finite"),
+    ("not a number", lambda ls: _cell(ls, 2, "time_s", "abc"), "time_s", "not a number"),
+    ("wrong taxel count", _wrong_taxels, "left_txl16_x", "missing column"),
+    ("non-monotonic time", _swap_times, "time_s", "strictly increasing"),
+    ("steps out of order", _step_skip, "step", "0..K-1 in order"),
+    ("step not starting at 0", lambda ls: [ls[0]] + [_bump_step(x) for x in ls[1:]], "step",
+     "start at 0"),
+    ("short row", lambda ls: [*ls[:4], ls[4].rsplit(",", 1)[0], *ls[5:]], "row", "values"),
+    ("empty file", lambda ls: [""], None, "empty"),
+    ("header only", lambda ls: ls[:1], None, "no data rows"),
+]
+
+
+@pytest.mark.parametrize(("name", "edit", "field", "message"), BAD_SIGNALS,
+                         ids=[b[0] for b in BAD_SIGNALS])
+def test_bad_signals_fail_with_named_field_and_leave_dataset_unchanged(
+        tmp_path, src, make_trial, capsys, name, edit, field, message):
+    ds_path = tmp_path / "ds"
+    Dataset.create(ds_path).add_trials([make_trial(object_name="sandwich")])
+    before = snapshot(ds_path)
+    _edit_csv(_signals(src), edit)
+    code = main(["import", "csv", str(src), "--dataset", str(ds_path), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("error: ") and err.count("\n") == 0
+    assert "signals.csv" in err and message in err
+    if field is not None:
+        assert field in err
+    assert snapshot(ds_path) == before
+
+
+BAD_META = [
+    ("t_deform before t_grasp", lambda d: d["annotation"].update(t_deform_s=0.5, t_grasp_s=1.0),
+     "annotation.t_deform_s", "before t_grasp_s"),
+    ("t_grasp outside trial", lambda d: d["annotation"].update(t_grasp_s=-1.0),
+     "annotation.t_grasp_s", "outside the trial"),
+    ("t_deform outside trial", lambda d: d["annotation"].update(t_deform_s=1e4),
+     "annotation.t_deform_s", "outside the trial"),
+    ("unknown tactile units", lambda d: d.update(tactile_units="volts"), "tactile_units",
+     "must be one of"),
+    ("missing object", lambda d: d.pop("object"), "object", "missing field"),
+    ("unknown field", lambda d: d.update(colour="red"), "colour", "unknown field"),
+    ("bad trial id", lambda d: d.update(trial_id="../evil"), "trial_id", "must be"),
+    ("annotation time not a number", lambda d: d["annotation"].update(t_grasp_s="1.0"),
+     "annotation.t_grasp_s", "finite number"),
+]
+
+
+@pytest.mark.parametrize(("name", "edit", "field", "message"), BAD_META,
+                         ids=[b[0] for b in BAD_META])
+def test_bad_metadata_fails_with_named_field_and_leaves_dataset_unchanged(
+        tmp_path, src, make_trial, capsys, name, edit, field, message):
+    ds_path = tmp_path / "ds"
+    Dataset.create(ds_path).add_trials([make_trial(object_name="sandwich")])
+    before = snapshot(ds_path)
+    _edit_meta(_meta(src), edit)
+    code = main(["import", "csv", str(src), "--dataset", str(ds_path), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0
+    assert "trial.json" in err and field in err and message in err
+    assert snapshot(ds_path) == before
+
+
+def test_empty_trial_json_is_named(tmp_path, src, capsys):
+    _meta(src).write_text("")
+    assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "trial.json" in err and "empty" in err
+    assert not (tmp_path / "ds").exists()
+
+
+def test_existing_trial_id_is_refused_and_nothing_is_written(tmp_path, src, capsys):
+    ds_path = tmp_path / "ds"
+    assert main(["import", "csv", str(src), "--dataset", str(ds_path), "-q"]) == 0
+    before = snapshot(ds_path)
+    more = tmp_path / "more"
+    shutil.copytree(src, more)
+    shutil.copytree(more / "rice_ball" / "trial_02", more / "rice_ball" / "trial_03")
+    _edit_meta(_meta(more, "trial_03"), lambda d: d.update(trial_id="trial_03"))
+    code = main(["import", "csv", str(more), "--dataset", str(ds_path), "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and "trial_id='trial_01'" in err and "already exists" in err
+    assert snapshot(ds_path) == before  # trial_03 was valid but did not land either
+
+
+def test_failed_import_into_a_new_dataset_leaves_no_folder(tmp_path, src):
+    _edit_csv(_signals(src, "trial_02"), lambda ls: _cell(ls, 3, "force_N", "nan"))
+    assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "new"), "-q"]) == 2
+    assert not (tmp_path / "new").exists()

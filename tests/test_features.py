@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from graspstate.features import (
+    FeatureScaler,
+    clean_tactile,
+    labels_from_times,
+    raw_step_features,
+    step_last_indices,
+    step_times,
+    tactile_baseline,
+    trial_states,
+)
+from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
+
+
+def test_labels_follow_the_paper_boundaries_inclusively():
+    times = np.array([0.9, 1.0, 1.5, 2.0, 2.1])
+    states = labels_from_times(times, t_grasp_s=1.0, t_deform_s=2.0)
+    assert states.tolist() == [SLIDING, APPROPRIATE, APPROPRIATE, EXCESSIVE, EXCESSIVE]
+
+
+def test_clean_tactile_clips_negatives_then_averages():
+    z = np.zeros((2, 16))
+    z[0, :8] = -100.0
+    z[0, 8:] = 32.0
+    z[1, :] = 5.0
+    np.testing.assert_allclose(clean_tactile(z), [16.0, 5.0])
+
+
+def test_step_value_is_the_last_sample_of_each_step(make_trial):
+    trial = make_trial(samples_per_step=4)
+    idx = step_last_indices(trial.step)
+    assert idx.tolist() == [4 * k + 3 for k in range(14)]
+    np.testing.assert_array_equal(step_times(trial), trial.time_s[idx])
+    raw = raw_step_features(trial)
+    assert raw.shape == (14, 3)
+    np.testing.assert_array_equal(raw[:, 2], trial.force_N[idx])
+    baseline = tactile_baseline(trial.tactile, trial.step)
+    expected_left = np.clip(trial.tactile[idx, 0, :, 2] - baseline[0, :, 2], 0, None).mean(1)
+    np.testing.assert_allclose(raw[:, 0], expected_left)
+
+
+def test_baseline_is_median_of_first_samples_of_step_zero(make_trial):
+    trial = make_trial(samples_per_step=20)
+    trial.tactile[:10, 0, 0, 2] = np.arange(10) + 100.0  # median 104.5
+    trial.tactile[10:20, 0, 0, 2] = 1e6  # not among the first 10: ignored
+    assert tactile_baseline(trial.tactile, trial.step)[0, 0, 2] == pytest.approx(104.5)
+
+
+def test_displacement_units_are_used_as_stored(make_trial):
+    trial = make_trial(units="displacement")
+    raw = raw_step_features(trial)
+    idx = step_last_indices(trial.step)
+    np.testing.assert_allclose(raw[:, 1], np.clip(trial.tactile[idx, 1, :, 2], 0, None).mean(1))
+
+
+def test_scaler_is_fitted_on_training_data_and_clips_outside(make_trial):
+    train = raw_step_features(make_trial(seed=1))
+    scaler = FeatureScaler().fit([train])
+    u = scaler.transform(train)
+    assert u.min() == 0.0 and u.max() == 1.0
+    beyond = scaler.transform(train * 3.0 + 10.0)
+    assert beyond.max() == 1.0 and beyond.min() >= 0.0
+    restored = FeatureScaler.from_json(scaler.to_json())
+    np.testing.assert_array_equal(restored.transform(train), u)
+    const = FeatureScaler().fit([np.ones((4, 3))])
+    assert np.all(const.transform(np.ones((2, 3))) == 0.0)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        FeatureScaler().transform(train)
+
+
+def test_trial_states_use_the_active_annotation(make_trial):
+    trial = make_trial(grasp_step=3, deform_step=9)
+    states = trial_states(trial)
+    assert states.tolist() == [0] * 3 + [1] * 6 + [2] * 5
+    assert trial_states(make_trial(annotate=False)) is None
