@@ -1,0 +1,1 @@
+"""The Supervisor Generator (paper §III-B): few-shot labelling of grasp videos."""

@@ -1,0 +1,75 @@
+"""One interface for every supervisor backend: ``label(request) -> LabelResult``.
+
+A backend turns a :class:`~graspstate.supervisor.prompt.LabelRequest` into one reply (raw
+text, model id, token usage, finish reason) through :meth:`Backend.generate`; ``label``
+parses it against the schema. Retries with feedback, caching and storage are the runner's.
+Transport failures that survive the SDK's own retries raise :class:`BackendError`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from graspstate.supervisor.prompt import LabelRequest
+from graspstate.supervisor.schema import LabelError, ParsedLabel, parse_label
+
+TRUNCATED_REASONS = {"MAX_TOKENS", "length"}
+
+
+class BackendError(RuntimeError):
+    """The service could not be reached or refused the request after retries."""
+
+
+@dataclass(frozen=True)
+class BackendReply:
+    text: str
+    model: str
+    input_tokens: int = 0
+    output_tokens: int = 0
+    finish_reason: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any]) -> BackendReply:
+        return cls(str(obj["text"]), str(obj["model"]), int(obj.get("input_tokens", 0)),
+                   int(obj.get("output_tokens", 0)), str(obj.get("finish_reason", "")))
+
+
+@dataclass(frozen=True)
+class LabelResult:
+    reply: BackendReply
+    label: ParsedLabel | None
+    error: str | None
+
+
+def check_reply(reply: BackendReply, duration_s: float) -> LabelResult:
+    """Parse a reply; a truncated output (finish reason MAX_TOKENS / length) is an error."""
+    if reply.finish_reason in TRUNCATED_REASONS:
+        return LabelResult(reply, None, f"the output was cut off (finish reason "
+                                        f"{reply.finish_reason}); keep the reasoning short")
+    try:
+        return LabelResult(reply, parse_label(reply.text, duration_s), None)
+    except LabelError as exc:
+        return LabelResult(reply, None, str(exc))
+
+
+class Backend(ABC):
+    """A supervisor: ``name`` (e.g. "gemini"), ``model`` and ``generate``."""
+
+    name: str = ""
+    model: str = ""
+
+    @abstractmethod
+    def generate(self, request: LabelRequest) -> BackendReply:
+        """Send one request; return the model's reply."""
+
+    def cache_identity(self) -> dict[str, Any]:
+        """Options that change the reply, for the cache key (besides name and model)."""
+        return {}
+
+    def label(self, request: LabelRequest) -> LabelResult:
+        return check_reply(self.generate(request), request.duration_s)

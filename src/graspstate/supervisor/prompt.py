@@ -1,0 +1,117 @@
+"""The versioned few-shot prompt (paper §III-B): definitions, k references, then the target.
+
+A prompt is a list of parts, text and video in order, that every backend translates to its
+own API: k in {0, 1, 2, ...} reference videos of the same object, each followed by its human
+times, then the target video. Retries append the rejected answer and the reason
+(``LabelRequest.feedback``). Bump ``PROMPT_VERSION`` whenever the wording changes: it is
+part of the response-cache key and of every supervisor annotation's author string.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from graspstate.video import format_mmss
+
+PROMPT_VERSION = "sg-1"
+
+INSTRUCTIONS = """\
+You annotate videos of a robot gripper grasping a deformable object ({object}).
+Every frame has three parts. The header bar shows the frame index, the time as MM:SS.s and
+the current grasping-force step (the force rises step by step, 0.1 N per step). Below it, on
+the left, is the hand camera looking at the gripper and the object. On the right is a heatmap
+of the z-axis (pushing direction) displacement of the 4x4 taxels of the left (L) and right (R)
+fingertip tactile sensors, in the cmocean "thermal" colours: dark means no pressure, bright
+means strong pressure, on a colour scale fixed for this object (colour bar at the right).
+
+Mark two moments in the video:
+- t_grasp (grasp completion): the gripper securely holds the object; the first moment one can
+  visually judge that no gap exists between the gripper and the object.
+- t_deform (deformation onset): the first moment one can judge that visual deformations, such
+  as dents on the object outline or surface, begin to appear due to the increasing grasping
+  force, so that the object starts to lose its original appearance.
+The grasp is "sliding" before t_grasp, "appropriate" from t_grasp until t_deform, and
+"excessive" from t_deform on. Always 0 <= t_grasp <= t_deform <= the video's duration.
+Read both times from the header of the frame where the moment first appears.
+Answer with one JSON object only:
+{{"reasoning": "...", "t_grasp": "MM:SS.s", "t_deform": "MM:SS.s"}}."""
+
+REFERENCE_INTRO = ("Reference example {i} of {k}: the same object ({object}), annotated by a "
+                   "person (duration {duration}).")
+REFERENCE_TIMES = ("The person marked this reference: t_grasp = {t_grasp}, t_deform = "
+                   "{t_deform}. Apply the same person's criteria to the target.")
+TARGET_INTRO = "Target video to annotate (duration {duration}):"
+TARGET_ASK = ("Give t_grasp and t_deform for the target video as JSON "
+              '{"reasoning", "t_grasp", "t_deform"}.')
+RETRY = ("Your previous answer was rejected: {reason}. Answer again with one valid JSON object "
+         "and a short reasoning.")
+
+
+@dataclass(frozen=True)
+class VideoRef:
+    """One composite video: where it is, its content hash, its fps and duration."""
+
+    trial_id: str
+    path: Path
+    sha256: str
+    fps: float
+    duration_s: float
+    meta_path: Path | None = None
+
+
+@dataclass(frozen=True)
+class Reference:
+    video: VideoRef
+    t_grasp_s: float
+    t_deform_s: float
+
+
+@dataclass(frozen=True)
+class TextPart:
+    text: str
+
+
+@dataclass(frozen=True)
+class VideoPart:
+    video: VideoRef
+    role: str  # "reference" or "target"
+
+
+Part = TextPart | VideoPart
+
+
+@dataclass(frozen=True)
+class LabelRequest:
+    """Everything a backend needs to label one target video."""
+
+    object: str
+    target: VideoRef
+    references: tuple[Reference, ...] = ()
+    feedback: tuple[tuple[str, str], ...] = field(default=())  # (rejected answer, reason)
+
+    @property
+    def duration_s(self) -> float:
+        return self.target.duration_s
+
+    def parts(self) -> list[Part]:
+        """The first user turn: instructions, each reference and its times, the target."""
+        k = len(self.references)
+        out: list[Part] = [TextPart(INSTRUCTIONS.format(object=self.object))]
+        for i, ref in enumerate(self.references, start=1):
+            out.append(TextPart(REFERENCE_INTRO.format(
+                i=i, k=k, object=self.object, duration=format_mmss(ref.video.duration_s))))
+            out.append(VideoPart(ref.video, "reference"))
+            out.append(TextPart(REFERENCE_TIMES.format(
+                t_grasp=format_mmss(ref.t_grasp_s, 2), t_deform=format_mmss(ref.t_deform_s, 2))))
+        out.append(TextPart(TARGET_INTRO.format(duration=format_mmss(self.target.duration_s))))
+        out.append(VideoPart(self.target, "target"))
+        out.append(TextPart(TARGET_ASK))
+        return out
+
+    def retry_text(self, reason: str) -> str:
+        return RETRY.format(reason=reason)
+
+    def with_feedback(self, answer: str, reason: str) -> LabelRequest:
+        return LabelRequest(self.object, self.target, self.references,
+                            (*self.feedback, (answer, reason)))

@@ -1,0 +1,243 @@
+"""Label a dataset with a supervisor: references, retries with feedback, cache, resume.
+
+Per object the runner picks ``k`` references among the human-annotated trials (the first
+``k`` in natural trial-id order, unless given), builds every trial's composite video, and
+labels every trial that has no human annotation and no annotation from the same
+``supervisor:<backend>:<model>`` source with the same prompt version. Each label is written
+with :meth:`Dataset.add_annotation` (atomic, append-only) as soon as it is validated, so an
+interrupted run loses at most the requests in flight, and the response cache makes the rerun
+replay them without sending anything. One run at a time per dataset (a lock file).
+
+Retries: an answer that fails validation is sent back with the reason
+(:meth:`LabelRequest.with_feedback`) up to ``max_attempts`` requests in all; after that the
+trial is recorded as failed with the last reason and nothing is written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from graspstate.data.store import Dataset
+from graspstate.data.trial import Annotation, Trial
+from graspstate.errors import InputError
+from graspstate.supervisor.backends.base import Backend, BackendError, LabelResult, check_reply
+from graspstate.supervisor.cache import ResponseCache, cache_key, request_identity
+from graspstate.supervisor.prompt import PROMPT_VERSION, LabelRequest, Reference, VideoRef
+from graspstate.supervisor.schema import ParsedLabel
+from graspstate.video import Composite, ensure_composites
+
+DEFAULT_MAX_ATTEMPTS = 3
+
+
+def source_of(backend: Backend) -> str:
+    return f"supervisor:{backend.name}:{backend.model}"
+
+
+def author_of(shots: int, references: Sequence[str]) -> str:
+    """The annotation's author: tool, prompt version, shots and reference trial ids."""
+    return f"graspstate-sg prompt={PROMPT_VERSION} shots={shots} refs={','.join(references)}"
+
+
+def prompt_version_of(annotation: Annotation) -> str | None:
+    for token in annotation.author.split():
+        if token.startswith("prompt="):
+            return token.split("=", 1)[1]
+    return None
+
+
+def already_labelled(trial: Trial, source: str) -> bool:
+    """A human label, or one from this source and prompt version, is already there."""
+    return any(a.is_human or (a.source == source and prompt_version_of(a) == PROMPT_VERSION)
+               for a in trial.annotations)
+
+
+def video_ref(trial_id: str, composite: Composite) -> VideoRef:
+    return VideoRef(trial_id, composite.video_path, composite.video_sha256, composite.fps,
+                    composite.duration_s, composite.meta_path)
+
+
+@dataclass
+class Outcome:
+    """One target labelled (or not): the label, the last reason, what it cost."""
+
+    label: ParsedLabel | None
+    error: str | None
+    attempts: int = 0
+    requests: int = 0
+    cache_hits: int = 0
+    input_tokens: int = 0
+    output_tokens: int = 0
+    model: str = ""
+
+
+class Labeller:
+    """Labels one request at a time (thread-safe): cache first, then the backend."""
+
+    def __init__(self, backend: Backend, cache: ResponseCache | None,
+                 max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> None:
+        if max_attempts < 1:
+            raise ValueError("max_attempts must be >= 1")
+        self.backend = backend
+        self.cache = cache
+        self.max_attempts = max_attempts
+
+    def label(self, request: LabelRequest) -> Outcome:
+        out = Outcome(None, None)
+        for _ in range(self.max_attempts):
+            out.attempts += 1
+            key = cache_key(self.backend, request)
+            reply = self.cache.get(key) if self.cache is not None else None
+            if reply is not None:
+                out.cache_hits += 1
+            else:
+                out.requests += 1
+                try:
+                    reply = self.backend.generate(request)
+                except BackendError as exc:
+                    out.error = f"request failed: {exc}"
+                    return out
+                if self.cache is not None:
+                    self.cache.put(key, reply, request_identity(self.backend, request))
+                out.input_tokens += reply.input_tokens
+                out.output_tokens += reply.output_tokens
+            out.model = reply.model
+            result: LabelResult = check_reply(reply, request.duration_s)
+            if result.label is not None:
+                out.label, out.error = result.label, None
+                return out
+            out.error = result.error
+            request = request.with_feedback(reply.text, result.error or "invalid")
+        return out
+
+
+@dataclass
+class RunSummary:
+    backend: str
+    model: str
+    shots: int
+    prompt_version: str = PROMPT_VERSION
+    targets: int = 0
+    labelled: int = 0
+    skipped: int = 0
+    requests: int = 0
+    cache_hits: int = 0
+    input_tokens: int = 0
+    output_tokens: int = 0
+    failures: list[dict[str, str]] = field(default_factory=list)
+    per_object: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def add(self, outcome: Outcome) -> None:
+        self.requests += outcome.requests
+        self.cache_hits += outcome.cache_hits
+        self.input_tokens += outcome.input_tokens
+        self.output_tokens += outcome.output_tokens
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in (
+            "backend", "model", "shots", "prompt_version", "targets", "labelled", "skipped",
+            "requests", "cache_hits", "input_tokens", "output_tokens", "failures",
+            "per_object")}
+
+
+@contextlib.contextmanager
+def run_lock(path: Path) -> Iterator[None]:
+    """Exclusive, non-blocking: a second concurrent run fails at once instead of racing."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+b") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            raise InputError("another `graspstate label` run holds this dataset's lock",
+                             file=path) from exc
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def pick_references(trials: Sequence[Trial], shots: int,
+                    chosen: Sequence[str] | None = None) -> list[Trial]:
+    """``shots`` human-annotated trials: the named ones, else the first in id order."""
+    humans = [t for t in trials if t.human_annotation is not None]
+    if chosen:
+        by_id = {t.trial_id: t for t in humans}
+        missing = [c for c in chosen if c not in by_id]
+        if missing:
+            raise InputError("reference trial has no human annotation", field="references",
+                             value=missing[0])
+        return [by_id[c] for c in chosen][:shots]
+    if len(humans) < shots:
+        obj = trials[0].object if trials else "?"
+        raise InputError(f"object {obj!r} has {len(humans)} human-annotated trials, fewer than "
+                         "the references asked for", field="shots", value=shots)
+    return humans[:shots]
+
+
+def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
+                  objects: Sequence[str] | None = None, concurrency: int = 1,
+                  use_cache: bool = True, max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+                  references: Sequence[str] | None = None,
+                  advance: Callable[[int], None] | None = None,
+                  on_label: Callable[[str, str, Annotation], None] | None = None) -> RunSummary:
+    """Label every unlabelled trial of ``objects`` (default all); see the module doc."""
+    if shots < 0:
+        raise InputError("must be >= 0", field="shots", value=shots)
+    if concurrency < 1:
+        raise InputError("must be >= 1", field="concurrency", value=concurrency)
+    known = dataset.objects()
+    for obj in objects or []:
+        if obj not in known:
+            raise InputError("no such object in the dataset", file=dataset.root,
+                             field="objects", value=obj)
+    cache = ResponseCache(dataset.cache_dir("supervisor") / "responses") if use_cache else None
+    labeller = Labeller(backend, cache, max_attempts)
+    source = source_of(backend)
+    summary = RunSummary(backend.name, backend.model, shots)
+    with run_lock(dataset.cache_dir("supervisor") / ".label.lock"):
+        jobs: list[tuple[Trial, LabelRequest, list[str]]] = []
+        for obj in objects or known:
+            trials = list(dataset.trials(obj))
+            refs = pick_references(trials, shots, references)
+            todo = [t for t in trials if not already_labelled(t, source)]
+            summary.skipped += len(trials) - len(todo)
+            summary.per_object[obj] = {"trials": len(trials), "targets": len(todo),
+                                       "references": [r.trial_id for r in refs]}
+            if not todo:
+                continue
+            comps = ensure_composites(dataset, obj)
+            ref_parts = tuple(
+                Reference(video_ref(r.trial_id, comps[r.trial_id]),
+                          r.human_annotation.t_grasp_s, r.human_annotation.t_deform_s)
+                for r in refs if r.human_annotation is not None)
+            for t in todo:
+                req = LabelRequest(obj, video_ref(t.trial_id, comps[t.trial_id]), ref_parts)
+                jobs.append((t, req, [r.trial_id for r in refs]))
+        summary.targets = len(jobs)
+        with ThreadPoolExecutor(max_workers=concurrency) as pool:
+            futures = {pool.submit(labeller.label, req): (t, ref_ids) for t, req, ref_ids in jobs}
+            for fut in as_completed(futures):
+                trial, ref_ids = futures[fut]
+                outcome = fut.result()
+                summary.add(outcome)
+                if outcome.label is not None:
+                    ann = Annotation(outcome.label.t_grasp_s, outcome.label.t_deform_s, source,
+                                     author_of(shots, ref_ids),
+                                     reasoning=outcome.label.reasoning)
+                    dataset.add_annotation(trial.object, trial.trial_id, ann)
+                    summary.labelled += 1
+                    if on_label is not None:
+                        on_label(trial.object, trial.trial_id, ann)
+                else:
+                    summary.failures.append({"object": trial.object, "trial_id": trial.trial_id,
+                                             "reason": outcome.error or "unknown"})
+                if advance is not None:
+                    advance(1)
+    return summary
+
+
