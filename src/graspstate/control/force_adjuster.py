@@ -1,0 +1,367 @@
+"""The force adjuster: raise the grip force step by step until the GSP foresees damage.
+
+Paper §IV-C-3: start at the lowest force step (0.1 N) and raise it by one step (0.1 N) at a
+time. At step k the gripper holds ``F_k``; the sensors are sampled while the force settles
+and the step's settled reading (its last sample) gives the sensor vector
+
+    u_k = scale([mean_16(max(z_left - b_left, 0)), mean_16(max(z_right - b_right, 0)), f_k])
+
+with ``b`` the per-taxel rest reading (median of the first samples of step 0, as in
+:mod:`graspstate.features`) and ``scale`` the object's stored min-max scaling. The GSP's
+``step(u_k)`` predicts the state at the *next* step ``k + 1``. When that prediction is
+excessive the adjuster stops and holds ``F_k`` -- the current level, the last one not yet
+foreseen as excessive; when the top of the ladder is reached it stops there and says whether
+sliding was still predicted.
+
+Safety:
+
+- no command above ``max_force_N`` (default 1.4 N) is ever sent: the ladder is cut at the
+  maximum and every command is checked before it leaves;
+- a sensor read that raises, returns a wrong shape or a non-finite value, or takes longer
+  than ``read_timeout_s`` on the robot's clock, a force reading that stays stuck while the
+  command rises, and a predictor output that is not finite all stop the ramp at once: the
+  force is not raised again, the gripper keeps the last commanded level (never more) and
+  the result is marked as a fault, so nothing downstream transports the object.
+
+Every sample is recorded; :attr:`ControlResult.trial` is the closed loop as a
+:class:`graspstate.data.Trial` (``extra["control"]`` holds the controller's own record:
+commanded force, u_k, prediction and scores per step, stop reason), so a run is itself data.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from graspstate.control.faults import ActuatorFault, SensorFault, SensorTimeout
+from graspstate.data.camera import write_mp4
+from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial
+from graspstate.features import BASELINE_SAMPLES, FeatureScaler
+from graspstate.robot import TACTILE_SHAPE, Camera, Clock, Gripper, TactileSensor, WallClock
+from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING, STATE_NAMES
+
+CONTROL_FORMAT_VERSION = 1
+
+# stop reasons
+EXCESSIVE_NEXT = "excessive_next"
+REACHED_MAXIMUM = "reached_maximum"
+SLIDING_AT_MAXIMUM = "sliding_at_maximum"
+SENSOR_FAULT = "sensor_fault"
+SENSOR_TIMEOUT = "sensor_timeout"
+FORCE_STUCK = "force_stuck"
+PREDICTOR_FAULT = "predictor_fault"
+ACTUATOR_FAULT = "actuator_fault"
+FAULT_REASONS = (SENSOR_FAULT, SENSOR_TIMEOUT, FORCE_STUCK, PREDICTOR_FAULT, ACTUATOR_FAULT)
+
+
+class StatePredictor(Protocol):
+    """What the adjuster needs from :class:`graspstate.predictor.GraspStatePredictor`."""
+
+    def use(self, object_name: str) -> Any: ...
+
+    def reset(self) -> Any: ...
+
+    def step(self, u_t: np.ndarray) -> tuple[int, np.ndarray]: ...
+
+    def scaler(self, object_name: str) -> FeatureScaler: ...
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One force step of the closed loop."""
+
+    step: int
+    commanded_N: float
+    measured_N: float
+    t_s: float
+    u: np.ndarray
+    predicted_next: int
+    scores: np.ndarray
+
+
+@dataclass
+class ControlResult:
+    """What a closed-loop run did and why it stopped."""
+
+    object: str
+    chosen_force_N: float | None
+    max_commanded_N: float
+    stop_reason: str
+    detail: str
+    steps: list[StepRecord]
+    trial: Trial | None
+    commands_N: list[float] = field(default_factory=list)
+
+    @property
+    def faulted(self) -> bool:
+        return self.stop_reason in FAULT_REASONS
+
+    @property
+    def predicted_states(self) -> np.ndarray:
+        """Prediction made at step k for step k + 1, k = 0..n-1."""
+        return np.asarray([s.predicted_next for s in self.steps], dtype=np.int64)
+
+    def control_record(self) -> dict[str, Any]:
+        """The JSON kept in ``trial.extra["control"]``."""
+        return control_record(self)
+
+
+def force_ladder(force_steps_N: Sequence[float], max_force_N: float) -> tuple[float, ...]:
+    """The force steps at or below the maximum (a ladder never goes past it)."""
+    if not (math.isfinite(max_force_N) and max_force_N > 0):
+        raise ValueError(f"max_force_N must be positive and finite, got {max_force_N!r}")
+    ladder = tuple(float(f) for f in force_steps_N if float(f) <= max_force_N + 1e-9)
+    if not ladder:
+        raise ValueError(f"no force step at or below the maximum {max_force_N} N")
+    if any(b <= a for a, b in itertools.pairwise(ladder)) or ladder[0] <= 0:
+        raise ValueError("force steps must be positive and strictly increasing")
+    return ladder
+
+
+def settled_features(tactile_last: np.ndarray, baseline: np.ndarray, force_N: float,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """Raw (unscaled) u of one step: cleaned left/right z displacement and the force."""
+    out = np.empty(3) if out is None else out
+    dz = tactile_last[:, :, 2] - baseline[:, :, 2]
+    np.maximum(dz, 0.0, out=dz)
+    out[0:2] = dz.mean(axis=1)
+    out[2] = force_N
+    return out
+
+
+class ForceAdjuster:
+    """Closed-loop grip-force ramp driven by the grasp state predictor (see module doc).
+
+    Hyperparameters: ``force_steps_N`` (the ladder, default 0.1..1.4 N), ``max_force_N``
+    (hard ceiling), ``step_duration_s`` and ``samples_per_step`` (sampling within a step on the
+    robot's clock), ``read_timeout_s`` (a sensor read slower than this is a fault),
+    ``stuck_steps`` / ``stuck_tolerance_N`` (the measured force changing by less than the
+    tolerance over that many steps while the command rose is a stuck reading),
+    ``record_camera`` (write the camera frames to the trial's MP4).
+    """
+
+    def __init__(self, *, force_steps_N: Sequence[float] = DEFAULT_FORCE_STEPS_N,
+                 max_force_N: float = 1.4, step_duration_s: float = 1.0,
+                 samples_per_step: int = 10, read_timeout_s: float = 0.5,
+                 stuck_steps: int = 3, stuck_tolerance_N: float = 0.01,
+                 record_camera: bool = True) -> None:
+        self.force_steps_N = tuple(float(f) for f in force_steps_N)
+        self.max_force_N = float(max_force_N)
+        self.step_duration_s = float(step_duration_s)
+        self.samples_per_step = int(samples_per_step)
+        self.read_timeout_s = float(read_timeout_s)
+        self.stuck_steps = int(stuck_steps)
+        self.stuck_tolerance_N = float(stuck_tolerance_N)
+        self.record_camera = bool(record_camera)
+
+    # ------------------------------------------------------------------ run
+    def run(self, predictor: StatePredictor, object_name: str, gripper: Gripper,
+            tactile: TactileSensor, *, camera: Camera | None = None, clock: Clock | None = None,
+            trial_id: str = "control_01", camera_dir: str | Path | None = None,
+            extra: dict[str, Any] | None = None) -> ControlResult:
+        """Run one ramp on the object now between the fingers; see the module doc."""
+        if self.samples_per_step < 1 or self.step_duration_s <= 0:
+            raise ValueError("samples_per_step must be >= 1 and step_duration_s > 0")
+        ladder = force_ladder(self.force_steps_N, self.max_force_N)
+        clock = clock if clock is not None else WallClock()
+        predictor.use(object_name)
+        predictor.reset()
+        scaler = predictor.scaler(object_name)
+        run = _Run(self, ladder, gripper, tactile, camera, clock)
+        reason, detail = run.ramp(predictor, scaler)
+        chosen = run.commands[-1] if run.commands else None
+        result = ControlResult(object=object_name, chosen_force_N=chosen,
+                               max_commanded_N=max(run.commands, default=0.0),
+                               stop_reason=reason, detail=detail, steps=run.steps,
+                               trial=None, commands_N=list(run.commands))
+        result.trial = run.to_trial(object_name, trial_id, ladder, result, camera_dir, extra)
+        return result
+
+
+class _Run:
+    """State of one ramp: preallocated sample buffers and the per-step records."""
+
+    def __init__(self, cfg: ForceAdjuster, ladder: tuple[float, ...], gripper: Gripper,
+                 tactile: TactileSensor, camera: Camera | None, clock: Clock) -> None:
+        self.cfg = cfg
+        self.ladder = ladder
+        self.gripper = gripper
+        self.tactile = tactile
+        self.camera = camera if cfg.record_camera else None
+        self.clock = clock
+        n = len(ladder) * cfg.samples_per_step
+        self.time_s = np.empty(n)
+        self.force_N = np.empty(n)
+        self.step = np.empty(n, dtype=np.int64)
+        self.tac = np.empty((n, *TACTILE_SHAPE))
+        self.n = 0
+        self.frames: list[np.ndarray] = []
+        self.frame_times: list[float] = []
+        self.steps: list[StepRecord] = []
+        self.commands: list[float] = []
+        self.baseline: np.ndarray | None = None
+        self.t0 = clock.now()
+
+    # ------------------------------------------------------------ actuation
+    def command(self, force: float) -> None:
+        if not (math.isfinite(force) and 0 <= force <= self.cfg.max_force_N + 1e-9):
+            raise ActuatorFault(f"refusing to command {force!r} N (maximum "
+                                f"{self.cfg.max_force_N:g} N)")
+        self.gripper.apply_force(force)
+        self.commands.append(force)
+
+    # -------------------------------------------------------------- sensing
+    def _timed(self, what: str, read: Callable[[], Any]) -> Any:
+        start = self.clock.now()
+        value = read()
+        took = self.clock.now() - start
+        if took > self.cfg.read_timeout_s:
+            raise SensorTimeout(f"{what} read took {took:.3f} s "
+                                f"(limit {self.cfg.read_timeout_s:g} s)")
+        return value
+
+    def sample(self, k: int) -> None:
+        reading = self._timed("tactile", self.tactile.read)
+        tac = np.asarray(reading, dtype=np.float64)
+        if tac.shape != TACTILE_SHAPE:
+            raise SensorFault(f"tactile reading has shape {tac.shape}, expected {TACTILE_SHAPE}")
+        if not np.all(np.isfinite(tac)):
+            raise SensorFault("tactile reading holds a non-finite value")
+        force = float(self._timed("force", self.gripper.read_force))
+        if not math.isfinite(force):
+            raise SensorFault(f"force reading is not finite: {force!r}")
+        t = self.clock.now() - self.t0
+        if self.n and t <= self.time_s[self.n - 1]:
+            t = float(np.nextafter(self.time_s[self.n - 1], np.inf))
+        i = self.n
+        self.time_s[i], self.force_N[i], self.step[i] = t, force, k
+        self.tac[i] = tac
+        self.n += 1
+        if self.camera is not None:
+            frame, ft = self._timed("camera", self.camera.read)
+            ft = float(ft) - self.t0
+            if not self.frame_times or ft >= self.frame_times[-1] + 1e-3:
+                self.frames.append(np.asarray(frame, dtype=np.uint8))
+                self.frame_times.append(max(ft, 0.0))
+
+    # --------------------------------------------------------------- the ramp
+    def ramp(self, predictor: StatePredictor, scaler: FeatureScaler) -> tuple[str, str]:
+        cfg = self.cfg
+        dt = cfg.step_duration_s / cfg.samples_per_step
+        raw = np.empty(3)
+        for k, force in enumerate(self.ladder):
+            try:
+                self.command(force)
+            except ActuatorFault as exc:
+                return ACTUATOR_FAULT, str(exc)
+            except Exception as exc:  # the robot SDK failed: stop where we are
+                return ACTUATOR_FAULT, f"{type(exc).__name__}: {exc}"
+            try:
+                for _ in range(cfg.samples_per_step):
+                    self.clock.sleep(dt)
+                    self.sample(k)
+            except SensorTimeout as exc:
+                return SENSOR_TIMEOUT, str(exc)
+            except SensorFault as exc:
+                return SENSOR_FAULT, str(exc)
+            except Exception as exc:  # any other failure of a sensor read
+                return SENSOR_FAULT, f"{type(exc).__name__}: {exc}"
+            if k == 0:
+                first = np.flatnonzero(self.step[: self.n] == 0)[:BASELINE_SAMPLES]
+                self.baseline = np.median(self.tac[first], axis=0)
+            last = self.n - 1
+            assert self.baseline is not None
+            settled_features(self.tac[last].copy(), self.baseline, self.force_N[last], raw)
+            stuck = self._stuck_force(k)
+            if stuck:
+                return FORCE_STUCK, stuck
+            u = scaler.transform(raw)
+            try:
+                state, scores = predictor.step(u)
+                state = int(state)
+                scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+            except Exception as exc:
+                return PREDICTOR_FAULT, f"{type(exc).__name__}: {exc}"
+            if state not in (SLIDING, APPROPRIATE, EXCESSIVE) or not np.all(np.isfinite(scores)):
+                return PREDICTOR_FAULT, f"predictor returned state={state!r}, scores={scores}"
+            self.steps.append(StepRecord(k, force, float(self.force_N[last]),
+                                         float(self.time_s[last]), u.copy(), state, scores))
+            if state == EXCESSIVE:
+                return EXCESSIVE_NEXT, (f"step {k} predicts excessive at the next step; "
+                                        f"holding {force:g} N")
+            if k == len(self.ladder) - 1:
+                if state == SLIDING:
+                    return SLIDING_AT_MAXIMUM, (f"sliding still predicted at the maximum "
+                                                f"{force:g} N")
+                return REACHED_MAXIMUM, f"reached the maximum {force:g} N without excess"
+        raise AssertionError("unreachable")
+
+    def _stuck_force(self, k: int) -> str | None:
+        """Measured force flat over ``stuck_steps`` steps while the command rose."""
+        m = self.cfg.stuck_steps
+        if m < 1 or k < m:
+            return None
+        idx = np.flatnonzero(np.r_[self.step[1: self.n] != self.step[: self.n - 1], True])
+        settled = self.force_N[idx]
+        window = settled[-(m + 1):]
+        rise = self.ladder[k] - self.ladder[k - m]
+        if rise > 0 and float(np.ptp(window)) < self.cfg.stuck_tolerance_N:
+            return (f"force reading stuck near {window[-1]:.4g} N over {m} steps while the "
+                    f"command rose {rise:.3g} N")
+        return None
+
+    # ------------------------------------------------------------- recording
+    def to_trial(self, object_name: str, trial_id: str, ladder: tuple[float, ...],
+                 result: ControlResult, camera_dir: str | Path | None,
+                 extra: dict[str, Any] | None) -> Trial | None:
+        if self.n == 0:
+            return None
+        n = self.n
+        camera_path = None
+        if self.frames and camera_dir is not None:
+            camera_path = Path(camera_dir) / f"{object_name}-{trial_id}.mp4"
+            write_mp4(camera_path, self.frames, self.frame_times)
+        elif self.frames:
+            folder = Path(tempfile.mkdtemp(prefix="graspstate-control-"))
+            camera_path = write_mp4(folder / "camera.mp4", self.frames, self.frame_times)
+        meta = dict(extra or {})
+        meta["control"] = control_record(result)
+        trial = Trial(object=object_name, trial_id=trial_id, time_s=self.time_s[:n].copy(),
+                      force_N=self.force_N[:n].copy(), step=self.step[:n].copy(),
+                      tactile=self.tac[:n].copy(), tactile_units="raw_counts",
+                      force_steps_N=ladder, notes=f"closed loop: {result.stop_reason}",
+                      camera_path=camera_path, extra=meta)
+        return trial.validate()
+
+
+def control_record(result: ControlResult) -> dict[str, Any]:
+    """JSON of the controller's own record (``trial.extra["control"]``)."""
+    return {
+        "format_version": CONTROL_FORMAT_VERSION,
+        "chosen_force_N": result.chosen_force_N,
+        "max_commanded_N": result.max_commanded_N,
+        "stop_reason": result.stop_reason,
+        "detail": result.detail,
+        "faulted": result.faulted,
+        "commands_N": [float(c) for c in result.commands_N],
+        "steps": [{
+            "step": s.step, "commanded_N": s.commanded_N, "measured_N": s.measured_N,
+            "t_s": s.t_s, "u": [float(v) for v in s.u],
+            "predicted_next": s.predicted_next,
+            "predicted_next_name": STATE_NAMES[s.predicted_next],
+            "scores": [float(v) for v in s.scores],
+        } for s in result.steps],
+    }
+
+
+__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_NEXT", "FAULT_REASONS", "FORCE_STUCK",
+           "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT", "SENSOR_TIMEOUT",
+           "SLIDING_AT_MAXIMUM", "ControlResult", "ForceAdjuster", "StatePredictor",
+           "StepRecord", "control_record", "force_ladder", "settled_features"]

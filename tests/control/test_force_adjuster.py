@@ -1,0 +1,218 @@
+"""ForceAdjuster on hand-made fakes: decisions, recording, limits and injected faults."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.control.force_adjuster import (
+    EXCESSIVE_NEXT,
+    FORCE_STUCK,
+    PREDICTOR_FAULT,
+    REACHED_MAXIMUM,
+    SENSOR_FAULT,
+    SENSOR_TIMEOUT,
+    SLIDING_AT_MAXIMUM,
+    ForceAdjuster,
+    force_ladder,
+)
+from graspstate.data.store import Dataset
+from graspstate.features import raw_step_features
+from graspstate.states import APPROPRIATE, EXCESSIVE
+
+from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
+
+
+def _scaled(f: float) -> float:
+    return (f - 0.1) / 1.3
+
+
+def _run(obj: SpringObject, predictor: ThresholdPredictor, *, sensor=None, gripper=None,
+         **kw):
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, **kw)
+    return adjuster.run(predictor, "sponge", gripper or obj, sensor or obj, clock=ManualClock())
+
+
+def test_stops_when_next_step_is_excessive_and_holds_current_level() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.85), force_scaler())
+    res = _run(obj, pred)
+    assert res.stop_reason == EXCESSIVE_NEXT and not res.faulted
+    assert res.chosen_force_N == pytest.approx(0.8)
+    assert obj.commanded == pytest.approx([0.1 * k for k in range(1, 9)])
+    assert res.predicted_states[-1] == EXCESSIVE
+    assert res.predicted_states[-2] == APPROPRIATE
+    assert pred.used == ["sponge"] and pred.resets == 1
+
+
+def test_online_u_equals_the_offline_features_of_the_recorded_trial(tmp_path: Path) -> None:
+    obj = SpringObject(seed=3)
+    scaler = force_scaler()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), scaler)
+    res = _run(obj, pred)
+    trial = res.trial
+    assert trial is not None
+    trial.validate()
+    offline = scaler.transform(raw_step_features(trial))
+    np.testing.assert_allclose(np.stack(pred.inputs), offline, rtol=0, atol=1e-12)
+    assert trial.n_steps == len(res.steps) == 9
+    record = trial.extra["control"]
+    assert record["stop_reason"] == EXCESSIVE_NEXT
+    assert record["chosen_force_N"] == pytest.approx(0.9)
+    assert [s["commanded_N"] for s in record["steps"]] == pytest.approx(obj.commanded)
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([trial])
+    back = ds.load("sponge", trial.trial_id)
+    assert back.extra["control"]["stop_reason"] == EXCESSIVE_NEXT
+    np.testing.assert_array_equal(back.force_N, trial.force_N)
+
+
+def test_sliding_at_the_maximum_is_reported() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(5.0, 6.0, force_scaler())  # never leaves sliding
+    res = _run(obj, pred)
+    assert res.stop_reason == SLIDING_AT_MAXIMUM
+    assert res.chosen_force_N == pytest.approx(1.4) and max(obj.commanded) <= 1.4
+
+
+def test_reached_maximum_without_excess() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    res = _run(obj, pred)
+    assert res.stop_reason == REACHED_MAXIMUM and res.chosen_force_N == pytest.approx(1.4)
+
+
+def test_ladder_is_cut_at_a_lower_maximum() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    res = _run(obj, pred, max_force_N=0.65)
+    assert max(obj.commanded) <= 0.65 and res.max_commanded_N == pytest.approx(0.6)
+    assert res.trial is not None and len(res.trial.force_steps_N) == 6
+    assert force_ladder([0.1, 0.2, 0.3], 0.2) == (0.1, 0.2)
+    with pytest.raises(ValueError):
+        force_ladder([0.5], 0.2)
+    with pytest.raises(ValueError):
+        force_ladder([0.1], math.nan)
+
+
+# ---------------------------------------------------------------- fault injection
+class DropoutSensor:
+    """Works for ``ok`` reads, then raises like a disconnected sensor."""
+
+    def __init__(self, inner: SpringObject, ok: int, error: Exception) -> None:
+        self.inner, self.ok, self.error, self.count = inner, ok, error, 0
+
+    def read(self) -> np.ndarray:
+        self.count += 1
+        if self.count > self.ok:
+            raise self.error
+        return self.inner.read()
+
+
+class NaNSensor(DropoutSensor):
+    def read(self) -> np.ndarray:
+        out = self.inner.read()
+        self.count += 1
+        if self.count > self.ok:
+            out[1, 5, 2] = np.nan
+        return out
+
+
+class SlowSensor:
+    def __init__(self, inner: SpringObject, clock: ManualClock, ok: int) -> None:
+        self.inner, self.clock, self.ok, self.count = inner, clock, ok, 0
+
+    def read(self) -> np.ndarray:
+        self.count += 1
+        if self.count > self.ok:
+            self.clock.sleep(2.0)
+        return self.inner.read()
+
+
+class StuckForceGripper:
+    """Commands pass through, but the force reading freezes after ``ok`` reads."""
+
+    def __init__(self, inner: SpringObject, ok: int, value: float | None = None) -> None:
+        self.inner, self.ok, self.value, self.count = inner, ok, value, 0
+        self.frozen: float | None = None
+
+    def apply_force(self, newtons: float) -> None:
+        self.inner.apply_force(newtons)
+
+    def read_force(self) -> float:
+        self.count += 1
+        if self.count <= self.ok:
+            return self.inner.read_force()
+        if self.value is not None:
+            return self.value
+        if self.frozen is None:
+            self.frozen = self.inner.force
+        return self.frozen
+
+
+def _assert_safe_stop(obj: SpringObject, res, reason: str, max_n: float = 1.4) -> None:
+    assert res.stop_reason == reason and res.faulted
+    assert max(obj.commanded, default=0.0) <= max_n
+    # nothing was commanded after the fault: the last command is still the held level
+    assert res.chosen_force_N == pytest.approx(obj.commanded[-1])
+    assert all(b > a for a, b in zip(obj.commanded, obj.commanded[1:], strict=False))
+
+
+def test_fault_dropout_stops_safely() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    res = _run(obj, pred, sensor=DropoutSensor(obj, 4 * 3 + 2, ConnectionError("unplugged")))
+    _assert_safe_stop(obj, res, SENSOR_FAULT)
+    assert obj.commanded[-1] == pytest.approx(0.4) and "unplugged" in res.detail
+    assert res.trial is not None and res.trial.extra["control"]["faulted"] is True
+
+
+def test_fault_nan_reading_stops_safely() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    res = _run(obj, pred, sensor=NaNSensor(obj, 9, RuntimeError()))
+    _assert_safe_stop(obj, res, SENSOR_FAULT)
+    assert res.trial is not None and np.all(np.isfinite(res.trial.tactile))
+
+
+def test_fault_nan_force_stops_safely() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    res = _run(obj, pred, gripper=StuckForceGripper(obj, 6, value=math.nan))
+    _assert_safe_stop(obj, res, SENSOR_FAULT)
+
+
+def test_fault_timeout_stops_safely() -> None:
+    obj = SpringObject()
+    clock = ManualClock()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, read_timeout_s=0.5)
+    res = adjuster.run(pred, "sponge", obj, SlowSensor(obj, clock, 10), clock=clock)
+    _assert_safe_stop(obj, res, SENSOR_TIMEOUT)
+
+
+@pytest.mark.parametrize("freeze_after", [0, 9, 21])
+def test_fault_stuck_force_reading_stops_safely(freeze_after: int) -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(5.0), force_scaler())
+    res = _run(obj, pred, gripper=StuckForceGripper(obj, freeze_after))
+    _assert_safe_stop(obj, res, FORCE_STUCK)
+    assert len(obj.commanded) <= freeze_after // 4 + 1 + 3 + 1
+
+
+def test_fault_predictor_nan_stops_safely() -> None:
+    obj = SpringObject()
+
+    class Broken(ThresholdPredictor):
+        def step(self, u_t: np.ndarray):
+            state, scores = super().step(u_t)
+            if len(self.inputs) > 2:
+                scores = scores * np.nan
+            return state, scores
+
+    res = _run(obj, Broken(_scaled(0.35), _scaled(0.95), force_scaler()))
+    _assert_safe_stop(obj, res, PREDICTOR_FAULT)
+    assert len(obj.commanded) == 3
