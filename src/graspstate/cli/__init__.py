@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "graspstate.cli.commands_predictor",
     "graspstate.cli.commands_control",
     "graspstate.cli.commands_tune",
+    "graspstate.cli.commands_survey",
 )
 
 

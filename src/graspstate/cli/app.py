@@ -26,6 +26,7 @@ GROUP_HELP = {
     "export": "export a dataset to an interchange format",
     "dataset": "inspect a dataset",
     "evaluate": "run the paper's evaluation protocols",
+    "survey": "the human survey: participants rate trial videos",
 }
 
 

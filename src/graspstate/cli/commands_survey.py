@@ -1,0 +1,71 @@
+"""``survey serve`` and ``survey report``: the paper's human evaluation (§IV-C-4)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.table import Table
+
+from graspstate.cli.app import App, Output
+
+
+def register(app: App) -> None:
+    app.command("serve", "serve the questionnaire: trial videos, each rated sliding / "
+                "appropriate / excessive", _configure_serve, _run_serve, group="survey",
+                reports=False)
+    app.command("report", "tally the survey answers per trial (and draw the bar chart)",
+                _configure_report, _run_report, group="survey")
+
+
+def _configure_serve(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path)
+    p.add_argument("--db", required=True, help="SQLite file or SQLAlchemy URL for the answers")
+    p.add_argument("--trials", help="comma-separated object or object/trial_id "
+                   "(default: every trial with a camera video)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--seed", type=int, default=0, help="seed of the per-page trial order")
+
+
+def _run_serve(args: argparse.Namespace, out: Output) -> int:
+    import uvicorn
+
+    from graspstate.web.survey_app import create_app
+
+    app = create_app(args.dataset, args.db, args.trials.split(",") if args.trials else None,
+                     seed=args.seed)
+    out.info(f"survey at http://{args.host}:{args.port}/ (Ctrl-C to stop)")
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    return 0
+
+
+def _configure_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--db", required=True)
+    p.add_argument("--png", type=Path, help="write the stacked bar chart here")
+
+
+def _run_report(args: argparse.Namespace, out: Output) -> int:
+    from graspstate.web.survey_store import open_db, survey_results
+
+    results = survey_results(open_db(args.db))
+    if args.png:
+        from graspstate.web.survey_figure import plot_survey
+
+        results["png"] = str(plot_survey(results, args.png))
+
+    def render(console) -> None:
+        table = Table(title=f"survey: {results['participants']} participants")
+        for col in ("object", "trial", "sliding", "appropriate", "excessive", "appropriate %"):
+            table.add_column(col, justify="right")
+        for t in results["trials"]:
+            c = t["counts"]
+            share = t["appropriate_share"]
+            table.add_row(t["object"], t["trial_id"], str(c["sliding"]), str(c["appropriate"]),
+                          str(c["excessive"]), "—" if share is None else f"{100 * share:.0f}")
+        console.print(table)
+        console.print(f"trials rated appropriate by more than 90%: "
+                      f"{results['trials_over_90pct_appropriate']} of {len(results['trials'])}")
+
+    out.emit(results, render)
+    return 0

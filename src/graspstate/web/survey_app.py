@@ -1,0 +1,116 @@
+"""FastAPI survey app: one page with every trial video and three choices per video.
+
+Routes: ``GET /`` the questionnaire (trial order shuffled per page load, so order does not
+bias the answers), ``GET /video/{object}/{trial_id}`` the trial's camera video,
+``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``,
+``GET /api/results`` the tallies.
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI, HTTPException
+from fastapi.responses import FileResponse, HTMLResponse
+from pydantic import BaseModel
+
+from graspstate.data.store import Dataset
+from graspstate.errors import InputError
+from graspstate.web.survey_store import open_db, record_submission, survey_results
+
+
+class Submission(BaseModel):
+    participant: str
+    answers: dict[str, int]
+
+
+def survey_trials(ds: Dataset, selection: list[str] | None = None) -> list[tuple[str, str]]:
+    """The trials shown: ``selection`` ("obj/tid" or "obj"), default every trial with video."""
+    keys = [(o, t) for o in ds.objects() for t in ds.trial_ids(o)
+            if (ds.trial_dir(o, t) / "camera.mp4").is_file()]
+    if selection:
+        chosen = []
+        for item in selection:
+            obj, _, tid = item.partition("/")
+            match = [k for k in keys if k[0] == obj and (not tid or k[1] == tid)]
+            if not match:
+                raise InputError("no trial with a camera video matches", file=ds.root,
+                                 field="trials", value=item)
+            chosen.extend(m for m in match if m not in chosen)
+        keys = chosen
+    if not keys:
+        raise InputError("no trial with a camera video to show", file=ds.root)
+    return keys
+
+
+def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None = None,
+               seed: int = 0) -> FastAPI:
+    ds = Dataset(dataset)
+    trials = survey_trials(ds, selection)
+    allowed = set(trials)
+    engine = open_db(db)
+    rng = np.random.default_rng(seed)
+    app = FastAPI(title="graspstate survey")
+
+    @app.get("/", response_class=HTMLResponse)
+    def page() -> str:
+        order = [trials[i] for i in rng.permutation(len(trials))]
+        return _page(order)
+
+    @app.get("/video/{obj}/{trial_id}")
+    def video(obj: str, trial_id: str) -> FileResponse:
+        if (obj, trial_id) not in allowed:
+            raise HTTPException(404, "no such trial in this survey")
+        return FileResponse(ds.trial_dir(obj, trial_id) / "camera.mp4", media_type="video/mp4")
+
+    @app.post("/api/submit")
+    def submit(body: Submission) -> dict[str, Any]:
+        answers = {}
+        for key, state in body.answers.items():
+            obj, _, tid = key.partition("/")
+            answers[(obj, tid)] = state
+        try:
+            pid = record_submission(engine, body.participant, answers, allowed)
+        except InputError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {"participant_id": pid, "answers": len(answers)}
+
+    @app.get("/api/results")
+    def results() -> dict[str, Any]:
+        return survey_results(engine)
+
+    return app
+
+
+def _page(order: list[tuple[str, str]]) -> str:
+    items = []
+    for i, (obj, tid) in enumerate(order, 1):
+        key = html.escape(f"{obj}/{tid}")
+        radios = "".join(
+            f'<label><input type="radio" name="{key}" value="{v}" required> {label}</label> '
+            for v, label in ((0, "Sliding"), (1, "Appropriate"), (2, "Excessive")))
+        items.append(f'<section><h2>Video {i}</h2><video src="/video/{key}" controls muted '
+                     f'playsinline width="480"></video><p>How firmly is the object held?</p>'
+                     f'<p>{radios}</p></section>')
+    return f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
+<title>Grasp survey</title><style>body{{font-family:sans-serif;max-width:720px;margin:auto}}
+section{{border-bottom:1px solid #ccc;padding:1em 0}}</style></head><body>
+<h1>How is the robot holding the object?</h1>
+<p>For each video choose: <b>Sliding</b> (too loose, it could slip), <b>Appropriate</b> (held
+securely, looks undamaged) or <b>Excessive</b> (squeezed so it dents or loses its shape).</p>
+<form id="f"><p><label>Your name or code: <input name="participant" required></label></p>
+{''.join(items)}<button type="submit">Submit</button></form><p id="done"></p>
+<script>
+document.getElementById('f').addEventListener('submit', async (e) => {{
+  e.preventDefault();
+  const data = new FormData(e.target); const answers = {{}};
+  for (const [k, v] of data.entries()) if (k !== 'participant') answers[k] = Number(v);
+  const body = JSON.stringify({{participant: data.get('participant'), answers}});
+  const r = await fetch('/api/submit', {{method: 'POST',
+    headers: {{'Content-Type': 'application/json'}}, body}});
+  document.getElementById('done').textContent = r.ok ? 'Thank you!' : await r.text();
+}});
+</script></body></html>"""

@@ -1,0 +1,38 @@
+"""Stacked bars of survey answers per trial, in the colours of the paper's figure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from graspstate.states import STATE_NAMES
+
+COLOURS = {"sliding": "#1f77b4", "appropriate": "#2ca02c", "excessive": "#ff7f0e"}
+
+
+def plot_survey(results: dict[str, Any], path: str | Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = results["trials"]
+    labels = [f"{t['object']}\n{t['trial_id']}" for t in trials]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(trials) + 1.5), 3.2))
+    bottom = [0] * len(trials)
+    for name in STATE_NAMES:
+        values = [t["counts"][name] for t in trials]
+        ax.bar(labels, values, bottom=bottom, color=COLOURS[name], label=name)
+        bottom = [b + v for b, v in zip(bottom, values, strict=True)]
+    ax.set_ylabel("respondents")
+    ax.set_title(f"Survey: {results['participants']} participants")
+    ax.legend(loc="upper right", fontsize="small")
+    ax.tick_params(axis="x", labelsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
