@@ -1,0 +1,491 @@
+"""Import grasp trials from ROS bags (ROS 1 ``.bag``, ROS 2 ``.db3`` / ``.mcap``) with rosbags.
+
+A topics file (JSON) says which topic carries what::
+
+    {"format_version": 1,
+     "object": "rice_ball",                     # optional; --object overrides
+     "tactile": {"topic": "/xServTopic", "left_sensor": 1, "right_sensor": 2},
+     "force":   {"topic": "/grip_force", "field": "data"},
+     "steps":   {"topic": "/force_step"},
+     "camera":  {"topic": "/hand_camera/image_raw"},   # optional
+     "force_steps_N": [0.1, 0.2, ..., 1.4],            # optional, default 0.1..1.4
+     "time": "bag"}                                    # or "header"
+
+- ``tactile``: ``xela_server_ros/SensStream`` (ROS 1) or ``xela_server_ros2/msg/SensStream``
+  (ROS 2), the message XELA's ROS node publishes on ``/xServTopic``: ``SensorFull[] sensors``,
+  each with ``uint8 sensor_pos`` and ``Taxel[] taxels`` (``uint16 x, y, z`` raw counts, taxel
+  1 top left, row by row). The definitions are registered from their ``.msg`` text below,
+  because ROS 2 ``.db3`` bags do not carry them. ``left_sensor`` / ``right_sensor`` pick the
+  fingertips by ``sensor_pos``.
+- ``force``: ``std_msgs/Float64`` or ``Float32`` (``field`` ``"data"``) or
+  ``geometry_msgs/WrenchStamped`` (``field`` ``"norm"`` = |wrench.force|, the default, or
+  ``"wrench.force.x"``/``y``/``z``); ``"scale"`` multiplies, ``"abs": true`` takes |f|.
+- ``steps``: force-step markers. An integer message (``std_msgs/Int8..Int64``,
+  ``UInt8..UInt64``) is the step index; a ``Float32``/``Float64`` is the commanded force,
+  mapped to the nearest force step (within half a step). A marker lower than the previous
+  one starts a new trial, so one bag may hold several ramps.
+- ``camera``: ``sensor_msgs/Image`` (``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``, ``mono8``) or
+  ``sensor_msgs/CompressedImage`` (JPEG or PNG), written to the trial's ``camera.mp4``.
+
+Each tactile message is one sample. Its force is the newest force message at or before it
+and its step the newest marker at or before it (samples before the first marker or force are
+dropped). Times are the bag's receive times (``"time": "header"`` uses ``header.stamp``
+where the message has one), shifted so that each trial starts at 0 s; camera frame times
+share that shift.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from collections import deque
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspstate.data.camera import write_mp4
+from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial, check_name
+from graspstate.errors import InputError
+
+TOPICS_FORMAT_VERSION = 1
+
+_TAXEL = "uint16 x\nuint16 y\nuint16 z\n"
+_FORCES = "float32 x\nfloat32 y\nfloat32 z\n"
+_SENSOR_FULL = ("uint32 message\nfloat64 time\nstring model\nuint8 sensor_pos\n"
+                "Taxel[] taxels\nForces[] forces\n")
+_SENS_STREAM = "SensorFull[] sensors\n"
+XELA_PACKAGES = ("xela_server_ros", "xela_server_ros2")
+
+
+def xela_message_definitions() -> dict[str, str]:
+    """The XELA ROS messages as .msg text, for both the ROS 1 and the ROS 2 package names."""
+    out: dict[str, str] = {}
+    for pkg in XELA_PACKAGES:
+        out[f"{pkg}/msg/Taxel"] = _TAXEL
+        out[f"{pkg}/msg/Forces"] = _FORCES
+        out[f"{pkg}/msg/SensorFull"] = _SENSOR_FULL
+        out[f"{pkg}/msg/SensStream"] = _SENS_STREAM
+    return out
+
+
+def make_typestore(store: str = "ROS2_HUMBLE") -> Any:
+    """A rosbags typestore with the standard messages plus XELA's, registered from .msg text."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    typestore = get_typestore(getattr(Stores, store))
+    types: dict[str, Any] = {}
+    for name, text in xela_message_definitions().items():
+        types.update(get_types_from_msg(text, name))
+    typestore.register(types)
+    return typestore
+
+
+INT_TYPES = {f"std_msgs/msg/{t}" for t in
+             ("Int8", "Int16", "Int32", "Int64", "UInt8", "UInt16", "UInt32", "UInt64")}
+FLOAT_TYPES = {"std_msgs/msg/Float32", "std_msgs/msg/Float64"}
+WRENCH_TYPES = {"geometry_msgs/msg/WrenchStamped"}
+IMAGE_TYPES = {"sensor_msgs/msg/Image"}
+COMPRESSED_TYPES = {"sensor_msgs/msg/CompressedImage"}
+XELA_TYPES = {f"{pkg}/msg/SensStream" for pkg in XELA_PACKAGES}
+
+
+@dataclass(frozen=True)
+class TopicMap:
+    """A parsed topics file."""
+
+    tactile_topic: str
+    left_sensor: int
+    right_sensor: int
+    force_topic: str
+    force_field: str | None
+    force_scale: float
+    force_abs: bool
+    steps_topic: str
+    camera_topic: str | None
+    force_steps_N: tuple[float, ...]
+    time_source: str
+    object: str | None
+    trial_id: str | None
+
+    @classmethod
+    def from_json(cls, doc: Any, *, file: str | Path | None = None) -> TopicMap:
+        if not isinstance(doc, dict):
+            raise InputError("the topics file must hold a JSON object", file=file)
+        version = doc.get("format_version", TOPICS_FORMAT_VERSION)
+        if version != TOPICS_FORMAT_VERSION:
+            raise InputError(f"this graspstate reads format_version {TOPICS_FORMAT_VERSION}",
+                             file=file, field="format_version", value=version)
+
+        def section(name: str, required: bool) -> dict[str, Any] | None:
+            value = doc.get(name)
+            if value is None:
+                if required:
+                    raise InputError("missing section", file=file, field=name)
+                return None
+            if isinstance(value, str):
+                value = {"topic": value}
+            if not isinstance(value, dict) or not isinstance(value.get("topic"), str) \
+                    or not value["topic"]:
+                raise InputError("needs a 'topic' string", file=file, field=f"{name}.topic",
+                                 value=value, has_value=True)
+            return value
+
+        tactile = section("tactile", True)
+        force = section("force", True)
+        steps = section("steps", True)
+        camera = section("camera", False)
+        assert tactile is not None and force is not None and steps is not None
+        sensors = []
+        for key, default in (("left_sensor", 1), ("right_sensor", 2)):
+            value = tactile.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+                raise InputError("must be a XELA sensor_pos 0..255", file=file,
+                                 field=f"tactile.{key}", value=value, has_value=True)
+            sensors.append(value)
+        if sensors[0] == sensors[1]:
+            raise InputError("left and right are the same sensor", file=file,
+                             field="tactile.right_sensor", value=sensors[1])
+        force_field = force.get("field")
+        if force_field is not None and force_field not in (
+                "data", "norm", "wrench.force.x", "wrench.force.y", "wrench.force.z"):
+            raise InputError("must be data, norm or wrench.force.x|y|z", file=file,
+                             field="force.field", value=force_field)
+        scale = force.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, int | float) \
+                or not math.isfinite(scale) or scale == 0:
+            raise InputError("must be a finite non-zero number", file=file,
+                             field="force.scale", value=scale, has_value=True)
+        steps_n = doc.get("force_steps_N", list(DEFAULT_FORCE_STEPS_N))
+        if not isinstance(steps_n, list) or not steps_n or not all(
+                isinstance(f, int | float) and not isinstance(f, bool) for f in steps_n):
+            raise InputError("must be a list of numbers", file=file, field="force_steps_N",
+                             value=steps_n, has_value=True)
+        time_source = doc.get("time", "bag")
+        if time_source not in ("bag", "header"):
+            raise InputError("must be 'bag' or 'header'", file=file, field="time",
+                             value=time_source)
+        obj = doc.get("object")
+        if obj is not None:
+            check_name(obj, file, "object")
+        tid = doc.get("trial_id")
+        if tid is not None:
+            check_name(tid, file, "trial_id")
+        return cls(tactile_topic=tactile["topic"], left_sensor=sensors[0],
+                   right_sensor=sensors[1], force_topic=force["topic"], force_field=force_field,
+                   force_scale=float(scale), force_abs=bool(force.get("abs", False)),
+                   steps_topic=steps["topic"],
+                   camera_topic=camera["topic"] if camera else None,
+                   force_steps_N=tuple(float(f) for f in steps_n), time_source=time_source,
+                   object=obj, trial_id=tid)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TopicMap:
+        path = Path(path)
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+        except json.JSONDecodeError as exc:
+            raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", file=path) from exc
+        return cls.from_json(doc, file=path)
+
+
+# ----------------------------------------------------------------- decoding
+def _stamp_ns(msg: Any, bag_ns: int, source: str) -> int:
+    if source == "header":
+        header = getattr(msg, "header", None)
+        stamp = getattr(header, "stamp", None)
+        if stamp is not None:
+            sec = getattr(stamp, "sec", None)
+            nsec = getattr(stamp, "nanosec", None)
+            if sec is None:  # ROS 1 style
+                sec, nsec = getattr(stamp, "secs", 0), getattr(stamp, "nsecs", 0)
+            return int(sec) * 1_000_000_000 + int(nsec or 0)
+    return int(bag_ns)
+
+
+def xela_fingertips(msg: Any, left: int, right: int, *, where: str) -> np.ndarray:
+    """(2, 16, 3) raw counts of the (left, right) sensors of one SensStream message."""
+    by_pos = {int(s.sensor_pos): s for s in msg.sensors}
+    out = np.empty((2, 16, 3), dtype=np.float64)
+    for finger, pos in enumerate((left, right)):
+        sensor = by_pos.get(pos)
+        if sensor is None:
+            raise InputError(f"no sensor with sensor_pos {pos} (present: {sorted(by_pos)})",
+                             file=where, field="tactile.sensor_pos", value=pos)
+        if len(sensor.taxels) != 16:
+            raise InputError("a uSkin 4x4 fingertip has 16 taxels", file=where,
+                             field=f"sensor_pos {pos}.taxels", value=len(sensor.taxels))
+        out[finger] = [(t.x, t.y, t.z) for t in sensor.taxels]
+    return out
+
+
+def force_value(msg: Any, msgtype: str, field: str | None, *, where: str) -> float:
+    if msgtype in FLOAT_TYPES:
+        if field not in (None, "data"):
+            raise InputError(f"{msgtype} has only 'data'", file=where, field="force.field",
+                             value=field)
+        return float(msg.data)
+    if msgtype in WRENCH_TYPES:
+        f = msg.wrench.force
+        if field in (None, "norm"):
+            return math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z)
+        if field in ("wrench.force.x", "wrench.force.y", "wrench.force.z"):
+            return float(getattr(f, field[-1]))
+        raise InputError("WrenchStamped takes norm or wrench.force.x|y|z", file=where,
+                         field="force.field", value=field)
+    raise InputError("force must be std_msgs/Float64|Float32 or geometry_msgs/WrenchStamped",
+                     file=where, field="force.msgtype", value=msgtype)
+
+
+def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where: str) -> int:
+    if msgtype in INT_TYPES:
+        return int(msg.data)
+    if msgtype in FLOAT_TYPES:
+        value = float(msg.data)
+        steps = np.asarray(force_steps_N)
+        k = int(np.argmin(np.abs(steps - value)))
+        half = (float(np.min(np.diff(steps))) / 2) if steps.size > 1 else abs(steps[0]) / 2
+        if not math.isfinite(value) or abs(steps[k] - value) > half + 1e-9:
+            raise InputError("commanded force is not near any force step", file=where,
+                             field="steps.data", value=value)
+        return k
+    raise InputError("step markers must be std_msgs integers or Float32/Float64", file=where,
+                     field="steps.msgtype", value=msgtype)
+
+
+def decode_image(msg: Any, msgtype: str, *, where: str) -> np.ndarray:
+    """RGB (H, W, 3) uint8 from a sensor_msgs Image or CompressedImage."""
+    if msgtype in IMAGE_TYPES:
+        enc = str(msg.encoding).lower()
+        channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(enc)
+        if channels is None:
+            raise InputError("unsupported image encoding (rgb8, bgr8, rgba8, bgra8, mono8)",
+                             file=where, field="camera.encoding", value=msg.encoding)
+        h, w, step = int(msg.height), int(msg.width), int(msg.step)
+        buf = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8)
+        if step < w * channels or buf.size < h * step:
+            raise InputError("image data is shorter than height x step", file=where,
+                             field="camera.data", value=buf.size)
+        img = buf[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
+        if enc == "mono8":
+            return np.repeat(img, 3, axis=2)
+        if enc.startswith("bgr"):
+            img = img[:, :, [2, 1, 0]]
+        return np.ascontiguousarray(img[:, :, :3])
+    if msgtype in COMPRESSED_TYPES:
+        import av
+
+        data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+        fmt = str(msg.format).lower()
+        codec_name = "png" if "png" in fmt or data[:4] == b"\x89PNG" else "mjpeg"
+        try:
+            codec = av.CodecContext.create(codec_name, "r")
+            frames = codec.decode(av.Packet(data))
+            if not frames:
+                frames = codec.decode(None)
+        except av.error.FFmpegError as exc:
+            raise InputError(f"cannot decode {codec_name} image: {exc}", file=where,
+                             field="camera.data") from exc
+        if not frames:
+            raise InputError(f"no image in the {codec_name} data", file=where,
+                             field="camera.data")
+        return frames[0].to_ndarray(format="rgb24")
+    raise InputError("camera must be sensor_msgs/Image or CompressedImage", file=where,
+                     field="camera.msgtype", value=msgtype)
+
+
+# ------------------------------------------------------------------ reading
+@dataclass
+class _Segment:
+    start_ns: int
+    end_ns: int
+    times_ns: list[int]
+    forces: list[float]
+    steps: list[int]
+    tactile: list[np.ndarray]
+
+
+def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = None,
+                trial_id: str | None = None, camera_dir: str | Path | None = None
+                ) -> list[Trial]:
+    """The trials in one bag (one per ramp), validated; cameras written under ``camera_dir``."""
+    from rosbags.highlevel import AnyReader
+
+    bag = Path(bag)
+    where = str(bag)
+    obj = object_name or topics.object
+    if obj is None:
+        raise InputError("no object name: give --object or 'object' in the topics file",
+                         file=bag, field="object")
+    check_name(obj, bag, "object")
+    base_id = trial_id or topics.trial_id or _safe_id(bag)
+    if not bag.exists():
+        raise InputError("bag not found", file=bag)
+    try:
+        reader_cm = AnyReader([bag], default_typestore=make_typestore())
+        reader = reader_cm.__enter__()
+    except Exception as exc:  # rosbags raises its own errors for unreadable bags
+        raise InputError(f"cannot open as a ROS bag: {type(exc).__name__}: {exc}",
+                         file=bag) from exc
+    try:
+        _register_bag_types(reader)
+        conns = {c.topic: c for c in reader.connections}
+        needed = {"tactile": topics.tactile_topic, "force": topics.force_topic,
+                  "steps": topics.steps_topic}
+        if topics.camera_topic:
+            needed["camera"] = topics.camera_topic
+        for role, topic in needed.items():
+            if topic not in conns:
+                raise InputError(f"topic not in the bag (topics: {sorted(conns)[:12]})",
+                                 file=bag, field=f"{role}.topic", value=topic)
+        tac_type = _norm_type(conns[topics.tactile_topic].msgtype)
+        if tac_type not in XELA_TYPES:
+            raise InputError("tactile must be xela_server_ros/SensStream", file=bag,
+                             field="tactile.msgtype", value=conns[topics.tactile_topic].msgtype)
+        segments = _scan(reader, conns, topics, where)
+        if not segments:
+            raise InputError("no tactile sample after both a force reading and a step marker",
+                             file=bag, field="tactile.topic", value=topics.tactile_topic)
+        trials = []
+        cam_root = Path(camera_dir) if camera_dir is not None else Path(
+            tempfile.mkdtemp(prefix="graspstate-rosbag-"))
+        for i, seg in enumerate(segments):
+            tid = base_id if len(segments) == 1 else f"{base_id}_{i + 1:02d}"
+            camera_path = None
+            if topics.camera_topic:
+                camera_path = _write_segment_video(reader, conns[topics.camera_topic], seg,
+                                                   topics, cam_root / f"{obj}-{tid}.mp4", where)
+            trials.append(_segment_trial(seg, obj, tid, topics, camera_path, bag))
+        return trials
+    finally:
+        reader_cm.__exit__(None, None, None)
+
+
+def _register_bag_types(reader: Any) -> None:
+    """Make sure XELA's types are known even when a bag's own definitions are partial."""
+    typestore = getattr(reader, "typestore", None)
+    if typestore is None:
+        return
+    from rosbags.typesys import get_types_from_msg
+
+    missing: dict[str, Any] = {}
+    for name, text in xela_message_definitions().items():
+        if name not in typestore.fielddefs:
+            missing.update(get_types_from_msg(text, name))
+    if missing:
+        typestore.register(missing)
+
+
+def _norm_type(msgtype: str) -> str:
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else msgtype
+
+
+def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> list[_Segment]:
+    wanted = [conns[topics.tactile_topic], conns[topics.force_topic], conns[topics.steps_topic]]
+    force_type = _norm_type(conns[topics.force_topic].msgtype)
+    step_type = _norm_type(conns[topics.steps_topic].msgtype)
+    segments: list[_Segment] = []
+    force: float | None = None
+    step: int | None = None
+    current: _Segment | None = None
+    for conn, bag_ns, raw in reader.messages(connections=wanted):
+        msg = reader.deserialize(raw, conn.msgtype)
+        t_ns = _stamp_ns(msg, bag_ns, topics.time_source)
+        if conn.topic == topics.force_topic:
+            value = force_value(msg, force_type, topics.force_field, where=where)
+            value *= topics.force_scale
+            force = abs(value) if topics.force_abs else value
+        elif conn.topic == topics.steps_topic:
+            k = step_index(msg, step_type, topics.force_steps_N, where=where)
+            if step is not None and k < step and current is not None:
+                segments.append(current)
+                current = None
+            step = k
+        else:
+            if force is None or step is None:
+                continue
+            tac = xela_fingertips(msg, topics.left_sensor, topics.right_sensor, where=where)
+            if current is None:
+                current = _Segment(t_ns, t_ns, [], [], [], [])
+            if current.times_ns and t_ns <= current.times_ns[-1]:
+                continue  # a repeated or out-of-order stamp: keep time strictly increasing
+            current.times_ns.append(t_ns)
+            current.forces.append(force)
+            current.steps.append(step)
+            current.tactile.append(tac)
+            current.end_ns = t_ns
+    if current is not None:
+        segments.append(current)
+    return [s for s in segments if s.times_ns]
+
+
+def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
+                   camera_path: Path | None, bag: Path) -> Trial:
+    steps = np.asarray(seg.steps, dtype=np.int64)
+    steps = steps - steps[0] if steps[0] != 0 else steps  # a ramp logged from a later step
+    t = (np.asarray(seg.times_ns, dtype=np.int64) - seg.start_ns) / 1e9
+    trial = Trial(object=obj, trial_id=tid, time_s=t, force_N=np.asarray(seg.forces),
+                  step=steps, tactile=np.stack(seg.tactile), tactile_units="raw_counts",
+                  force_steps_N=topics.force_steps_N[int(seg.steps[0]):],
+                  notes=f"imported from ROS bag {bag.name}", camera_path=camera_path,
+                  extra={"source": {"format": "rosbag", "bag": bag.name,
+                                    "start_ns": int(seg.start_ns),
+                                    "first_step": int(seg.steps[0]),
+                                    "topics": {"tactile": topics.tactile_topic,
+                                               "force": topics.force_topic,
+                                               "steps": topics.steps_topic,
+                                               "camera": topics.camera_topic}}})
+    return trial.validate(f"{bag}#{tid}")
+
+
+def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap, path: Path,
+                         where: str) -> Path | None:
+    msgtype = _norm_type(conn.msgtype)
+
+    def frames() -> Iterator[tuple[float, np.ndarray]]:
+        last_ms = -1
+        for c, bag_ns, raw in reader.messages(connections=[conn]):
+            msg = reader.deserialize(raw, c.msgtype)
+            t_ns = _stamp_ns(msg, bag_ns, topics.time_source)
+            if t_ns < seg.start_ns or t_ns > seg.end_ns:
+                continue
+            ms = (t_ns - seg.start_ns) // 1_000_000
+            if ms <= last_ms:
+                continue
+            last_ms = ms
+            yield ms / 1000.0, decode_image(msg, msgtype, where=where)
+
+    times: deque[float] = deque()
+
+    def pixels() -> Iterator[np.ndarray]:
+        for t, frame in frames():
+            times.append(t)
+            yield frame
+
+    def frame_times() -> Iterator[float]:
+        while times:
+            yield times.popleft()
+
+    try:
+        write_mp4(path, pixels(), frame_times())
+    except ValueError as exc:
+        if "no frames" in str(exc):
+            return None  # the camera topic has no frame inside this ramp
+        raise
+    return path
+
+
+def _safe_id(path: Path) -> str:
+    stem = path.name.split(".")[0] if path.is_file() else path.name
+    cleaned = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in stem).lstrip("._-")
+    return (cleaned or "bag")[:128]
+
+
+__all__ = ["TopicMap", "decode_image", "force_value", "make_typestore", "read_rosbag",
+           "step_index", "xela_fingertips", "xela_message_definitions"]
