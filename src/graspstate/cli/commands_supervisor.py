@@ -1,0 +1,146 @@
+"""``label`` (run the Supervisor Generator) and ``evaluate sg`` (the paper's Table I)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from graspstate.cli.app import App, Output, fmt
+from graspstate.data.store import Dataset
+from graspstate.errors import InputError
+from graspstate.supervisor.backends import BACKENDS, make_backend
+from graspstate.supervisor.backends.base import Backend, BackendError
+
+
+def register(app: App) -> None:
+    app.command("label", "label every trial without a human annotation with a supervisor "
+                "(few-shot: k human-annotated references per object)", _configure_label,
+                _run_label)
+    app.command("sg", "Supervisor Generator accuracy vs the human labels: 4-fold CV per "
+                "object for k = 0, 1, 2 references (paper Table I)", _configure_eval,
+                _run_eval, group="evaluate")
+
+
+def _backend_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path, help="dataset folder")
+    p.add_argument("--backend", choices=BACKENDS, default="heuristic",
+                   help="heuristic (offline, from the video's pixels), gemini, or openai "
+                        "(any OpenAI-compatible server)")
+    p.add_argument("--model", help="model id (gemini: gemini-3.1-pro-preview; openai: gpt-4o)")
+    p.add_argument("--base-url", help="API endpoint, e.g. http://127.0.0.1:8000/v1")
+    p.add_argument("--api-key", help="API key (default: GEMINI_API_KEY / OPENAI_API_KEY)")
+    p.add_argument("--api-version", help="gemini API version (default v1beta)")
+    p.add_argument("--upload", choices=("auto", "inline", "files"), default=None,
+                   help="gemini: inline video bytes or the Files API (auto by size)")
+    p.add_argument("--frame-fps", type=float, help="openai: frames sampled per second")
+    p.add_argument("--max-frames", type=int, help="openai: at most this many frames per video")
+    p.add_argument("--video-url", action="store_true",
+                   help="openai: send each video as one video_url part (vLLM)")
+    p.add_argument("--timeout", type=float, help="seconds per HTTP request")
+    p.add_argument("--objects", nargs="+", help="only these objects (default: all)")
+    p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
+    p.add_argument("--attempts", type=int, default=3,
+                   help="answers tried per trial, each retry told why the last was rejected")
+    p.add_argument("--no-cache", action="store_true", help="ignore the response cache")
+
+
+def make_cli_backend(args: argparse.Namespace) -> Backend:
+    opts: dict[str, Any] = {"model": args.model}
+    if args.backend in ("gemini", "openai"):
+        opts.update(api_key=args.api_key, base_url=args.base_url, timeout_s=args.timeout)
+    if args.backend == "gemini":
+        opts.update(api_version=args.api_version, upload=args.upload)
+    if args.backend == "openai":
+        opts.update(frame_fps=args.frame_fps, max_frames=args.max_frames,
+                    video="video_url" if args.video_url else None)
+    elif args.video_url or args.frame_fps or args.max_frames:
+        raise InputError("only for --backend openai", field="--frame-fps/--max-frames/--video-url")
+    try:
+        return make_backend(args.backend, **opts)
+    except (BackendError, ValueError) as exc:
+        raise InputError(str(exc), field="--backend", value=args.backend) from exc
+
+
+# ---------------------------------------------------------------------- label
+def _configure_label(p: argparse.ArgumentParser) -> None:
+    _backend_args(p)
+    p.add_argument("--shots", type=int, default=2, help="human-annotated references per object")
+    p.add_argument("--references", nargs="+",
+                   help="reference trial ids (default: the first human-annotated ones)")
+
+
+def _run_label(args: argparse.Namespace, out: Output) -> int:
+    from graspstate.supervisor.runner import label_dataset
+
+    ds = Dataset(args.dataset)
+    backend = make_cli_backend(args)
+    total = sum(len(ds.trial_ids(o)) for o in (args.objects or ds.objects())
+                if o in ds.objects())
+    with out.progress(f"labelling with {backend.name}", total) as advance:
+        summary = label_dataset(ds, backend, shots=args.shots, objects=args.objects,
+                                concurrency=args.concurrency, use_cache=not args.no_cache,
+                                max_attempts=args.attempts, references=args.references,
+                                advance=advance)
+    payload = summary.to_json()
+
+    def render(console) -> None:  # type: ignore[no-untyped-def]
+        table = Table(title=f"supervisor:{summary.backend}:{summary.model} "
+                            f"(prompt {summary.prompt_version}, k={summary.shots})")
+        for col in ("labelled", "skipped", "failed", "requests", "cache hits", "tokens in/out"):
+            table.add_column(col)
+        table.add_row(str(summary.labelled), str(summary.skipped), str(len(summary.failures)),
+                      str(summary.requests), str(summary.cache_hits),
+                      f"{summary.input_tokens}/{summary.output_tokens}")
+        console.print(table)
+        for f in summary.failures:
+            console.print(f"failed {f['object']}/{f['trial_id']}: {f['reason']}")
+
+    out.emit(payload, render)
+    return 1 if summary.failures else 0
+
+
+# ---------------------------------------------------------------- evaluate sg
+def _configure_eval(p: argparse.ArgumentParser) -> None:
+    _backend_args(p)
+    p.add_argument("--shots", default="0,1,2", help="comma-separated k values")
+    p.add_argument("--folds", type=int, default=4, help="cross-validation folds per object")
+
+
+def _run_eval(args: argparse.Namespace, out: Output) -> int:
+    from graspstate.evaluation.sg import PAPER_TABLE, evaluate_sg
+
+    try:
+        shots = [int(s) for s in args.shots.split(",")]
+    except ValueError:
+        raise InputError("must be comma-separated integers", field="--shots",
+                         value=args.shots) from None
+    ds = Dataset(args.dataset)
+    backend = make_cli_backend(args)
+    with out.progress("evaluating", None) as advance:
+        result = evaluate_sg(ds, backend, shots=shots, objects=args.objects,
+                             n_folds=args.folds, concurrency=args.concurrency,
+                             use_cache=not args.no_cache, max_attempts=args.attempts,
+                             advance=advance)
+
+    def render(console) -> None:  # type: ignore[no-untyped-def]
+        table = Table(title=f"SG per-step accuracy and macro F1, supervisor:{result['backend']}:"
+                            f"{result['model']}; paper: Gemini 3 Pro, Table I")
+        for col in ("object", "k", "accuracy", "F1", "paper acc", "paper F1", "targets/fold"):
+            table.add_column(col, no_wrap=True)
+        rows = [*result["per_object"].items(), ("mean", result["mean"])]
+        for obj, per_k in rows:
+            for k in shots:
+                r = per_k[str(k)]
+                paper = PAPER_TABLE.get(obj, {}).get(str(k), {})
+                table.add_row(obj if k == shots[0] else "", str(k), fmt(r["accuracy"]),
+                              fmt(r["f1"]), fmt(paper.get("accuracy")), fmt(paper.get("f1")),
+                              str(r.get("targets_per_fold", "")))
+        console.print(table)
+        console.print(f"requests {result['requests']}, cache hits {result['cache_hits']}, "
+                      f"failed labels {len(result['failures'])}")
+
+    out.emit(result, render)
+    return 0

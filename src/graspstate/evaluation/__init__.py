@@ -1,0 +1,1 @@
+"""Evaluation protocols of the paper (§IV): supervisor, predictor, stability."""

@@ -1,0 +1,145 @@
+"""Gemini through the official ``google-genai`` SDK.
+
+Request: one user turn with the prompt's parts in order; each video is a ``Part`` with
+``video_metadata.fps`` and either inline bytes (``inline_data``, ``video/mp4``) or, for large
+requests or on demand, a Files API upload (resumable upload, then polling
+``files.get`` until the file is ``ACTIVE``) referenced by ``file_data``. Retries after a
+rejected answer add the model's answer and the reason as further turns. Generation config:
+``temperature=0``, ``response_mime_type="application/json"`` and ``response_json_schema``
+(the label schema). Transport retries (408, 429, 5xx, timeouts) are the SDK's
+``HttpRetryOptions``; what survives them becomes :class:`BackendError`.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from typing import Any
+
+from google import genai
+from google.genai import errors as genai_errors
+from google.genai import types
+
+from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
+from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
+from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
+
+DEFAULT_MODEL = "gemini-3.1-pro-preview"
+DEFAULT_API_VERSION = "v1beta"  # video_metadata and response_json_schema live here
+INLINE_LIMIT_BYTES = 18 * 1024 * 1024  # the API takes requests up to 20 MB inline
+MAX_FPS = 24.0
+RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
+
+
+class GeminiBackend(Backend):
+    """``upload`` is "auto" (inline unless the videos exceed ``INLINE_LIMIT_BYTES``),
+    "inline" or "files". ``timeout_s`` is per HTTP request; ``attempts`` counts the first."""
+
+    name = "gemini"
+
+    def __init__(self, model: str = DEFAULT_MODEL, *, api_key: str | None = None,
+                 base_url: str | None = None, api_version: str = DEFAULT_API_VERSION,
+                 upload: str = "auto", timeout_s: float = 600.0, attempts: int = 5,
+                 initial_delay_s: float = 1.0, max_output_tokens: int | None = None,
+                 file_poll_s: float = 2.0, file_wait_s: float = 600.0) -> None:
+        if upload not in ("auto", "inline", "files"):
+            raise ValueError(f"upload must be auto, inline or files, not {upload!r}")
+        key = api_key or os.environ.get("GEMINI_API_KEY")
+        if not key:
+            raise BackendError("no Gemini API key: set GEMINI_API_KEY or pass --api-key")
+        self.model = model
+        self.upload = upload
+        self.max_output_tokens = max_output_tokens
+        self.file_poll_s = file_poll_s
+        self.file_wait_s = file_wait_s
+        retry = types.HttpRetryOptions(attempts=attempts, initial_delay=initial_delay_s,
+                                       max_delay=60.0, http_status_codes=list(RETRY_STATUS_CODES))
+        http = types.HttpOptions(base_url=base_url, api_version=api_version,
+                                 timeout=int(timeout_s * 1000), retry_options=retry)
+        self.client = genai.Client(api_key=key, http_options=http)
+        self._files: dict[str, types.File] = {}
+        self._lock = threading.Lock()
+
+    def cache_identity(self) -> dict[str, Any]:
+        return {"temperature": 0.0, "max_output_tokens": self.max_output_tokens}
+
+    # ------------------------------------------------------------- videos
+    def _use_files(self, request: LabelRequest) -> bool:
+        if self.upload != "auto":
+            return self.upload == "files"
+        videos = [request.target, *(r.video for r in request.references)]
+        return sum(v.path.stat().st_size for v in videos) > INLINE_LIMIT_BYTES
+
+    def _uploaded(self, video: VideoRef) -> types.File:
+        with self._lock:
+            done = self._files.get(video.sha256)
+        if done is not None:
+            return done
+        f = self.client.files.upload(file=video.path,
+                                     config=types.UploadFileConfig(mime_type="video/mp4"))
+        deadline = time.monotonic() + self.file_wait_s
+        while f.state != types.FileState.ACTIVE:
+            if f.state == types.FileState.FAILED:
+                raise BackendError(f"Files API could not process {video.path.name}: {f.error}")
+            if time.monotonic() > deadline:
+                raise BackendError(f"{video.path.name} not ACTIVE after {self.file_wait_s} s")
+            time.sleep(self.file_poll_s)
+            f = self.client.files.get(name=f.name or "")
+        with self._lock:
+            self._files[video.sha256] = f
+        return f
+
+    def _video_part(self, video: VideoRef, files: bool) -> types.Part:
+        meta = types.VideoMetadata(fps=min(video.fps, MAX_FPS))
+        if files:
+            f = self._uploaded(video)
+            return types.Part(file_data=types.FileData(file_uri=f.uri, mime_type="video/mp4"),
+                              video_metadata=meta)
+        return types.Part(inline_data=types.Blob(data=video.path.read_bytes(),
+                                                 mime_type="video/mp4"),
+                          video_metadata=meta)
+
+    def contents(self, request: LabelRequest) -> list[types.Content]:
+        files = self._use_files(request)
+        parts = [types.Part(text=p.text) if isinstance(p, TextPart)
+                 else self._video_part(p.video, files)
+                 for p in request.parts() if isinstance(p, TextPart | VideoPart)]
+        out = [types.Content(role="user", parts=parts)]
+        for answer, reason in request.feedback:
+            out.append(types.Content(role="model", parts=[types.Part(text=answer)]))
+            out.append(types.Content(role="user",
+                                     parts=[types.Part(text=request.retry_text(reason))]))
+        return out
+
+    # ------------------------------------------------------------ request
+    def generate(self, request: LabelRequest) -> BackendReply:
+        config = types.GenerateContentConfig(
+            temperature=0.0, response_mime_type="application/json",
+            response_json_schema=LABEL_JSON_SCHEMA, max_output_tokens=self.max_output_tokens)
+        try:
+            resp = self.client.models.generate_content(
+                model=self.model, contents=self.contents(request), config=config)
+        except genai_errors.APIError as exc:
+            raise BackendError(f"Gemini API error {exc.code}: {exc.message}") from exc
+        except OSError as exc:
+            raise BackendError(f"cannot reach the Gemini API: {exc}") from exc
+        except Exception as exc:  # httpx/httpx2 timeouts and connection errors
+            if type(exc).__module__.split(".")[0] in ("httpx", "httpx2"):
+                raise BackendError(f"Gemini request failed: {type(exc).__name__}: {exc}"
+                                   ) from exc
+            raise
+        cand = resp.candidates[0] if resp.candidates else None
+        finish = ""
+        if cand is not None and cand.finish_reason is not None:
+            finish = getattr(cand.finish_reason, "value", str(cand.finish_reason))
+        text = ""
+        if cand is not None and cand.content is not None and cand.content.parts:
+            text = "".join(p.text for p in cand.content.parts if p.text and not p.thought)
+        usage = resp.usage_metadata
+        return BackendReply(text=text, model=resp.model_version or self.model,
+                            input_tokens=int(usage.prompt_token_count or 0) if usage else 0,
+                            output_tokens=int((usage.candidates_token_count or 0)
+                                              + (usage.thoughts_token_count or 0))
+                            if usage else 0,
+                            finish_reason=finish)

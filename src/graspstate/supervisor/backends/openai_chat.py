@@ -1,0 +1,139 @@
+"""Any OpenAI-compatible chat server through the official ``openai`` SDK.
+
+Works with OpenAI, vLLM, Ollama, LM Studio and llama.cpp's server: one ``POST
+/v1/chat/completions`` per attempt. Each video becomes frames sampled every ``1/frame_fps``
+seconds (at most ``max_frames`` per video, evenly thinned), each frame an ``image_url``
+JPEG data URI preceded by a text part ``frame <i> t=<MM:SS.s>``; or, with
+``video="video_url"``, one ``video_url`` data URI per video for servers that take video
+(vLLM). Output is constrained with ``response_format`` ``json_schema`` (strict), at
+``temperature=0``. Transport retries are the SDK's ``max_retries`` (429, 408, 409, 5xx and
+timeouts, with backoff); what survives them becomes :class:`BackendError`.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import os
+import threading
+from typing import Any
+
+import numpy as np
+import openai
+from PIL import Image
+
+from graspstate.data.camera import iter_frames
+from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
+from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
+from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
+from graspstate.video import format_mmss
+
+DEFAULT_MODEL = "gpt-4o"
+SCHEMA_NAME = "grasp_label"
+
+
+def sample_times(times: np.ndarray, fps: float, max_frames: int) -> np.ndarray:
+    """Indices of the frames nearest to a ``1/fps`` grid over ``times`` (the last always in),
+    thinned evenly to at most ``max_frames``."""
+    if times.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    grid = np.arange(times[0], times[-1] + 1e-9, 1.0 / fps)
+    idx = np.unique(np.r_[np.abs(times[None, :] - grid[:, None]).argmin(axis=1),
+                          times.size - 1])
+    if idx.size > max_frames:
+        idx = idx[np.unique(np.linspace(0, idx.size - 1, max_frames).round().astype(np.int64))]
+    return idx
+
+
+def jpeg_data_uri(frame: np.ndarray, quality: int = 85) -> str:
+    buf = io.BytesIO()
+    Image.fromarray(frame).save(buf, format="JPEG", quality=quality)
+    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+class OpenAIChatBackend(Backend):
+    name = "openai"
+
+    def __init__(self, model: str = DEFAULT_MODEL, *, api_key: str | None = None,
+                 base_url: str | None = None, video: str = "frames", frame_fps: float = 2.0,
+                 max_frames: int = 48, jpeg_quality: int = 85, timeout_s: float = 600.0,
+                 max_retries: int = 4, max_completion_tokens: int | None = None) -> None:
+        if video not in ("frames", "video_url"):
+            raise ValueError(f"video must be frames or video_url, not {video!r}")
+        if frame_fps <= 0 or max_frames < 1:
+            raise ValueError("frame_fps must be > 0 and max_frames >= 1")
+        self.model = model
+        self.video = video
+        self.frame_fps = frame_fps
+        self.max_frames = max_frames
+        self.jpeg_quality = jpeg_quality
+        self.max_completion_tokens = max_completion_tokens
+        key = api_key or os.environ.get("OPENAI_API_KEY") or "not-needed"  # local servers
+        self.client = openai.OpenAI(api_key=key, base_url=base_url, timeout=timeout_s,
+                                    max_retries=max_retries)
+        self._frames: dict[str, list[dict[str, Any]]] = {}
+        self._lock = threading.Lock()
+
+    def cache_identity(self) -> dict[str, Any]:
+        return {"video": self.video, "frame_fps": self.frame_fps, "max_frames": self.max_frames,
+                "jpeg_quality": self.jpeg_quality, "temperature": 0.0,
+                "max_completion_tokens": self.max_completion_tokens}
+
+    def video_content(self, video: VideoRef) -> list[dict[str, Any]]:
+        """Content parts for one video (memoised by content hash)."""
+        with self._lock:
+            hit = self._frames.get(video.sha256)
+        if hit is not None:
+            return hit
+        if self.video == "video_url":
+            uri = "data:video/mp4;base64," + base64.b64encode(video.path.read_bytes()).decode()
+            parts: list[dict[str, Any]] = [{"type": "video_url", "video_url": {"url": uri}}]
+        else:
+            decoded = list(iter_frames(video.path))
+            times = np.asarray([t for t, _ in decoded])
+            parts = []
+            for i in sample_times(times, self.frame_fps, self.max_frames):
+                parts.append({"type": "text",
+                              "text": f"frame {int(i)} t={format_mmss(float(times[i]))}"})
+                parts.append({"type": "image_url", "image_url": {
+                    "url": jpeg_data_uri(decoded[i][1], self.jpeg_quality)}})
+        with self._lock:
+            self._frames[video.sha256] = parts
+        return parts
+
+    def messages(self, request: LabelRequest) -> list[dict[str, Any]]:
+        content: list[dict[str, Any]] = []
+        for part in request.parts():
+            if isinstance(part, TextPart):
+                content.append({"type": "text", "text": part.text})
+            elif isinstance(part, VideoPart):
+                content.extend(self.video_content(part.video))
+        out: list[dict[str, Any]] = [{"role": "user", "content": content}]
+        for answer, reason in request.feedback:
+            out.append({"role": "assistant", "content": answer})
+            out.append({"role": "user", "content": request.retry_text(reason)})
+        return out
+
+    def generate(self, request: LabelRequest) -> BackendReply:
+        extra: dict[str, Any] = {}
+        if self.max_completion_tokens is not None:
+            extra["max_completion_tokens"] = self.max_completion_tokens
+        try:
+            resp = self.client.chat.completions.create(
+                model=self.model, messages=self.messages(request), temperature=0.0,
+                response_format={"type": "json_schema", "json_schema": {
+                    "name": SCHEMA_NAME, "schema": LABEL_JSON_SCHEMA, "strict": True}},
+                **extra)
+        except openai.APIStatusError as exc:
+            raise BackendError(f"OpenAI-compatible server error {exc.status_code}: "
+                               f"{exc.message}") from exc
+        except (openai.APITimeoutError, openai.APIConnectionError) as exc:
+            raise BackendError(f"cannot reach the OpenAI-compatible server: {exc}") from exc
+        if not resp.choices:
+            return BackendReply("", resp.model or self.model, 0, 0, "no_choices")
+        choice = resp.choices[0]
+        usage = resp.usage
+        return BackendReply(text=choice.message.content or "", model=resp.model or self.model,
+                            input_tokens=int(usage.prompt_tokens or 0) if usage else 0,
+                            output_tokens=int(usage.completion_tokens or 0) if usage else 0,
+                            finish_reason=str(choice.finish_reason or ""))

@@ -1,0 +1,223 @@
+"""Local HTTP servers that speak the real Gemini and OpenAI wire protocols.
+
+The SDKs send HTTP through ``httpx2``, which request-mocking libraries do not intercept, so
+the tests run real servers on 127.0.0.1 (port 0) in a thread and assert what arrived.
+
+- :class:`GeminiServer`: ``POST /v1beta/models/{model}:generateContent``; the resumable
+  upload ``POST /upload/v1beta/files`` (start, then ``upload, finalize`` on the returned
+  ``X-Goog-Upload-URL``) and ``GET /v1beta/files/{id}`` (``PROCESSING`` once, then ``ACTIVE``).
+- :class:`OpenAIServer`: ``POST /v1/chat/completions``.
+
+Each generation call takes the next scripted :class:`Reply` (status, answer text, finish
+reason, delay); when the script is empty, ``default`` answers. Every request is recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+from urllib.parse import urlparse
+
+VALID_ANSWER = json.dumps({"reasoning": "fingers touch at 1.3 s; dents at 3.3 s",
+                           "t_grasp": "00:01.3", "t_deform": "00:03.3"})
+
+
+@dataclass
+class Reply:
+    status: int = 200
+    text: str = VALID_ANSWER
+    finish: str = ""        # "" -> the protocol's normal stop reason
+    delay_s: float = 0.0
+    error_message: str = "scripted error"
+
+
+@dataclass
+class Recorded:
+    method: str
+    path: str
+    headers: dict[str, str]
+    body: bytes
+
+    def json(self) -> Any:
+        return json.loads(self.body)
+
+
+@dataclass
+class _State:
+    script: deque[Reply] = field(default_factory=deque)
+    default: Callable[[Recorded], Reply] = field(default=lambda req: Reply())
+    requests: list[Recorded] = field(default_factory=list)
+    files: dict[str, dict[str, Any]] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class _Server:
+    """Base: a ThreadingHTTPServer on 127.0.0.1:0 in a daemon thread (context manager)."""
+
+    def __init__(self, default_delay_s: float = 0.0) -> None:
+        self.state = _State()
+        self.default_delay_s = default_delay_s
+        self.state.default = lambda req: Reply(delay_s=self.default_delay_s)
+        handler = self._handler_class()
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self.httpd.daemon_threads = True
+        self.httpd.owner = self  # type: ignore[attr-defined]
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def port(self) -> int:
+        return int(self.httpd.server_address[1])
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def script(self, *replies: Reply) -> None:
+        with self.state.lock:
+            self.state.script.extend(replies)
+
+    def next_reply(self, req: Recorded) -> Reply:
+        with self.state.lock:
+            if self.state.script:
+                return self.state.script.popleft()
+        return self.state.default(req)
+
+    def calls(self, path_part: str) -> list[Recorded]:
+        with self.state.lock:
+            return [r for r in self.state.requests if path_part in r.path]
+
+    def __enter__(self) -> _Server:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+    def _handler_class(self) -> type[BaseHTTPRequestHandler]:
+        owner = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *args: object) -> None:
+                pass
+
+            def _record(self) -> Recorded:
+                n = int(self.headers.get("Content-Length") or 0)
+                body = self.rfile.read(n) if n else b""
+                rec = Recorded(self.command, self.path, {k.lower(): v for k, v in
+                                                         self.headers.items()}, body)
+                with owner.state.lock:
+                    owner.state.requests.append(rec)
+                return rec
+
+            def send_json(self, status: int, obj: Any,
+                          headers: dict[str, str] | None = None) -> None:
+                data = json.dumps(obj).encode()
+                try:
+                    self.send_response(status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    for k, v in (headers or {}).items():
+                        self.send_header(k, v)
+                    self.end_headers()
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass  # the client gave up (timeout test)
+
+            def do_POST(self) -> None:
+                owner.handle(self, self._record())
+
+            def do_GET(self) -> None:
+                owner.handle(self, self._record())
+
+        return Handler
+
+    def handle(self, h: Any, req: Recorded) -> None:
+        raise NotImplementedError
+
+
+class GeminiServer(_Server):
+    def handle(self, h: Any, req: Recorded) -> None:
+        path = urlparse(req.path).path
+        if req.method == "POST" and path.endswith(":generateContent"):
+            model = path.split("/models/", 1)[1].split(":", 1)[0]
+            r = self.next_reply(req)
+            time.sleep(r.delay_s)
+            if r.status != 200:
+                h.send_json(r.status, {"error": {"code": r.status, "message": r.error_message,
+                                                 "status": "UNAVAILABLE"}})
+                return
+            h.send_json(200, {
+                "candidates": [{"content": {"role": "model", "parts": [{"text": r.text}]},
+                                "finishReason": r.finish or "STOP", "index": 0}],
+                "usageMetadata": {"promptTokenCount": 1000, "candidatesTokenCount": 25,
+                                  "totalTokenCount": 1025},
+                "modelVersion": model, "responseId": uuid.uuid4().hex})
+        elif req.method == "POST" and path == "/upload/v1beta/files":
+            command = req.headers.get("x-goog-upload-command", "")
+            if command == "start":
+                upload_id = uuid.uuid4().hex[:12]
+                meta = json.loads(req.body or b"{}").get("file", {})
+                with self.state.lock:
+                    self.state.files[upload_id] = {"meta": meta, "data": b"", "gets": 0}
+                h.send_json(200, {}, {"X-Goog-Upload-URL":
+                                      f"{self.url}/upload/v1beta/files?upload_id={upload_id}",
+                                      "X-Goog-Upload-Status": "active"})
+                return
+            upload_id = req.path.split("upload_id=", 1)[1]
+            with self.state.lock:
+                entry = self.state.files[upload_id]
+                entry["data"] += req.body
+            final = "finalize" in command
+            h.send_json(200, {"file": self._file(upload_id, "PROCESSING")} if final else {},
+                        {"X-Goog-Upload-Status": "final" if final else "active"})
+        elif req.method == "GET" and path.startswith("/v1beta/files/"):
+            fid = path.rsplit("/", 1)[1]
+            with self.state.lock:
+                entry = self.state.files.get(fid)
+                if entry is not None:
+                    entry["gets"] += 1
+            if entry is None:
+                h.send_json(404, {"error": {"code": 404, "message": "no such file",
+                                            "status": "NOT_FOUND"}})
+                return
+            h.send_json(200, self._file(fid, "ACTIVE" if entry["gets"] >= 2 else "PROCESSING"))
+        else:
+            h.send_json(404, {"error": {"code": 404, "message": f"no route {path}",
+                                        "status": "NOT_FOUND"}})
+
+    def _file(self, fid: str, state: str) -> dict[str, Any]:
+        entry = self.state.files[fid]
+        return {"name": f"files/{fid}", "uri": f"{self.url}/v1beta/files/{fid}",
+                "mimeType": entry["meta"].get("mimeType", "video/mp4"),
+                "sizeBytes": str(len(entry["data"])), "state": state}
+
+
+class OpenAIServer(_Server):
+    def handle(self, h: Any, req: Recorded) -> None:
+        path = urlparse(req.path).path
+        if req.method != "POST" or path != "/v1/chat/completions":
+            h.send_json(404, {"error": {"message": f"no route {path}", "type": "not_found"}})
+            return
+        body = req.json()
+        r = self.next_reply(req)
+        time.sleep(r.delay_s)
+        if r.status != 200:
+            h.send_json(r.status, {"error": {"message": r.error_message, "type": "server_error",
+                                             "code": str(r.status)}})
+            return
+        h.send_json(200, {
+            "id": "chatcmpl-" + uuid.uuid4().hex[:8], "object": "chat.completion",
+            "created": int(time.time()), "model": body.get("model", "?"),
+            "choices": [{"index": 0, "message": {"role": "assistant", "content": r.text},
+                         "finish_reason": r.finish or "stop"}],
+            "usage": {"prompt_tokens": 900, "completion_tokens": 30, "total_tokens": 930}})
