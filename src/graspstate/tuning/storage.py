@@ -1,0 +1,169 @@
+"""Where a study lives: a journal file (one machine, many processes) or PostgreSQL (many).
+
+``--storage`` is either a file path, opened as Optuna's :class:`JournalStorage` on a
+:class:`JournalFileBackend` (append-only log, safe for several processes of one machine;
+Optuna advises against SQLite for parallel workers), or a ``postgresql://`` URL, opened as
+:class:`RDBStorage` with heartbeats so a trial of a killed worker is failed after a grace
+period instead of blocking the study forever.
+
+Workers agree on the trial count through a *claim lock* held while counting the study's
+trials and asking for the next one: an ``fcntl`` lock on ``<journal>.claim.lock`` for a
+journal, a session advisory lock (``pg_advisory_lock``) for PostgreSQL. So W workers on one
+study stop at exactly N trials, never N + W - 1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import threading
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.storages import BaseStorage, RDBStorage
+from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+from graspstate.data.atomic import file_lock
+from graspstate.errors import InputError
+
+POSTGRES_SCHEMES = ("postgresql://", "postgresql+psycopg2://", "postgres://")
+HEARTBEAT_INTERVAL_S = 20
+HEARTBEAT_GRACE_S = 120
+
+
+def is_postgres_url(spec: str) -> bool:
+    return spec.startswith(POSTGRES_SCHEMES)
+
+
+def describe(spec: str) -> str:
+    """The storage spec with any password replaced by ``***`` (for logs and JSON)."""
+    if not is_postgres_url(spec):
+        return spec
+    from sqlalchemy.engine import make_url
+
+    return make_url(_sqlalchemy_url(spec)).render_as_string(hide_password=True)
+
+
+def _sqlalchemy_url(spec: str) -> str:
+    """The URL SQLAlchemy should open: ``postgres://`` (libpq's alias, which SQLAlchemy 2
+    rejects) becomes ``postgresql://``, and a URL without a driver gets psycopg2 (the
+    ``postgres`` extra), since SQLAlchemy 2.1 defaults to psycopg 3 instead."""
+    if spec.startswith("postgres://"):
+        spec = "postgresql://" + spec[len("postgres://"):]
+    if spec.startswith("postgresql://"):
+        spec = "postgresql+psycopg2://" + spec[len("postgresql://"):]
+    return spec
+
+
+@dataclass
+class StudyStorage:
+    """An opened storage and the claim lock of its workers."""
+
+    spec: str
+    storage: BaseStorage
+    _engine: Any = field(default=None, repr=False)
+
+    @property
+    def is_postgres(self) -> bool:
+        return is_postgres_url(self.spec)
+
+    @contextlib.contextmanager
+    def claim_lock(self, study_name: str) -> Iterator[None]:
+        """Exclusive among every worker of ``study_name`` on this storage, on any machine."""
+        if not self.is_postgres:
+            with file_lock(Path(self.spec).with_name(Path(self.spec).name + ".claim.lock")):
+                yield
+            return
+        from sqlalchemy import text
+
+        key = _advisory_key(study_name)
+        with self._engine.connect() as conn:
+            conn.execute(text("SELECT pg_advisory_lock(:k)"), {"k": key})
+            try:
+                yield
+            finally:
+                conn.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": key})
+                conn.commit()
+
+    @contextlib.contextmanager
+    def heartbeat(self, trial: optuna.trial.Trial) -> Iterator[None]:
+        """Record the trial's heartbeat every few seconds while it runs (PostgreSQL only)."""
+        if not isinstance(self.storage, RDBStorage):
+            yield
+            return
+        stop = threading.Event()
+        trial_id = trial._trial_id
+        self.storage.record_heartbeat(trial_id)
+
+        def beat() -> None:
+            while not stop.wait(HEARTBEAT_INTERVAL_S):
+                self.storage.record_heartbeat(trial_id)
+
+        thread = threading.Thread(target=beat, name="graspstate-heartbeat", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
+
+    def close(self) -> None:
+        if self._engine is not None:
+            self._engine.dispose()
+            self._engine = None
+        if isinstance(self.storage, RDBStorage):
+            self.storage.remove_session()
+            self.storage.engine.dispose()
+
+
+def _advisory_key(study_name: str) -> int:
+    """A stable signed 64-bit key for ``pg_advisory_lock`` from the study name."""
+    digest = hashlib.blake2b(f"graspstate-tune:{study_name}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big", signed=True)
+
+
+def open_storage(spec: str | Path) -> StudyStorage:
+    """Open ``spec``: a ``postgresql://`` URL, or a journal file path (created if missing)."""
+    spec = str(spec)
+    if not spec:
+        raise InputError("empty storage", field="--storage", value=spec)
+    if is_postgres_url(spec):
+        return _open_postgres(spec)
+    if "://" in spec:
+        raise InputError("storage must be a journal file path or a postgresql:// URL",
+                         field="--storage", value=spec)
+    path = Path(spec)
+    if path.is_dir():
+        raise InputError("storage is a folder; give a journal file path inside it",
+                         field="--storage", value=spec)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    storage = JournalStorage(JournalFileBackend(str(path)))
+    return StudyStorage(spec=str(path), storage=storage)
+
+
+def _open_postgres(spec: str) -> StudyStorage:
+    try:
+        import psycopg2  # noqa: F401
+    except ImportError:
+        raise InputError("PostgreSQL storage needs psycopg2: pip install 'graspstate[postgres]'",
+                         field="--storage", value=describe(spec)) from None
+    import sqlalchemy
+    from sqlalchemy.exc import OperationalError
+
+    url = _sqlalchemy_url(spec)
+    try:
+        with warnings.catch_warnings():  # heartbeats are "experimental" since Optuna 2.9
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            storage = RDBStorage(url, heartbeat_interval=HEARTBEAT_INTERVAL_S,
+                                 grace_period=HEARTBEAT_GRACE_S,
+                                 engine_kwargs={"pool_pre_ping": True})
+    except (OperationalError, sqlalchemy.exc.ArgumentError) as exc:
+        reason = str(getattr(exc, "orig", exc) or exc).strip().splitlines()[0]
+        raise InputError(f"cannot open PostgreSQL storage: {reason}", field="--storage",
+                         value=describe(spec)) from None
+    engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
+    return StudyStorage(spec=spec, storage=storage, _engine=engine)

@@ -1,0 +1,328 @@
+"""The Optuna study behind ``graspstate tune``: W worker processes on one shared study.
+
+One trial = one hyperparameter set scored by the predictability protocol, fold by fold. After
+fold k the trial reports the pooled RMSE of folds 0..k (``trial.report(rmse, step=k)``) and the
+median pruner stops it when that is worse than the median of earlier trials at the same fold
+(after ``PRUNER_STARTUP_TRIALS`` finished trials), so poor sets cost one fold instead of four.
+
+The sampler is TPE, seeded: worker ``i`` of a run with seed ``S`` draws from
+``SeedSequence([S, i, n0])`` where ``n0`` is the number of trials the study held when the
+worker started, so the workers of one run explore different points, a rerun of a fresh
+study with the same seed and one worker repeats itself exactly, and a worker that joins an
+existing study does not replay the random start-up points of the first ones. With several
+workers, TPE's *constant liar* treats running trials as bad so workers do not crowd one spot.
+
+The trial budget ``N`` is for the study, not per worker: each worker, under the storage's
+claim lock, counts the study's complete, pruned and running trials and asks for a new trial
+only while there are fewer than N. A failed trial (an exception) is recorded as FAIL, is not
+counted, and stops the worker with the error.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+
+from graspstate.errors import InputError
+from graspstate.tuning.space import SEARCHED_KEYS, params_from_trial, space_to_json, suggest_params
+from graspstate.tuning.storage import StudyStorage, describe, open_storage
+
+COUNTED_STATES = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
+FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
+TPE_STARTUP_TRIALS = 10
+PRUNER_STARTUP_TRIALS = 5
+STUDY_FORMAT = "graspstate-tune/1"
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "NUMBA_NUM_THREADS")
+
+
+class FoldedObjective(Protocol):
+    """An objective evaluated one cross-validation fold at a time.
+
+    ``fold_errors(params, k)`` returns ``(sum of squared errors, number of errors)`` of fold k;
+    the objective value is ``sqrt(sum_k sse_k / sum_k n_k)``, pooled over all folds.
+    """
+
+    n_folds: int
+
+    def fold_errors(self, params: Mapping[str, Any], fold: int) -> tuple[float, int]: ...
+
+
+ObjectiveFactory = Callable[[Path], FoldedObjective]
+
+
+def pooled_rmse(errors: Sequence[tuple[float, int]]) -> float:
+    """``sqrt(sum sse / sum n)`` over the given folds."""
+    sse = sum(e for e, _ in errors)
+    n = sum(c for _, c in errors)
+    if n == 0:
+        raise ValueError("no prediction to score")
+    return math.sqrt(sse / n)
+
+
+def full_rmse(objective: FoldedObjective, params: Mapping[str, Any]) -> float:
+    """The objective over every fold, without pruning (used for the paper's set)."""
+    return pooled_rmse([objective.fold_errors(params, k) for k in range(objective.n_folds)])
+
+
+def evaluate_trial(trial: optuna.trial.Trial, objective: FoldedObjective,
+                   base_params: Mapping[str, Any]) -> float:
+    """Suggest a set, score it fold by fold with pruning; raises ``TrialPruned``."""
+    params = suggest_params(trial, base_params)
+    errors: list[tuple[float, int]] = []
+    for k in range(objective.n_folds):
+        errors.append(objective.fold_errors(params, k))
+        rmse = pooled_rmse(errors)
+        if not math.isfinite(rmse):
+            # A diverging set (e.g. a huge input gain with no regularisation) is a bad set,
+            # not a broken run: report it as infinitely bad so TPE learns to avoid it.
+            return math.inf
+        if k < objective.n_folds - 1:
+            trial.report(rmse, step=k)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"fold {k}: pooled RMSE {rmse:.4f}")
+    return rmse
+
+
+def make_sampler(seed: int, worker_index: int, n_existing: int,
+                 parallel: bool) -> optuna.samplers.TPESampler:
+    entropy = np.random.SeedSequence([int(seed), int(worker_index), int(n_existing)])
+    sampler_seed = int(entropy.generate_state(1, dtype=np.uint32)[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.samplers.TPESampler(seed=sampler_seed, n_startup_trials=TPE_STARTUP_TRIALS,
+                                          constant_liar=parallel)
+
+
+def make_pruner() -> optuna.pruners.BasePruner:
+    return optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP_TRIALS, n_warmup_steps=0)
+
+
+def count_trials(study: optuna.Study,
+                 states: Sequence[TrialState] = COUNTED_STATES) -> int:
+    return len(study.get_trials(deepcopy=False, states=tuple(states)))
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    """Everything a worker process needs (picklable: it crosses the spawn boundary)."""
+
+    storage: str
+    study_name: str
+    dataset: str
+    n_trials: int
+    base_params: dict[str, Any]
+    seed: int
+    worker_index: int
+    parallel: bool
+    objective_factory: str = "graspstate.tuning.objective:build_objective"
+
+
+def _resolve_factory(dotted: str) -> ObjectiveFactory:
+    import importlib
+
+    module_name, _, attr = dotted.partition(":")
+    return getattr(importlib.import_module(module_name), attr)
+
+
+def run_worker(config: WorkerConfig) -> int:
+    """Run trials on the study until it holds ``n_trials``; returns how many this worker ran."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    objective = _resolve_factory(config.objective_factory)(Path(config.dataset))
+    store = open_storage(config.storage)
+    try:
+        study = optuna.load_study(study_name=config.study_name, storage=store.storage)
+        study.sampler = make_sampler(config.seed, config.worker_index,
+                                     len(study.get_trials(deepcopy=False)), config.parallel)
+        study.pruner = make_pruner()
+        ran = 0
+        while True:
+            trial = _claim_trial(store, study, config.n_trials)
+            if trial is None:
+                return ran
+            trial.set_user_attr("worker", f"{os.uname().nodename}:{os.getpid()}")
+            with store.heartbeat(trial):
+                try:
+                    value = evaluate_trial(trial, objective, config.base_params)
+                except optuna.TrialPruned:
+                    study.tell(trial, state=TrialState.PRUNED)
+                except BaseException:
+                    study.tell(trial, state=TrialState.FAIL)
+                    raise
+                else:
+                    study.tell(trial, value)
+            ran += 1
+    finally:
+        store.close()
+
+
+def _claim_trial(store: StudyStorage, study: optuna.Study,
+                 n_trials: int) -> optuna.trial.Trial | None:
+    with store.claim_lock(study.study_name):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
+        if count_trials(study) >= n_trials:
+            return None
+        return study.ask()
+
+
+def _worker_main(config: WorkerConfig) -> None:
+    run_worker(config)
+
+
+@dataclass(frozen=True)
+class TuneRequest:
+    dataset: Path
+    n_trials: int
+    storage: str
+    study_name: str
+    seed: int
+    workers: int
+    base_params: dict[str, Any]
+    objective_factory: str = "graspstate.tuning.objective:build_objective"
+
+
+def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optuna.Study:
+    """Create the study, or join it after checking it searches the same data and space."""
+    store = open_storage(request.storage)
+    try:
+        study = optuna.create_study(storage=store.storage, study_name=request.study_name,
+                                    direction="minimize", load_if_exists=True)
+        attrs = study.user_attrs
+        expected = {"format": STUDY_FORMAT, "data": dict(fingerprint), "space": space_to_json(),
+                    "fixed": {k: v for k, v in request.base_params.items()
+                              if k not in SEARCHED_KEYS}}
+        if "format" not in attrs:
+            for key, value in expected.items():
+                study.set_user_attr(key, value)
+        else:
+            for key, value in expected.items():
+                if _normalise(attrs.get(key)) != _normalise(value):
+                    raise InputError(
+                        f"study {request.study_name!r} on this storage was made with a "
+                        f"different {key}; use another --study name",
+                        field="--study", value=request.study_name)
+        return study
+    finally:
+        store.close()
+
+
+def _normalise(obj: Any) -> Any:
+    import json
+
+    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
+def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = None,
+                poll_s: float = 0.5) -> list[int]:
+    """Run ``request.workers`` workers on the study; returns each worker's exit code.
+
+    One worker runs in this process; more run as spawned processes (``spawn``, so they share
+    no state with this one) with one BLAS/numba thread each, since they already fill the cores.
+    ``on_poll(n_finished)`` is called while waiting, for a progress bar.
+    """
+    configs = [WorkerConfig(storage=request.storage, study_name=request.study_name,
+                            dataset=str(request.dataset), n_trials=request.n_trials,
+                            base_params=dict(request.base_params), seed=request.seed,
+                            worker_index=i, parallel=request.workers > 1,
+                            objective_factory=request.objective_factory)
+               for i in range(request.workers)]
+    if request.workers == 1:
+        run_worker(configs[0])
+        return [0]
+    ctx = multiprocessing.get_context("spawn")
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    for k in THREAD_ENV:
+        os.environ.setdefault(k, "1")
+    try:
+        procs = [ctx.Process(target=_worker_main, args=(c,), name=f"tune-worker-{c.worker_index}")
+                 for c in configs]
+        for p in procs:
+            p.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    store = open_storage(request.storage) if on_poll is not None else None
+    try:
+        while any(p.is_alive() for p in procs):
+            for p in procs:
+                p.join(timeout=poll_s / len(procs))
+            if store is not None and on_poll is not None:
+                study = optuna.load_study(study_name=request.study_name, storage=store.storage)
+                on_poll(count_trials(study, FINISHED_STATES))
+    except BaseException:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join()
+        raise
+    finally:
+        if store is not None:
+            store.close()
+    return [int(p.exitcode or 0) for p in procs]
+
+
+@dataclass(frozen=True)
+class StudySummary:
+    n_trials: int
+    n_complete: int
+    n_pruned: int
+    n_failed: int
+    n_running: int
+    best_rmse: float | None
+    best_trial: int | None
+    best_params: dict[str, Any] | None
+    history: list[dict[str, Any]]
+
+
+def summarize(storage: str, study_name: str, base_params: Mapping[str, Any]) -> StudySummary:
+    """Counts, the best complete trial and every trial's value, read back from the storage."""
+    store = open_storage(storage)
+    try:
+        study = optuna.load_study(study_name=study_name, storage=store.storage)
+        trials = study.get_trials(deepcopy=False)
+    finally:
+        store.close()
+    complete = [t for t in trials if t.state == TrialState.COMPLETE and t.value is not None
+                and math.isfinite(t.value)]
+    best = min(complete, key=lambda t: (t.value, t.number)) if complete else None
+    history = []
+    for t in sorted(trials, key=lambda t: t.number):
+        last = None
+        if t.intermediate_values:
+            last = t.intermediate_values[max(t.intermediate_values)]
+        history.append({"number": t.number, "state": t.state.name.lower(),
+                        "value": t.value, "last_reported": last,
+                        "folds_scored": (len(t.intermediate_values) + 1
+                                         if t.state == TrialState.COMPLETE
+                                         else len(t.intermediate_values))})
+    states = [t.state for t in trials]
+    return StudySummary(
+        n_trials=sum(s in FINISHED_STATES for s in states),
+        n_complete=states.count(TrialState.COMPLETE),
+        n_pruned=states.count(TrialState.PRUNED),
+        n_failed=states.count(TrialState.FAIL),
+        n_running=states.count(TrialState.RUNNING),
+        best_rmse=None if best is None else float(best.value),
+        best_trial=None if best is None else best.number,
+        best_params=None if best is None else params_from_trial(best.params, base_params),
+        history=history)
+
+
+def storage_label(spec: str) -> str:
+    return describe(spec)

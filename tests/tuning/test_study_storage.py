@@ -1,0 +1,102 @@
+"""Several worker processes on one study: exact trial budget, nothing lost or duplicated."""
+
+from __future__ import annotations
+
+import json
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from graspstate.errors import InputError
+from graspstate.tuning.storage import open_storage
+from graspstate.tuning.study import TuneRequest, prepare_study, run_workers, summarize
+
+from .conftest import BASE_PARAMS, FAKE_FACTORY
+
+
+def _request(tmp_path, storage, *, n_trials, workers, study="s", seed=0):
+    return TuneRequest(dataset=tmp_path, n_trials=n_trials, storage=str(storage),
+                       study_name=study, seed=seed, workers=workers,
+                       base_params=dict(BASE_PARAMS), objective_factory=FAKE_FACTORY)
+
+
+def check_study(storage: str, study_name: str, n_trials: int, n_workers: int) -> None:
+    store = open_storage(storage)
+    try:
+        trials = optuna.load_study(study_name=study_name, storage=store.storage).get_trials()
+    finally:
+        store.close()
+    assert len(trials) == n_trials
+    assert sorted(t.number for t in trials) == list(range(n_trials))
+    assert len({t._trial_id for t in trials}) == n_trials
+    assert all(t.state in (TrialState.COMPLETE, TrialState.PRUNED) for t in trials)
+    # Seeded per worker: no two trials sampled the same point.
+    assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == n_trials
+    assert len({t.user_attrs["worker"] for t in trials}) == n_workers
+    # The pruner saw the folds: complete trials reported every fold but the last.
+    for t in trials:
+        if t.state == TrialState.COMPLETE:
+            assert sorted(t.intermediate_values) == [0, 1, 2]
+
+
+def test_two_workers_on_a_journal_file(tmp_path):
+    journal = tmp_path / "study.journal"
+    (tmp_path / "expect_workers").write_text("2")
+    request = _request(tmp_path, journal, n_trials=24, workers=2)
+    prepare_study(request, {"objects": ["a"]})
+    codes = run_workers(request)
+    assert codes == [0, 0]
+    check_study(str(journal), "s", 24, 2)
+    summary = summarize(str(journal), "s", BASE_PARAMS)
+    assert summary.n_trials == 24 and summary.n_failed == 0 and summary.n_running == 0
+    assert summary.n_complete + summary.n_pruned == 24
+    assert summary.best_rmse == min(h["value"] for h in summary.history
+                                    if h["state"] == "complete")
+    assert summary.best_params["encoding"] == "ordinal"
+
+    # Joining the study later with a larger budget adds exactly the missing trials.
+    for f in tmp_path.glob("worker-*"):
+        f.unlink()
+    (tmp_path / "expect_workers").unlink()
+    more = _request(tmp_path, journal, n_trials=30, workers=1, seed=1)
+    prepare_study(more, {"objects": ["a"]})
+    run_workers(more)
+    store = open_storage(str(journal))
+    trials = optuna.load_study(study_name="s", storage=store.storage).get_trials()
+    store.close()
+    assert sorted(t.number for t in trials) == list(range(30))
+    assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == 30
+
+
+def test_budget_already_met_runs_nothing(tmp_path):
+    journal = tmp_path / "j.journal"
+    request = _request(tmp_path, journal, n_trials=3, workers=1)
+    prepare_study(request, {"objects": ["a"]})
+    run_workers(request)
+    run_workers(request)
+    assert summarize(str(journal), "s", BASE_PARAMS).n_trials == 3
+
+
+def test_joining_a_study_made_on_other_data_is_refused(tmp_path):
+    journal = tmp_path / "j.journal"
+    prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["a"]})
+    with pytest.raises(InputError, match="different data"):
+        prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["b"]})
+
+
+def test_same_seed_one_worker_repeats_itself(tmp_path):
+    values = []
+    for name in ("one", "two"):
+        journal = tmp_path / f"{name}.journal"
+        request = _request(tmp_path, journal, n_trials=14, workers=1, seed=7)
+        prepare_study(request, {"objects": ["a"]})
+        run_workers(request)
+        values.append([h["value"] for h in summarize(str(journal), "s", BASE_PARAMS).history])
+    assert values[0] == values[1]
+
+
+@pytest.mark.parametrize("spec", ["sqlite:///x.db", "mysql://u@h/db", ""])
+def test_unsupported_storage_is_an_input_error(spec):
+    with pytest.raises(InputError, match="--storage"):
+        open_storage(spec)
