@@ -1,0 +1,81 @@
+"""Simulated transport: motion profiles against integration by hand, slip and damage rules."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graspstate.sim.transport import (
+    G,
+    TransportPlan,
+    required_shear_N,
+    simulate_transport,
+    transport_profile,
+    trapezoid,
+)
+
+
+@pytest.mark.parametrize("dist,v,a", [(2.0, 0.22, 0.3), (0.1, 0.1, 0.5), (0.01, 1.0, 0.5),
+                                      (math.pi / 2, 0.6, 1.0)])
+def test_trapezoid_covers_the_distance_within_limits(dist: float, v: float, a: float) -> None:
+    dt = 1e-3
+    t, vel, acc = trapezoid(dist, v, a, dt)
+    assert vel.max() <= v + 1e-12 and np.abs(acc).max() <= a + 1e-12
+    assert vel[0] == 0.0 and vel[-1] == pytest.approx(0.0, abs=a * dt)
+    covered = float(np.sum(0.5 * (vel[1:] + vel[:-1]) * np.diff(t)))
+    assert covered == pytest.approx(dist, rel=5e-3)
+    # velocity is the integral of the acceleration
+    vel_from_acc = np.concatenate([[0.0], np.cumsum(acc[:-1] * np.diff(t))])
+    np.testing.assert_allclose(vel_from_acc, vel, atol=2 * a * dt)
+
+
+def test_profile_ends_at_rest_facing_90_degrees() -> None:
+    plan = TransportPlan(dt_s=1e-3)
+    t, accel, phase = transport_profile(plan)
+    assert set(np.unique(phase)) == {0, 1, 2, 3}
+    move = phase == 2
+    ax, ay = accel[move, 0], accel[move, 1]
+    assert np.abs(ax).max() < 1e-9 and np.abs(ay).max() == pytest.approx(0.3)
+    rot = phase == 1
+    centripetal = plan.rotate_speed_rad_s**2 * plan.radius_m
+    tangential = plan.rotate_accel_rad_s2 * plan.radius_m
+    assert np.linalg.norm(accel[rot, :2], axis=1).max() <= math.hypot(centripetal,
+                                                                     tangential) + 1e-9
+    assert np.linalg.norm(accel[rot, :2], axis=1).max() >= centripetal - 1e-9
+    # vertical motion returns to the start height: net integral of a_z dt twice is zero
+    vz = np.cumsum(accel[:, 2]) * plan.dt_s
+    assert abs(vz[-1]) < 1e-9
+    assert t[-1] > 2.0 / plan.move_speed_m_s  # the 2 m drive alone takes > 9 s
+
+
+def test_static_hold_matches_coulomb_by_hand() -> None:
+    still = TransportPlan(lift_m=0, rotate_rad=0, move_m=0)
+    m, mu = 0.1, 0.5
+    f_min = m * G / (2 * mu)  # 2 mu F = m g
+    assert simulate_transport(f_min * 1.001, mass_kg=m, friction=mu, onset_force_N=5,
+                              plan=still).success
+    out = simulate_transport(f_min * 0.999, mass_kg=m, friction=mu, onset_force_N=5, plan=still)
+    assert out.slipped and not out.success and out.slip_phase == "lift"
+    assert out.margin == pytest.approx(0.999, rel=1e-9)
+
+
+def test_accelerations_need_more_grip_than_standing_still() -> None:
+    m, mu = 0.05, 0.6
+    _t, accel, _ = transport_profile()
+    peak = required_shear_N(m, accel).max()
+    assert peak == pytest.approx(m * (G + 0.5), rel=1e-9)  # lift's upward acceleration
+    f_static = m * G / (2 * mu)
+    out = simulate_transport(f_static * 1.02, mass_kg=m, friction=mu, onset_force_N=5)
+    assert out.slipped and out.slip_phase == "lift"
+    assert simulate_transport(peak / (2 * mu) * 1.001, mass_kg=m, friction=mu,
+                              onset_force_N=5).success
+
+
+def test_damage_at_or_past_onset() -> None:
+    out = simulate_transport(0.8, mass_kg=0.01, friction=0.5, onset_force_N=0.8)
+    assert out.damaged and not out.slipped and not out.success
+    assert simulate_transport(0.79, mass_kg=0.01, friction=0.5, onset_force_N=0.8).success
+    with pytest.raises(ValueError):
+        simulate_transport(float("nan"), mass_kg=0.01, friction=0.5, onset_force_N=0.8)
