@@ -131,9 +131,28 @@ def settled_features(tactile_last: np.ndarray, baseline: np.ndarray, force_N: fl
     out = np.empty(3) if out is None else out
     dz = tactile_last[:, :, 2] - baseline[:, :, 2]
     np.maximum(dz, 0.0, out=dz)
-    out[0:2] = dz.mean(axis=1)
+    out[0] = dz[0].sum() / dz.shape[1]
+    out[1] = dz[1].sum() / dz.shape[1]
     out[2] = force_N
     return out
+
+
+class _FastScaler:
+    """:meth:`FeatureScaler.transform` for one row, with the constants computed once."""
+
+    def __init__(self, scaler: FeatureScaler) -> None:
+        if scaler.low_ is None or scaler.high_ is None:
+            raise RuntimeError("the object's FeatureScaler is not fitted")
+        span = np.asarray(scaler.high_, dtype=np.float64) - scaler.low_
+        self.low = np.asarray(scaler.low_, dtype=np.float64)
+        self.inv = np.where(span > 0, 1.0 / np.where(span > 0, span, 1.0), 0.0)
+        self.live = span > 0
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        u = (raw - self.low) * self.inv
+        np.clip(u, 0.0, 1.0, out=u)
+        u[~self.live] = 0.0
+        return u
 
 
 class ForceAdjuster:
@@ -207,6 +226,7 @@ class _Run:
         self.steps: list[StepRecord] = []
         self.commands: list[float] = []
         self.baseline: np.ndarray | None = None
+        self.settled_force: list[float] = []
         self.t0 = clock.now()
 
     # ------------------------------------------------------------ actuation
@@ -228,22 +248,30 @@ class _Run:
         return value
 
     def sample(self, k: int) -> None:
-        reading = self._timed("tactile", self.tactile.read)
-        tac = np.asarray(reading, dtype=np.float64)
+        start = self.clock.now()
+        tac = self.tactile.read()
+        if type(tac) is not np.ndarray or tac.dtype != np.float64:
+            tac = np.asarray(tac, dtype=np.float64)
         if tac.shape != TACTILE_SHAPE:
             raise SensorFault(f"tactile reading has shape {tac.shape}, expected {TACTILE_SHAPE}")
-        if not np.all(np.isfinite(tac)):
+        force = float(self.gripper.read_force())
+        end = self.clock.now()
+        if end - start > self.cfg.read_timeout_s:
+            raise SensorTimeout(f"sensor reads took {end - start:.3f} s "
+                                f"(limit {self.cfg.read_timeout_s:g} s)")
+        if not np.isfinite(tac).all():
             raise SensorFault("tactile reading holds a non-finite value")
-        force = float(self._timed("force", self.gripper.read_force))
         if not math.isfinite(force):
             raise SensorFault(f"force reading is not finite: {force!r}")
-        t = self.clock.now() - self.t0
-        if self.n and t <= self.time_s[self.n - 1]:
-            t = float(np.nextafter(self.time_s[self.n - 1], np.inf))
+        t = end - self.t0
         i = self.n
-        self.time_s[i], self.force_N[i], self.step[i] = t, force, k
+        if i and t <= self.time_s[i - 1]:
+            t = float(np.nextafter(self.time_s[i - 1], np.inf))
+        self.time_s[i] = t
+        self.force_N[i] = force
+        self.step[i] = k
         self.tac[i] = tac
-        self.n += 1
+        self.n = i + 1
         if self.camera is not None:
             frame, ft = self._timed("camera", self.camera.read)
             ft = float(ft) - self.t0
@@ -256,6 +284,7 @@ class _Run:
         cfg = self.cfg
         dt = cfg.step_duration_s / cfg.samples_per_step
         raw = np.empty(3)
+        scale = _FastScaler(scaler)
         for k, force in enumerate(self.ladder):
             try:
                 self.command(force)
@@ -278,11 +307,12 @@ class _Run:
                 self.baseline = np.median(self.tac[first], axis=0)
             last = self.n - 1
             assert self.baseline is not None
-            settled_features(self.tac[last].copy(), self.baseline, self.force_N[last], raw)
+            settled_features(self.tac[last], self.baseline, self.force_N[last], raw)
+            self.settled_force.append(float(self.force_N[last]))
             stuck = self._stuck_force(k)
             if stuck:
                 return FORCE_STUCK, stuck
-            u = scaler.transform(raw)
+            u = scale(raw)
             try:
                 state, scores = predictor.step(u)
                 state = int(state)
@@ -308,11 +338,9 @@ class _Run:
         m = self.cfg.stuck_steps
         if m < 1 or k < m:
             return None
-        idx = np.flatnonzero(np.r_[self.step[1: self.n] != self.step[: self.n - 1], True])
-        settled = self.force_N[idx]
-        window = settled[-(m + 1):]
+        window = self.settled_force[-(m + 1):]
         rise = self.ladder[k] - self.ladder[k - m]
-        if rise > 0 and float(np.ptp(window)) < self.cfg.stuck_tolerance_N:
+        if rise > 0 and max(window) - min(window) < self.cfg.stuck_tolerance_N:
             return (f"force reading stuck near {window[-1]:.4g} N over {m} steps while the "
                     f"command rose {rise:.3g} N")
         return None

@@ -1,0 +1,173 @@
+"""Per-step overhead of the ForceAdjuster itself (sensors, robot and predictor excluded).
+
+Runs full 14-step ramps against instant in-memory sensors and a constant predictor, times
+every call into them, and reports the controller's own time per force step:
+
+    overhead_step = (wall time of the ramp - time inside sensor/robot/clock/predictor) / steps
+
+The peer, in the same run, is the obvious way to build u_k: recompute the features of the
+whole trial so far with :func:`graspstate.features.raw_step_features` at every step (what an
+offline pipeline does), timed on the same samples. Also reports one ESN step of the real GSP
+when ``graspstate.predictor`` is available, to put the overhead in proportion.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_control.py [--runs 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from graspstate.control.force_adjuster import ForceAdjuster  # noqa: E402
+from graspstate.data.trial import Trial  # noqa: E402
+from graspstate.features import FeatureScaler, raw_step_features  # noqa: E402
+from graspstate.states import APPROPRIATE  # noqa: E402
+
+SAMPLES_PER_STEP = 10
+
+
+class Meter:
+    def __init__(self) -> None:
+        self.inside = 0.0
+
+    def timed(self, fn):  # noqa: ANN001, ANN201
+        def wrapper(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.inside += time.perf_counter() - t
+        return wrapper
+
+
+class InstantRig:
+    def __init__(self, meter: Meter, rng: np.random.Generator) -> None:
+        self.readings = 37400 + rng.normal(0, 2, (64, 2, 16, 3))
+        self.i = 0
+        self.force = 0.0
+        self.t = 0.0
+        self.apply_force = meter.timed(self._apply)
+        self.read_force = meter.timed(self._read_force)
+        self.read = meter.timed(self._read)
+        self.now = meter.timed(self._now)
+        self.sleep = meter.timed(self._sleep)
+
+    def _apply(self, f: float) -> None:
+        self.force = f
+
+    def _read_force(self) -> float:
+        return self.force
+
+    def _read(self) -> np.ndarray:
+        self.i = (self.i + 1) % 64
+        return self.readings[self.i]
+
+    def _now(self) -> float:
+        return self.t
+
+    def _sleep(self, s: float) -> None:
+        self.t += s
+
+
+class ConstantPredictor:
+    def __init__(self, meter: Meter) -> None:
+        self._scaler = FeatureScaler(np.zeros(3), np.array([3000.0, 3000.0, 1.4]))
+        self._scores = np.array([0.0, 1.0, 0.0])
+        self.step = meter.timed(self._step)
+
+    def use(self, name: str) -> None:
+        return None
+
+    def reset(self) -> None:
+        return None
+
+    def scaler(self, name: str) -> FeatureScaler:
+        return self._scaler
+
+    def _step(self, u: np.ndarray) -> tuple[int, np.ndarray]:
+        return APPROPRIATE, self._scores
+
+
+def controller_overhead(runs: int, seed: int) -> tuple[list[float], Trial]:
+    rng = np.random.default_rng(seed)
+    adjuster = ForceAdjuster(samples_per_step=SAMPLES_PER_STEP, record_camera=False)
+    per_step = []
+    trial = None
+    for _ in range(runs):
+        meter = Meter()
+        rig = InstantRig(meter, rng)
+        pred = ConstantPredictor(meter)
+        t = time.perf_counter()
+        result = adjuster.run(pred, "bench", rig, rig, clock=rig)
+        wall = time.perf_counter() - t
+        steps = len(result.steps)
+        per_step.append((wall - meter.inside) / steps)
+        trial = result.trial
+    assert trial is not None
+    return per_step, trial
+
+
+def peer_recompute(trial: Trial, runs: int) -> list[float]:
+    """u_k by recomputing the features of the trial so far at every step."""
+    scaler = FeatureScaler(np.zeros(3), np.array([3000.0, 3000.0, 1.4]))
+    ends = np.flatnonzero(np.r_[trial.step[1:] != trial.step[:-1], True]) + 1
+    out = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        for end in ends:
+            part = Trial(trial.object, trial.trial_id, trial.time_s[:end], trial.force_N[:end],
+                         trial.step[:end], trial.tactile[:end])
+            scaler.transform(raw_step_features(part)[-1])
+        out.append((time.perf_counter() - t) / len(ends))
+    return out
+
+
+def esn_step_time(runs: int) -> float | None:
+    try:
+        from graspstate.predictor.esn import EchoStateNetwork  # type: ignore[attr-defined]
+    except Exception:  # the predictor is not there (or has another shape): skip
+        return None
+    try:
+        esn = EchoStateNetwork(seed=0)
+        state = esn.initial_state() if hasattr(esn, "initial_state") else None
+        u = np.array([0.3, 0.3, 0.5])
+        times = []
+        for _ in range(runs):
+            t = time.perf_counter()
+            state = esn.step(state, u) if state is not None else esn.step(u)
+            times.append(time.perf_counter() - t)
+        return statistics.median(times)
+    except Exception:
+        return None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    controller_overhead(20, args.seed)  # warm up
+    ours, trial = controller_overhead(args.runs, args.seed)
+    peer = peer_recompute(trial, args.runs)
+    med, p90 = statistics.median(ours), float(np.percentile(ours, 90))
+    peer_med = statistics.median(peer)
+    print(f"ForceAdjuster own overhead per force step ({SAMPLES_PER_STEP} samples/step, "
+          f"{args.runs} ramps of 14 steps):")
+    print(f"  median {med * 1e6:8.1f} us   p90 {p90 * 1e6:8.1f} us   (target: median <= 100 us)")
+    print(f"peer: recompute features of the trial so far each step: median "
+          f"{peer_med * 1e6:8.1f} us")
+    print(f"ratio peer / ours: {peer_med / med:6.2f}x")
+    esn = esn_step_time(args.runs)
+    if esn is not None:
+        print(f"for scale: one ESN step of the GSP: median {esn * 1e6:8.1f} us")
+    print("PASS" if med <= 100e-6 else "FAIL", "median <= 100 us")
+
+
+if __name__ == "__main__":
+    main()
