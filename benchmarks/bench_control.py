@@ -22,12 +22,12 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from graspstate.control.force_adjuster import ForceAdjuster  # noqa: E402
-from graspstate.data.trial import Trial  # noqa: E402
-from graspstate.features import FeatureScaler, raw_step_features  # noqa: E402
-from graspstate.states import APPROPRIATE  # noqa: E402
+from graspstate.control.force_adjuster import ForceAdjuster
+from graspstate.data.trial import Trial
+from graspstate.features import FeatureScaler, raw_step_features
+from graspstate.states import APPROPRIATE
 
 SAMPLES_PER_STEP = 10
 
@@ -36,8 +36,8 @@ class Meter:
     def __init__(self) -> None:
         self.inside = 0.0
 
-    def timed(self, fn):  # noqa: ANN001, ANN201
-        def wrapper(*a, **k):  # noqa: ANN002, ANN003, ANN202
+    def timed(self, fn):
+        def wrapper(*a, **k):
             t = time.perf_counter()
             try:
                 return fn(*a, **k)
