@@ -1,0 +1,149 @@
+"""``graspstate tune``: the Optuna hyperparameter search of §IV-C (see docs/tuning.md)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from graspstate.cli.app import App, Output, fmt
+from graspstate.errors import InputError
+
+STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+def register(app: App) -> None:
+    app.command("tune", "search the ESN and ridge hyperparameters with Optuna (RMSE of the "
+                "ordinal readout, 4-fold predictability protocol, all objects)",
+                _configure, _run)
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path, help="dataset folder (every trial annotated)")
+    p.add_argument("--trials", type=int, default=60,
+                   help="trial budget of the study, counted over all workers and earlier runs "
+                        "(complete + pruned; default 60)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes on this machine (default 1)")
+    p.add_argument("--storage", default=None,
+                   help="journal file path, or postgresql://user:pass@host:port/db for workers "
+                        "on several machines (default OUT/study.journal)")
+    p.add_argument("--study", default="gsp", help="study name (default gsp); the same "
+                   "--storage and --study join an existing study")
+    p.add_argument("--seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
+    p.add_argument("--params", type=Path, default=None,
+                   help="hyperparameter file whose unsearched keys (encoding, seed, "
+                        "sparsity_meaning) the search keeps (default: the paper's set)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for params.json, history.png, summary.json (default "
+                        "DATASET/_cache/tune/STUDY)")
+
+
+def _run(args: argparse.Namespace, out: Output) -> int:
+    from graspstate.data.atomic import atomic_write_json
+    from graspstate.data.store import Dataset
+    from graspstate.predictor.params import load_params, save_params
+    from graspstate.tuning.objective import build_objective
+    from graspstate.tuning.plot import history_png
+    from graspstate.tuning.storage import describe, is_postgres_url
+    from graspstate.tuning.study import (
+        TuneRequest,
+        full_rmse,
+        prepare_study,
+        run_workers,
+        summarize,
+    )
+
+    optuna_quiet()
+    if args.trials < 1:
+        raise InputError("must be at least 1", field="--trials", value=args.trials)
+    if args.workers < 1:
+        raise InputError("must be at least 1", field="--workers", value=args.workers)
+    if not STUDY_NAME.fullmatch(args.study):
+        raise InputError("letters, digits, '.', '_' and '-' only (at most 64)",
+                         field="--study", value=args.study)
+    dataset = Dataset(args.dataset)
+    out_dir = args.out if args.out is not None else dataset.cache_dir("tune") / args.study
+    out_dir.mkdir(parents=True, exist_ok=True)
+    storage = args.storage if args.storage is not None else str(out_dir / "study.journal")
+    if not is_postgres_url(storage):
+        storage = str(Path(storage).resolve())
+    paper = load_params(None)
+    base = load_params(args.params) if args.params is not None else paper
+    objective = build_objective(args.dataset)  # validates the data before any worker starts
+    request = TuneRequest(dataset=args.dataset.resolve(), n_trials=args.trials,
+                          storage=storage, study_name=args.study, seed=args.seed,
+                          workers=args.workers, base_params=dict(base))
+    prepare_study(request, objective.fingerprint())
+    out.info(f"study {args.study!r} on {describe(storage)}: {args.trials} trials, "
+             f"{args.workers} worker(s), {objective.describe()}")
+
+    started = time.perf_counter()
+    with out.progress("tuning", args.trials) as advance:
+        seen = [0]
+
+        def on_poll(n_finished: int) -> None:
+            if n_finished > seen[0]:
+                advance(n_finished - seen[0])
+                seen[0] = n_finished
+
+        codes = run_workers(request, on_poll=on_poll)
+    elapsed = time.perf_counter() - started
+    if any(codes):
+        out.info(f"worker exit codes {codes}: see the traceback above")
+        return 1
+    summary = summarize(storage, args.study, base)
+    paper_rmse = full_rmse(objective, paper)
+
+    params_file = out_dir / "params.json"
+    if summary.best_params is not None:
+        save_params(params_file, summary.best_params)
+    png = out_dir / "history.png"
+    history_png(png, summary.history, paper_rmse=paper_rmse,
+                title=f"study {args.study}: {summary.n_trials} trials "
+                      f"({summary.n_pruned} pruned)")
+    payload: dict[str, Any] = {
+        "n_trials": summary.n_trials, "n_complete": summary.n_complete,
+        "n_pruned": summary.n_pruned, "n_failed": summary.n_failed,
+        "best_rmse": summary.best_rmse, "paper_rmse": paper_rmse,
+        "best_no_worse_than_paper": (summary.best_rmse is not None
+                                     and summary.best_rmse <= paper_rmse),
+        "best_trial": summary.best_trial, "best_params": summary.best_params,
+        "paper_params": paper, "study": args.study, "storage": describe(storage),
+        "workers": args.workers, "seed": args.seed, "elapsed_s": elapsed,
+        "params_file": str(params_file) if summary.best_params is not None else None,
+        "history_png": str(png), "objective": objective.describe(),
+    }
+    atomic_write_json(out_dir / "summary.json", payload)
+    out.emit(payload, lambda c: _render(c, payload))
+    return 0
+
+
+def _render(console: Any, p: dict[str, Any]) -> None:
+    table = Table(title=f"graspstate tune: study {p['study']}")
+    table.add_column("hyperparameter")
+    table.add_column("best", justify="right")
+    table.add_column("paper", justify="right")
+    best = p["best_params"] or {}
+    for key in ("n_units", "input_scaling", "spectral_radius", "sparsity", "leak_rate",
+                "ridge"):
+        b, q = best.get(key), p["paper_params"].get(key)
+        table.add_row(key, "—" if b is None else f"{b:.4g}", f"{q:.4g}")
+    table.add_row("RMSE", fmt(p["best_rmse"], 4), fmt(p["paper_rmse"], 4), style="bold")
+    console.print(table)
+    console.print(f"{p['n_trials']} trials ({p['n_complete']} complete, {p['n_pruned']} pruned, "
+                  f"{p['n_failed']} failed) in {p['elapsed_s']:.1f} s on {p['storage']}")
+    if p["params_file"]:
+        console.print(f"best set: {p['params_file']}  (use with --params)")
+    console.print(f"history: {p['history_png']}")
+
+
+def optuna_quiet() -> None:
+    """Optuna's per-trial INFO lines would drown the progress bar; warnings still show."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)

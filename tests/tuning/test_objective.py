@@ -1,0 +1,103 @@
+"""The tuning objective against an independent reference (per-sequence ESN + scikit-learn)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import optuna
+import pytest
+from sklearn.linear_model import Ridge
+
+from graspstate.data.store import Dataset
+from graspstate.errors import InputError
+from graspstate.features import FeatureScaler
+from graspstate.predictor.esn import EchoStateNetwork
+from graspstate.predictor.params import load_params
+from graspstate.tuning.objective import PredictabilityObjective, build_objective, labelled_sequences
+from graspstate.tuning.study import evaluate_trial, full_rmse
+
+from .conftest import make_dataset
+
+SMALL = {**load_params(None), "n_units": 120, "input_scaling": 0.9, "spectral_radius": 0.8,
+         "leak_rate": 0.5, "ridge": 1e-3}
+
+
+def reference_rmse(trials_by_object, params):
+    """Straight from the protocol: leave-one-trial-out per object, one ESN run per sequence,
+    scikit-learn's Ridge (intercept not penalised) on (x_t, s_{t+1}), pooled squared error."""
+    esn = EchoStateNetwork(n_units=params["n_units"], input_scaling=params["input_scaling"],
+                           spectral_radius=params["spectral_radius"],
+                           sparsity=params["sparsity"], leak_rate=params["leak_rate"],
+                           seed=params["seed"], sparsity_meaning=params["sparsity_meaning"])
+    errors = []
+    for seqs in trials_by_object.values():
+        for k in range(len(seqs)):
+            train = [s for j, s in enumerate(seqs) if j != k]
+            scaler = FeatureScaler().fit(s.raw for s in train)
+            x = np.vstack([esn.run(scaler.transform(s.raw))[:-1] for s in train])
+            y = np.concatenate([s.states[1:] for s in train])
+            model = Ridge(alpha=params["ridge"], solver="cholesky").fit(x, y)
+            test = seqs[k]
+            pred = model.predict(esn.run(scaler.transform(test.raw))[:-1])
+            errors.append(pred - test.states[1:])
+    e = np.concatenate(errors)
+    return math.sqrt(float(e @ e) / e.size)
+
+
+def test_objective_matches_the_reference(tune_dataset):
+    objective = build_objective(tune_dataset)
+    assert objective.n_folds == 4
+    by_object = {}
+    for s in labelled_sequences(list(Dataset(tune_dataset).trials())):
+        by_object.setdefault(s.object, []).append(s)
+    assert full_rmse(objective, SMALL) == pytest.approx(reference_rmse(by_object, SMALL),
+                                                         rel=1e-7)
+    assert full_rmse(objective, SMALL) > 0
+
+
+def test_folds_pool_into_the_full_rmse(tune_dataset):
+    objective = build_objective(tune_dataset)
+    errors = [objective.fold_errors(SMALL, k) for k in range(4)]
+    assert all(n == 3 * 13 for _, n in errors)  # 3 objects x one test trial x 13 steps ahead
+    assert full_rmse(objective, SMALL) == pytest.approx(
+        math.sqrt(sum(e for e, _ in errors) / sum(n for _, n in errors)))
+
+
+def test_too_few_trials_is_an_input_error(tmp_path):
+    root = make_dataset(tmp_path / "ds", n_objects=2, n_trials=1)
+    with pytest.raises(InputError, match="at least 2 annotated trials"):
+        build_objective(root)
+
+
+def test_objects_with_one_trial_are_skipped(tmp_path, tune_dataset):
+    seqs = labelled_sequences(list(Dataset(tune_dataset).trials()))
+    lonely = [s for s in seqs if s.object == "obj2"][:1]
+    objective = PredictabilityObjective([s for s in seqs if s.object != "obj2"] + lonely)
+    assert objective.skipped_objects_ == ["obj2"]
+    assert set(objective.objects_) == {"obj0", "obj1"}
+
+
+class CountingObjective:
+    def __init__(self, inner):
+        self.inner, self.n_folds, self.calls = inner, inner.n_folds, []
+
+    def fold_errors(self, params, fold):
+        self.calls.append(fold)
+        return self.inner.fold_errors(params, fold)
+
+
+def test_a_poor_trial_is_pruned_after_its_first_fold(tune_dataset):
+    study = optuna.create_study(pruner=optuna.pruners.MedianPruner(n_startup_trials=5,
+                                                                    n_warmup_steps=0))
+    dist = {"x": optuna.distributions.FloatDistribution(0, 1)}
+    for i in range(5):  # five finished trials that were perfect at every fold
+        study.add_trial(optuna.trial.create_trial(
+            params={"x": i / 10}, distributions=dist, value=0.0,
+            intermediate_values={0: 0.0, 1: 0.0, 2: 0.0}))
+    objective = CountingObjective(build_objective(tune_dataset))
+    trial = study.ask()
+    with pytest.raises(optuna.TrialPruned):
+        evaluate_trial(trial, objective, SMALL)
+    assert objective.calls == [0]
+    assert trial.params.keys() >= {"n_units", "ridge", "leak_rate"}
