@@ -1,0 +1,75 @@
+"""The stability report from stored closed-loop trials, checked against scikit-learn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.metrics import accuracy_score, f1_score
+
+from graspstate.control.force_adjuster import ForceAdjuster
+from graspstate.data.store import Dataset
+from graspstate.evaluation.stability import PAPER_TABLE, closed_loop_pairs, stability_report
+from graspstate.features import step_times
+
+from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
+
+
+def _closed_loop(obj_name: str, seed: int, deform_N: float, gt_grasp_step: int,
+                 gt_deform_step: int, success: bool):
+    obj = SpringObject(seed=seed)
+    pred = ThresholdPredictor((0.35 - 0.1) / 1.3, (deform_N - 0.1) / 1.3, force_scaler())
+    res = ForceAdjuster(samples_per_step=3, step_duration_s=0.3).run(
+        pred, obj_name, obj, obj, clock=ManualClock(), trial_id=f"cl-{seed}")
+    trial = res.trial
+    times = step_times(trial)
+    # ground truth: boundaries half a step before the given steps (or never reached)
+    def t_at(k: int) -> float | None:
+        return float(times[k] - 0.05) if k < times.size else None
+    trial.extra["ground_truth"] = {"t_grasp_s": t_at(gt_grasp_step),
+                                   "t_deform_s": t_at(gt_deform_step), "seed": seed}
+    trial.extra["transport"] = {"success": success}
+    return trial
+
+
+def test_report_matches_sklearn_on_the_one_step_ahead_pairs(tmp_path: Path) -> None:
+    trials = [_closed_loop("rice_ball", 1, 0.85, 3, 8, True),
+              _closed_loop("rice_ball", 2, 0.75, 2, 9, True),
+              _closed_loop("paper_cup", 3, 0.95, 3, 6, False)]
+    ds = Dataset.create(tmp_path / "runs")
+    ds.add_trials(trials)
+    stored = list(ds.trials())
+    report = stability_report(stored, figure=tmp_path / "fig.png")
+    assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = {r["trial_id"]: r for r in report["trials"]}
+    # by hand: trial cl-1 stops at 0.8 N (step 7); GT appropriate = steps 3..7
+    assert rows["cl-1"]["chosen_force_N"] == pytest.approx(0.8)
+    assert rows["cl-1"]["in_appropriate_interval"] is True
+    assert rows["cl-1"]["gt_appropriate_N"] == pytest.approx([0.4, 0.8])
+    # cl-3: held 0.9 N but GT deformation starts at step 6 (0.7 N): outside the interval
+    assert rows["cl-3"]["in_appropriate_interval"] is False
+    truth, pred = [], []
+    for trial in stored:
+        r = rows[trial.trial_id]
+        t, p = closed_loop_pairs(np.array(r["predicted_next"]), np.array(r["gt_states"]))
+        assert t.size == len(r["gt_states"]) - 1
+        truth.append(t)
+        pred.append(p)
+    t_all, p_all = np.concatenate(truth), np.concatenate(pred)
+    assert report["overall"]["accuracy"] == pytest.approx(accuracy_score(t_all, p_all))
+    assert report["overall"]["f1"] == pytest.approx(f1_score(t_all, p_all, average="macro"))
+    rice = [i for i, trial in enumerate(stored) if trial.object == "rice_ball"]
+    assert len(rice) == 2
+    rice_t = np.concatenate([truth[i] for i in rice])
+    rice_p = np.concatenate([pred[i] for i in rice])
+    assert report["per_object"]["rice_ball"]["accuracy"] == pytest.approx(
+        accuracy_score(rice_t, rice_p))
+    assert report["per_object"]["rice_ball"]["paper"] == PAPER_TABLE["rice_ball"]
+    assert report["overall"]["transport_success"] == 2
+    assert report["overall"]["in_appropriate_interval"] == 2
+
+
+def test_a_run_that_is_not_closed_loop_is_refused(make_trial) -> None:
+    with pytest.raises(ValueError, match="not a closed-loop"):
+        stability_report([make_trial()])
