@@ -1,0 +1,291 @@
+"""The echo state network of the GSP (paper §III-C, Jaeger 2001): a fixed random reservoir.
+
+State update (leaky integrator, state 0 at the start of every sequence)::
+
+    x_t = (1 − a) · x_{t−1} + a · tanh(W_in · u_t + W · x_{t−1} + b),   x_{−1} = 0
+
+with ``a`` the leak rate, ``u_t`` ∈ R³ the sensor vector and ``x_t`` ∈ Rⁿ.
+
+Initialisation, from ``numpy.random.SeedSequence(seed).spawn(3)`` (one child generator for
+W, one for W_in, one for b, so changing one never moves the others):
+
+- ``W`` (n×n, sparse): exactly ``round(c·n²)`` non-zeros at uniformly random positions,
+  values N(0, 1), then rescaled so that its spectral radius ρ(W) = max |λ_i(W)| equals
+  ``spectral_radius``. ρ is computed by implicitly restarted Arnoldi (ARPACK, largest
+  magnitude eigenvalue) to a relative tolerance of ``SR_TOL``; the dense LAPACK eigenvalue
+  solver is the fallback if Arnoldi does not converge.
+- ``W_in`` (n×3): Bernoulli ±1 entries times ``input_scaling`` (ReservoirPy's default
+  input initialiser), with ``input_connectivity`` the fraction of non-zero entries.
+- ``b`` (n,): Bernoulli ±1 times ``bias_scaling`` (ReservoirPy 0.3's default input bias).
+
+The connectivity ``c`` depends on how "Sparsity of connections 0.816" (paper Table II) is
+read, chosen explicitly with ``sparsity_meaning``:
+
+- ``"fraction_zero"`` (default, the literal reading): 81.6 % of W is zero, ``c = 1 − 0.816``;
+- ``"connectivity"``: the paper's value is ReservoirPy's ``rc_connectivity`` renamed,
+  ``c = 0.816``.
+
+Precision: ``dtype=np.float64`` computes states equal to ReservoirPy's to 1e-9 given the same
+matrices; ``dtype=np.float32`` keeps the float64 matrices as the reference (``W_`` etc. are
+always float64) and runs in single precision (states within 1e-5 of float64).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+from graspstate.features import N_FEATURES
+from graspstate.predictor import kernels
+
+SparsityMeaning = Literal["fraction_zero", "connectivity"]
+SPARSITY_MEANINGS: tuple[str, str] = ("fraction_zero", "connectivity")
+LAYOUTS = ("auto", "csr", "dense")
+SR_TOL = 1e-9
+
+
+def connectivity_from_sparsity(sparsity: float, meaning: str) -> float:
+    """Fraction of non-zero entries of W for a "sparsity" value read as ``meaning``."""
+    if meaning == "fraction_zero":
+        return 1.0 - float(sparsity)
+    if meaning == "connectivity":
+        return float(sparsity)
+    raise ValueError(f"sparsity_meaning must be one of {SPARSITY_MEANINGS}, got {meaning!r}")
+
+
+def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TOL) -> float:
+    """ρ(W) = max_i |λ_i(W)|: ARPACK's largest-magnitude eigenvalue, dense LAPACK fallback."""
+    n = w.shape[0]
+    if n <= 16:
+        return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
+    try:
+        vals = eigs(sp.csr_array(w), k=1, which="LM", tol=tol, maxiter=20 * n,
+                    v0=np.ones(n), return_eigenvectors=False)
+        return float(np.max(np.abs(vals)))
+    except ArpackNoConvergence:
+        return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
+
+
+def _dense(w: Any) -> np.ndarray:
+    return w.toarray() if sp.issparse(w) else np.asarray(w)
+
+
+def random_recurrent(n: int, connectivity: float, rng: np.random.Generator) -> sp.csr_array:
+    """W before rescaling: ``round(c·n²)`` N(0,1) values at distinct uniform positions."""
+    nnz = round(connectivity * n * n)
+    flat = np.sort(rng.choice(n * n, size=nnz, replace=False))
+    values = rng.standard_normal(nnz)
+    rows, cols = np.divmod(flat, n)
+    w = sp.csr_array((values, (rows, cols)), shape=(n, n))
+    w.sort_indices()
+    return w
+
+
+def bernoulli(shape: tuple[int, ...], connectivity: float, rng: np.random.Generator
+              ) -> np.ndarray:
+    """±1 with equal probability, each entry kept with probability ``connectivity``."""
+    signs = np.where(rng.random(shape) < 0.5, -1.0, 1.0)
+    if connectivity < 1.0:
+        signs *= rng.random(shape) < connectivity
+    return signs
+
+
+class EchoStateNetwork:
+    """A fixed leaky-integrator reservoir; see the module docstring for the equations.
+
+    Hyperparameters are the constructor's arguments (the paper's values are the defaults);
+    the reservoir is built from ``seed`` at construction. Learned/derived state:
+    ``W_`` (n×n ``scipy.sparse.csr_array``, float64), ``W_in_`` (n×3), ``bias_`` (n,),
+    ``connectivity_`` (fraction of non-zeros in W) and ``layout_`` (the compute layout).
+    """
+
+    def __init__(self, n_units: int = 628, input_scaling: float = 0.671,
+                 spectral_radius: float = 0.366, sparsity: float = 0.816,
+                 leak_rate: float = 0.808, seed: int = 0,
+                 sparsity_meaning: SparsityMeaning = "fraction_zero",
+                 dtype: Any = np.float64, *, n_inputs: int = N_FEATURES,
+                 bias_scaling: float = 1.0, input_connectivity: float = 1.0,
+                 layout: str = "auto") -> None:
+        self.n_units = n_units
+        self.input_scaling = input_scaling
+        self.spectral_radius = spectral_radius
+        self.sparsity = sparsity
+        self.leak_rate = leak_rate
+        self.seed = seed
+        self.sparsity_meaning = sparsity_meaning
+        self.dtype = dtype
+        self.n_inputs = n_inputs
+        self.bias_scaling = bias_scaling
+        self.input_connectivity = input_connectivity
+        self.layout = layout
+        self.initialize()
+
+    # ---------------------------------------------------------------- building
+    def initialize(self) -> EchoStateNetwork:
+        """Draw W, W_in and b from ``seed`` (see the module docstring)."""
+        _check_hyperparameters(self)
+        c = connectivity_from_sparsity(self.sparsity, self.sparsity_meaning)
+        if not 0.0 < c <= 1.0:
+            raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
+        rng_w, rng_in, rng_b = (np.random.default_rng(s) for s in
+                                np.random.SeedSequence(self.seed).spawn(3))
+        w = random_recurrent(self.n_units, c, rng_w)
+        rho = spectral_radius(w)
+        if rho > 0:
+            w = w * (self.spectral_radius / rho)
+        w_in = self.input_scaling * bernoulli((self.n_units, self.n_inputs),
+                                              self.input_connectivity, rng_in)
+        bias = self.bias_scaling * bernoulli((self.n_units,), 1.0, rng_b)
+        self.connectivity_ = c
+        return self._set_matrices(w, w_in, bias)
+
+    @classmethod
+    def from_matrices(cls, W: Any, W_in: np.ndarray, bias: np.ndarray, leak_rate: float,
+                      dtype: Any = np.float64, layout: str = "auto",
+                      **hyperparameters: Any) -> EchoStateNetwork:
+        """An ESN with given matrices (for loading a saved model or comparing libraries)."""
+        esn = cls.__new__(cls)
+        n = W.shape[0]
+        defaults = {"n_units": n, "input_scaling": float("nan"),
+                    "spectral_radius": float("nan"), "sparsity": float("nan"),
+                    "seed": -1, "sparsity_meaning": "fraction_zero",
+                    "n_inputs": np.asarray(W_in).shape[1], "bias_scaling": float("nan"),
+                    "input_connectivity": float("nan")}
+        defaults.update(hyperparameters)
+        for key, value in defaults.items():
+            setattr(esn, key, value)
+        esn.leak_rate = float(leak_rate)
+        esn.dtype = dtype
+        esn.layout = layout
+        w = sp.csr_array(W, dtype=np.float64)
+        w.sort_indices()
+        esn.connectivity_ = w.nnz / float(n * n)
+        return esn._set_matrices(w, np.asarray(W_in, dtype=np.float64),
+                                 np.asarray(bias, dtype=np.float64).reshape(n))
+
+    def _set_matrices(self, w: sp.csr_array, w_in: np.ndarray, bias: np.ndarray
+                      ) -> EchoStateNetwork:
+        n = w.shape[0]
+        if w.shape != (n, n) or w_in.shape[0] != n or bias.shape != (n,):
+            raise ValueError(f"inconsistent shapes W {w.shape}, W_in {w_in.shape}, "
+                             f"b {bias.shape}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        dt = np.dtype(self.dtype)
+        if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
+            raise ValueError(f"dtype must be float32 or float64, got {dt}")
+        self.W_ = sp.csr_array(w, dtype=np.float64)
+        self.W_in_ = np.ascontiguousarray(w_in, dtype=np.float64)
+        self.bias_ = np.ascontiguousarray(bias, dtype=np.float64)
+        self.layout_ = self._choose_layout(dt)
+        self._dt = dt
+        self._leak_c = dt.type(self.leak_rate)
+        self._w_in_c = kernels.as_compute(self.W_in_, dt)
+        self._bias_c = kernels.as_compute(self.bias_, dt)
+        w_c = sp.csr_array(self.W_, dtype=dt)
+        self._w_sparse_c = w_c
+        self._csr = (kernels.as_compute(w_c.data, dt),
+                     np.ascontiguousarray(w_c.indices, dtype=np.int32),
+                     np.ascontiguousarray(w_c.indptr, dtype=np.int32))
+        self._w_dense_c = (kernels.as_compute(self.W_.toarray(), dt)
+                           if self.layout_ == "dense" else None)
+        return self
+
+    def _choose_layout(self, dt: np.dtype) -> str:
+        if self.layout != "auto":
+            return self.layout
+        return "dense" if dt == np.dtype(np.float32) else "csr"
+
+    # ----------------------------------------------------------------- running
+    @property
+    def n_units_(self) -> int:
+        return int(self.W_.shape[0])
+
+    @property
+    def compute_dtype(self) -> np.dtype:
+        return self._dt
+
+    def zero_state(self) -> np.ndarray:
+        """x_{−1} = 0 in the compute dtype."""
+        return np.zeros(self.n_units_, dtype=self._dt)
+
+    def step(self, u: np.ndarray, x: np.ndarray, scratch: np.ndarray | None = None
+             ) -> np.ndarray:
+        """One update of ``x`` **in place** (compute dtype, C-contiguous); returns ``x``."""
+        u_c = np.ascontiguousarray(u, dtype=self._dt).reshape(self.n_inputs)
+        pre = scratch if scratch is not None else np.empty_like(x)
+        if self.layout_ == "dense":
+            kernels.step_dense(self._w_dense_c, self._w_in_c, self._bias_c, self._leak_c,
+                               u_c, x, pre)
+        else:
+            d, i, p = self._csr
+            kernels.step_csr(d, i, p, self._w_in_c, self._bias_c, self._leak_c, u_c, x, pre)
+        return x
+
+    def run(self, U: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """States (T, n) for inputs U (T, 3), from x_{−1} = ``x0`` (default 0)."""
+        U_c = self._inputs(U)
+        x = self.zero_state() if x0 is None else np.array(x0, dtype=self._dt)
+        out = np.empty((U_c.shape[0], self.n_units_), dtype=self._dt)
+        pre = np.empty_like(x)
+        if self.layout_ == "dense":
+            kernels.run_dense(self._w_dense_c, self._w_in_c, self._bias_c, self._leak_c,
+                              U_c, x, pre, out)
+        else:
+            d, i, p = self._csr
+            kernels.run_csr(d, i, p, self._w_in_c, self._bias_c, self._leak_c, U_c, x, pre,
+                            out)
+        return out
+
+    def run_batch(self, U: np.ndarray) -> np.ndarray:
+        """States (B, T, n) for B equal-length sequences U (B, T, 3), each from x = 0.
+
+        One matrix–matrix product per step: ``X_t = (1−a)X_{t−1} + a·tanh(U_t W_inᵀ +
+        X_{t−1} Wᵀ + 1bᵀ)`` with X (B, n).
+        """
+        U_c = np.asarray(U, dtype=self._dt)
+        if U_c.ndim != 3 or U_c.shape[2] != self.n_inputs:
+            raise ValueError(f"U must have shape (B, T, {self.n_inputs}), got {U_c.shape}")
+        b, t_len, _ = U_c.shape
+        out = np.empty((b, t_len, self.n_units_), dtype=self._dt)
+        x = np.zeros((b, self.n_units_), dtype=self._dt)
+        a = self._leak_c
+        drive = U_c @ self._w_in_c.T + self._bias_c  # (B, T, n)
+        wt_dense = self._w_dense_c.T if self._w_dense_c is not None else None
+        for t in range(t_len):
+            rec = x @ wt_dense if wt_dense is not None else (self._w_sparse_c @ x.T).T
+            x = (1 - a) * x + a * np.tanh(drive[:, t, :] + rec)
+            out[:, t, :] = x
+        return out
+
+    def _inputs(self, U: np.ndarray) -> np.ndarray:
+        U_c = np.ascontiguousarray(U, dtype=self._dt)
+        if U_c.ndim != 2 or U_c.shape[1] != self.n_inputs:
+            raise ValueError(f"U must have shape (T, {self.n_inputs}), got {U_c.shape}")
+        return U_c
+
+    def hyperparameters(self) -> dict[str, Any]:
+        return {"n_units": int(self.n_units), "input_scaling": float(self.input_scaling),
+                "spectral_radius": float(self.spectral_radius),
+                "sparsity": float(self.sparsity), "sparsity_meaning": self.sparsity_meaning,
+                "leak_rate": float(self.leak_rate), "seed": int(self.seed),
+                "bias_scaling": float(self.bias_scaling),
+                "input_connectivity": float(self.input_connectivity)}
+
+
+def _check_hyperparameters(esn: EchoStateNetwork) -> None:
+    if int(esn.n_units) != esn.n_units or esn.n_units < 1:
+        raise ValueError(f"n_units must be a positive integer, got {esn.n_units!r}")
+    if not 0.0 < esn.leak_rate <= 1.0:
+        raise ValueError(f"leak_rate must be in (0, 1], got {esn.leak_rate!r}")
+    if esn.spectral_radius < 0 or esn.input_scaling < 0:
+        raise ValueError("spectral_radius and input_scaling must be >= 0")
+    if esn.sparsity_meaning not in SPARSITY_MEANINGS:
+        raise ValueError(f"sparsity_meaning must be one of {SPARSITY_MEANINGS}, "
+                         f"got {esn.sparsity_meaning!r}")
+    if not 0.0 < esn.input_connectivity <= 1.0:
+        raise ValueError(f"input_connectivity must be in (0, 1], got {esn.input_connectivity}")

@@ -1,0 +1,275 @@
+"""The Grasp State Predictor: one shared reservoir, one readout (and scaler) per object.
+
+For a trial with scaled sensor vectors u_0..u_{K−1} (K force steps, see
+:mod:`graspstate.features`) the reservoir gives states x_0..x_{K−1}; the readout output at
+step t, ``ŷ_t = Wᵀ x_t + c``, is the prediction of the grasp state of the **next** step,
+t + 1 (paper §III-C, "one-step-ahead"). Training pairs are therefore ``(x_t, s_{t+1})`` for
+t = 0..K−2; the last step's state x_{K−1} has no next label inside the trial and is not a
+training sample, but its prediction (is the step after the ramp's last one excessive?) is
+still returned by :meth:`GraspStatePredictor.predict`. Scoring a prediction against the
+labels therefore compares ``predict(trial)[:-1]`` with ``states[1:]``
+(:func:`next_step_pairs`).
+
+Scaling: each object has its own :class:`~graspstate.features.FeatureScaler` fitted on the
+raw features of all of that object's training trials (min–max to [0, 1], clipped at
+prediction time). :meth:`~GraspStatePredictor.partial_fit` refits the scaler on the grown
+set; when the bounds do not move only the new trial's states are added to the readout's
+sufficient statistics, otherwise every stored trial is re-run (a few hundred steps at
+most). Either way the result equals a batch :meth:`~GraspStatePredictor.fit` on all the
+trials.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graspstate.data.trial import Trial, check_name
+from graspstate.errors import InputError
+from graspstate.features import FeatureScaler, raw_step_features, trial_states
+from graspstate.predictor import kernels
+from graspstate.predictor.esn import EchoStateNetwork
+from graspstate.predictor.params import PARAM_KEYS, check_params
+from graspstate.predictor.ridge import RidgeReadout, decode_scores
+
+DTYPES = {"float64": np.float64, "float32": np.float32}
+
+
+def next_step_pairs(predicted: np.ndarray, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(truth, prediction) aligned for scoring: ``states[1:]`` against ``predicted[:-1]``."""
+    return np.asarray(states)[1:], np.asarray(predicted)[:-1]
+
+
+def labelled_steps(trial: Trial) -> tuple[np.ndarray, np.ndarray]:
+    """Raw step features (K, 3) and per-step states (K,) from the active annotation."""
+    states = trial_states(trial)
+    if states is None:
+        raise InputError("trial has no annotation to train on (annotate it or run the "
+                         "supervisor first)", file=f"{trial.object}/{trial.trial_id}",
+                         field="annotations")
+    raw = raw_step_features(trial)
+    if raw.shape[0] < 2:
+        raise InputError("needs at least 2 force steps for one-step-ahead training",
+                         file=f"{trial.object}/{trial.trial_id}", field="step",
+                         value=raw.shape[0])
+    return raw, states
+
+
+@dataclass
+class ObjectReadout:
+    """Everything the predictor keeps for one object."""
+
+    scaler: FeatureScaler
+    readout: RidgeReadout
+    raw: list[np.ndarray] = field(default_factory=list)
+    states: list[np.ndarray] = field(default_factory=list)
+    trial_ids: list[str] = field(default_factory=list)
+
+
+class GraspStatePredictor:
+    """ESN + per-object ridge readouts; the paper's hyperparameters are the defaults.
+
+    Hyperparameters: those of :class:`EchoStateNetwork` and :class:`RidgeReadout`, plus
+    ``dtype`` (compute precision). Learned state: ``esn_``, ``active_object_`` and one
+    :class:`ObjectReadout` per object (``objects()``, ``readout(obj)``, ``scaler(obj)``).
+    """
+
+    def __init__(self, n_units: int = 628, input_scaling: float = 0.671,
+                 spectral_radius: float = 0.366, sparsity: float = 0.816,
+                 sparsity_meaning: str = "fraction_zero", leak_rate: float = 0.808,
+                 ridge: float = 0.0045, encoding: str = "ordinal", seed: int = 0,
+                 dtype: Any = np.float64, esn: EchoStateNetwork | None = None) -> None:
+        self.n_units = n_units
+        self.input_scaling = input_scaling
+        self.spectral_radius = spectral_radius
+        self.sparsity = sparsity
+        self.sparsity_meaning = sparsity_meaning
+        self.leak_rate = leak_rate
+        self.ridge = ridge
+        self.encoding = encoding
+        self.seed = seed
+        self.dtype = dtype
+        if encoding not in ("ordinal", "onehot"):
+            raise ValueError(f"encoding must be 'ordinal' or 'onehot', got {encoding!r}")
+        self.esn_ = esn if esn is not None else EchoStateNetwork(
+            n_units=n_units, input_scaling=input_scaling, spectral_radius=spectral_radius,
+            sparsity=sparsity, leak_rate=leak_rate, seed=seed,
+            sparsity_meaning=sparsity_meaning, dtype=dtype)  # type: ignore[arg-type]
+        self._objects: dict[str, ObjectReadout] = {}
+        self.active_object_: str | None = None
+        self._active: ObjectReadout | None = None
+        self._x = self.esn_.zero_state()
+        self._pre = np.empty_like(self._x)
+        self._n_out = 1 if encoding == "ordinal" else 3
+        self._scores = np.empty(self._n_out)
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any], dtype: Any = np.float64
+                    ) -> GraspStatePredictor:
+        """A predictor from a hyperparameter dict (:func:`~graspstate.predictor.params.
+        load_params`)."""
+        p = check_params(params)
+        return cls(**{k: p[k] for k in PARAM_KEYS}, dtype=dtype)
+
+    def params(self) -> dict[str, Any]:
+        """The 9 hyperparameters in the parameter-file format."""
+        return {"n_units": int(self.n_units), "input_scaling": float(self.input_scaling),
+                "spectral_radius": float(self.spectral_radius),
+                "sparsity": float(self.sparsity), "sparsity_meaning": self.sparsity_meaning,
+                "leak_rate": float(self.leak_rate), "ridge": float(self.ridge),
+                "encoding": self.encoding, "seed": int(self.seed)}
+
+    # ----------------------------------------------------------- registry
+    def objects(self) -> list[str]:
+        return list(self._objects)
+
+    def _entry(self, obj: str) -> ObjectReadout:
+        try:
+            return self._objects[obj]
+        except KeyError:
+            raise InputError(f"no readout for this object (known: {self.objects()})",
+                             field="object", value=obj) from None
+
+    def scaler(self, obj: str) -> FeatureScaler:
+        """The object's feature scaler: the controller builds u_t with it."""
+        return self._entry(obj).scaler
+
+    def readout(self, obj: str) -> RidgeReadout:
+        return self._entry(obj).readout
+
+    def trial_ids(self, obj: str) -> list[str]:
+        return list(self._entry(obj).trial_ids)
+
+    def use(self, obj: str) -> GraspStatePredictor:
+        """Switch the streaming readout to ``obj`` (a dictionary look-up) and reset."""
+        self._active = self._entry(obj)
+        self.active_object_ = obj
+        return self.reset()
+
+    # ----------------------------------------------------------- training
+    def fit(self, obj: str, trials: Sequence[Trial]) -> GraspStatePredictor:
+        """Fit ``obj``'s scaler and readout on ``trials`` (replacing any earlier fit)."""
+        check_name(obj, None, "object")
+        if len(trials) == 0:
+            raise InputError("needs at least one trial", field="object", value=obj)
+        pairs = [labelled_steps(t) for t in trials]
+        entry = ObjectReadout(FeatureScaler(), RidgeReadout(self.ridge, self.encoding),
+                              [r for r, _ in pairs], [s for _, s in pairs],
+                              [t.trial_id for t in trials])
+        self._refit(entry)
+        self._install(obj, entry)
+        return self
+
+    def partial_fit(self, obj: str, trial: Trial) -> GraspStatePredictor:
+        """Add one trial to ``obj`` (creating it) and re-solve; equals a batch fit."""
+        check_name(obj, None, "object")
+        raw, states = labelled_steps(trial)
+        entry = self._objects.get(obj)
+        if entry is None:
+            entry = ObjectReadout(FeatureScaler(), RidgeReadout(self.ridge, self.encoding))
+        old_low, old_high = entry.scaler.low_, entry.scaler.high_
+        entry.raw.append(raw)
+        entry.states.append(states)
+        entry.trial_ids.append(trial.trial_id)
+        entry.scaler = FeatureScaler().fit(entry.raw)
+        same_bounds = (old_low is not None and np.array_equal(old_low, entry.scaler.low_)
+                       and np.array_equal(old_high, entry.scaler.high_))
+        if same_bounds and getattr(entry.readout, "solver_", None) in ("dual", "primal"):
+            x = self._states_for(entry.scaler, raw)
+            entry.readout.partial_fit(x[:-1], states[1:])
+        else:
+            self._refit(entry)
+        self._install(obj, entry)
+        return self
+
+    def _install(self, obj: str, entry: ObjectReadout) -> None:
+        self._objects[obj] = entry
+        if self.active_object_ == obj:
+            self._active = entry
+
+    def _refit(self, entry: ObjectReadout) -> None:
+        entry.scaler = FeatureScaler().fit(entry.raw)
+        xs = self._states_many(entry.scaler, entry.raw)
+        X = np.vstack([x[:-1] for x in xs])
+        y = np.concatenate([s[1:] for s in entry.states])
+        entry.readout = RidgeReadout(self.ridge, self.encoding).fit(X, y)
+
+    def _states_for(self, scaler: FeatureScaler, raw: np.ndarray) -> np.ndarray:
+        return self.esn_.run(scaler.transform(raw)).astype(np.float64, copy=False)
+
+    def _states_many(self, scaler: FeatureScaler, raws: list[np.ndarray]) -> list[np.ndarray]:
+        lengths = {r.shape[0] for r in raws}
+        if len(lengths) == 1 and len(raws) > 1:
+            batch = self.esn_.run_batch(np.stack([scaler.transform(r) for r in raws]))
+            return [b.astype(np.float64, copy=False) for b in batch]
+        return [self._states_for(scaler, r) for r in raws]
+
+    # --------------------------------------------------------- prediction
+    def _resolve(self, trial: Trial, obj: str | None) -> tuple[str, ObjectReadout]:
+        name = obj if obj is not None else (
+            trial.object if trial.object in self._objects else self.active_object_)
+        if name is None:
+            raise InputError(f"no readout for this object (known: {self.objects()}); "
+                             "pass object= or call use()", field="object", value=trial.object)
+        return name, self._entry(name)
+
+    def predict_scores(self, trial: Trial, obj: str | None = None) -> np.ndarray:
+        """Readout outputs (K, m); row t predicts step t + 1 (m = 1 ordinal, 3 onehot)."""
+        _, entry = self._resolve(trial, obj)
+        return self.scores_from_features(entry, raw_step_features(trial))
+
+    def scores_from_features(self, entry: ObjectReadout, raw: np.ndarray) -> np.ndarray:
+        return entry.readout.decision_function(self._states_for(entry.scaler, raw))
+
+    def predict(self, trial: Trial, obj: str | None = None) -> np.ndarray:
+        """Predicted next-step states (K,): entry t is the state predicted for step t + 1.
+
+        The readout used is ``obj``'s, else the trial's object's, else the active one.
+        """
+        return decode_scores(self.predict_scores(trial, obj), self.encoding)
+
+    # ---------------------------------------------------------- streaming
+    def reset(self) -> GraspStatePredictor:
+        """Start a new grasp: reservoir state back to 0."""
+        self._x[:] = 0
+        return self
+
+    def step(self, u_t: np.ndarray) -> tuple[int, np.ndarray]:
+        """Feed one scaled sensor vector u_t (3,); returns (state of step t + 1, outputs).
+
+        Outputs are the raw readout values (1 for ordinal, 3 for onehot), a fresh array.
+        """
+        entry = self._active
+        if entry is None:
+            raise RuntimeError("no active object: call use(object) first")
+        self.esn_.step(u_t, self._x, self._pre)
+        kernels.readout(entry.readout.coef_, entry.readout.intercept_, self._x, self._scores)
+        s = self._scores
+        state = (int(min(max(np.rint(s[0]), 0.0), 2.0)) if self._n_out == 1
+                 else int(np.argmax(s)))
+        return state, s.copy()
+
+    @property
+    def state_(self) -> np.ndarray:
+        """A copy of the current reservoir state x_t."""
+        return self._x.copy()
+
+    # -------------------------------------------------------- persistence
+    def save(self, path: Any) -> None:
+        """Write ``path/gsp.json`` and ``path/gsp.npz`` (see :mod:`graspstate.predictor.io`)."""
+        from graspstate.predictor.io import save_predictor
+
+        save_predictor(self, path)
+
+    @classmethod
+    def load(cls, path: Any) -> GraspStatePredictor:
+        from graspstate.predictor.io import load_predictor
+
+        return load_predictor(path)
+
+    # used by io
+    def _entries(self) -> dict[str, ObjectReadout]:
+        return self._objects

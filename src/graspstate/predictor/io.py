@@ -1,0 +1,144 @@
+"""Saving and loading a :class:`GraspStatePredictor`: a folder with JSON + NPZ, no pickle.
+
+::
+
+    MODEL/
+      gsp.json   {"format": "graspstate-gsp-model", "format_version": 1,
+                  "package_version", "params": {9 hyperparameters}, "esn": {dtype, layout,
+                  bias_scaling, input_connectivity}, "active_object",
+                  "objects": [{"name", "scaler": {low, high, names}, "trial_ids",
+                               "n_samples_seen"}]}
+      gsp.npz    W_data, W_indices, W_indptr (CSR, float64), W_in, bias, and per object i:
+                 obj<i>_coef, obj<i>_intercept, obj<i>_raw (ΣK × 3 raw step features),
+                 obj<i>_lengths (K per trial), obj<i>_states (ΣK)
+
+The matrices are stored, not re-drawn from the seed, so a model loads identically on any
+NumPy. The training features and labels are kept so that ``partial_fit`` can continue after
+loading. ``gsp.npz`` is written first and ``gsp.json`` last (both atomically): a folder with
+a readable ``gsp.json`` always has the matching arrays.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from graspstate import __version__
+from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
+from graspstate.errors import FormatVersionError, InputError
+from graspstate.features import FeatureScaler
+from graspstate.predictor.esn import EchoStateNetwork
+from graspstate.predictor.gsp import DTYPES, GraspStatePredictor, ObjectReadout
+from graspstate.predictor.params import PARAM_KEYS, check_params
+from graspstate.predictor.ridge import RidgeReadout
+
+MODEL_FORMAT = "graspstate-gsp-model"
+MODEL_FORMAT_VERSION = 1
+JSON_NAME = "gsp.json"
+NPZ_NAME = "gsp.npz"
+
+
+def save_predictor(model: GraspStatePredictor, path: str | Path) -> None:
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise InputError("model path exists and is not a folder", file=folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    esn = model.esn_
+    w = esn.W_
+    arrays: dict[str, np.ndarray] = {"W_data": w.data, "W_indices": w.indices.astype(np.int32),
+                                     "W_indptr": w.indptr.astype(np.int64),
+                                     "W_in": esn.W_in_, "bias": esn.bias_}
+    objects = []
+    for i, (name, entry) in enumerate(model._entries().items()):
+        ro = entry.readout
+        arrays[f"obj{i}_coef"] = ro.coef_
+        arrays[f"obj{i}_intercept"] = ro.intercept_
+        arrays[f"obj{i}_raw"] = np.vstack(entry.raw) if entry.raw else np.zeros((0, 3))
+        arrays[f"obj{i}_lengths"] = np.array([r.shape[0] for r in entry.raw], dtype=np.int64)
+        arrays[f"obj{i}_states"] = (np.concatenate(entry.states) if entry.states
+                                    else np.zeros(0, dtype=np.int64))
+        objects.append({"name": name, "scaler": entry.scaler.to_json(),
+                        "trial_ids": list(entry.trial_ids),
+                        "n_samples_seen": int(ro.n_samples_seen_)})
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(folder / NPZ_NAME, buf.getvalue())
+    dtype_name = np.dtype(model.dtype).name
+    atomic_write_json(folder / JSON_NAME, {
+        "format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
+        "package_version": __version__, "params": model.params(),
+        "esn": {"dtype": dtype_name, "layout": esn.layout,
+                "bias_scaling": float(esn.bias_scaling),
+                "input_connectivity": float(esn.input_connectivity)},
+        "active_object": model.active_object_, "objects": objects})
+
+
+def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
+    """Load a saved predictor; ``dtype`` overrides the saved compute precision."""
+    folder = Path(path)
+    meta_path = folder / JSON_NAME
+    if not meta_path.is_file():
+        raise InputError(f"not a GSP model folder (no {JSON_NAME})", file=folder)
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc.msg})", file=meta_path) from None
+    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+        raise InputError(f"not a GSP model (expected format {MODEL_FORMAT!r})", file=meta_path,
+                         field="format", value=meta.get("format") if isinstance(meta, dict)
+                         else None)
+    version = meta.get("format_version")
+    if version != MODEL_FORMAT_VERSION:
+        raise FormatVersionError(
+            f"{meta_path}: format_version={version!r}: this graspstate {__version__} reads GSP "
+            f"models of format_version {MODEL_FORMAT_VERSION} (written by graspstate "
+            f"{meta.get('package_version', '?')}); retrain with 'graspstate train'")
+    params = check_params(meta.get("params", {}), file=meta_path)
+    esn_meta = meta.get("esn", {})
+    dt_name = np.dtype(dtype).name if dtype is not None else esn_meta.get("dtype", "float64")
+    if dt_name not in DTYPES:
+        raise InputError(f"must be one of {sorted(DTYPES)}", file=meta_path, field="esn.dtype",
+                         value=dt_name)
+    npz_path = folder / NPZ_NAME
+    if not npz_path.is_file():
+        raise InputError("missing model arrays", file=npz_path)
+    with np.load(npz_path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    n = params["n_units"]
+    try:
+        w = sp.csr_array((arrays["W_data"], arrays["W_indices"], arrays["W_indptr"]),
+                         shape=(n, n))
+        esn = EchoStateNetwork.from_matrices(
+            w, arrays["W_in"], arrays["bias"], params["leak_rate"], dtype=DTYPES[dt_name],
+            layout=esn_meta.get("layout", "auto"),
+            input_scaling=params["input_scaling"], spectral_radius=params["spectral_radius"],
+            sparsity=params["sparsity"], seed=params["seed"],
+            sparsity_meaning=params["sparsity_meaning"],
+            bias_scaling=float(esn_meta.get("bias_scaling", 1.0)),
+            input_connectivity=float(esn_meta.get("input_connectivity", 1.0)))
+    except (KeyError, ValueError) as exc:
+        raise InputError(f"inconsistent reservoir arrays ({exc})", file=npz_path) from None
+    model = GraspStatePredictor(**{k: params[k] for k in PARAM_KEYS}, dtype=DTYPES[dt_name],
+                                esn=esn)
+    for i, obj in enumerate(meta.get("objects", [])):
+        try:
+            lengths = arrays[f"obj{i}_lengths"]
+            bounds = np.cumsum(lengths)[:-1]
+            raw = np.split(arrays[f"obj{i}_raw"], bounds)
+            states = np.split(arrays[f"obj{i}_states"].astype(np.int64), bounds)
+            readout = RidgeReadout(params["ridge"], params["encoding"]).set_solution(
+                arrays[f"obj{i}_coef"], arrays[f"obj{i}_intercept"], obj["n_samples_seen"])
+            entry = ObjectReadout(FeatureScaler.from_json(obj["scaler"]), readout,
+                                  list(raw), list(states), list(obj["trial_ids"]))
+        except KeyError as exc:
+            raise InputError("missing array or field", file=npz_path, field=str(exc)) from None
+        model._entries()[obj["name"]] = entry
+    active = meta.get("active_object")
+    if active is not None and active in model.objects():
+        model.use(active)
+    return model

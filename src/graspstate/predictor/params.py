@@ -1,0 +1,112 @@
+"""The GSP hyperparameter file: JSON with a format version, the paper's Table II by default.
+
+::
+
+    {"format": "graspstate-gsp-params", "format_version": 1,
+     "n_units": 628, "input_scaling": 0.671, "spectral_radius": 0.366, "sparsity": 0.816,
+     "sparsity_meaning": "fraction_zero", "leak_rate": 0.808, "ridge": 0.0045,
+     "encoding": "ordinal", "seed": 0}
+
+``sparsity_meaning`` says how ``sparsity`` is read (see :mod:`graspstate.predictor.esn`):
+``"fraction_zero"`` (W has ``1 − sparsity`` non-zeros) or ``"connectivity"`` (W has
+``sparsity`` non-zeros). Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are
+kept and ignored.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from graspstate.data.atomic import atomic_write_json
+from graspstate.errors import FormatVersionError, InputError
+
+PARAMS_FORMAT = "graspstate-gsp-params"
+PARAMS_FORMAT_VERSION = 1
+PARAM_KEYS = ("n_units", "input_scaling", "spectral_radius", "sparsity", "sparsity_meaning",
+              "leak_rate", "ridge", "encoding", "seed")
+
+
+def paper_params_path() -> Path:
+    """The packaged file with the paper's hyperparameters."""
+    return Path(str(resources.files("graspstate") / "resources" / "params_paper.json"))
+
+
+def load_params(path: str | Path | None = None) -> dict[str, Any]:
+    """Read and check a hyperparameter file (None: the paper's); returns the 9 keys."""
+    file = paper_params_path() if path is None else Path(path)
+    try:
+        obj = json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", file=file) from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc.msg}, line {exc.lineno})", file=file) from None
+    if not isinstance(obj, dict):
+        raise InputError("must be a JSON object", file=file)
+    if obj.get("format", PARAMS_FORMAT) != PARAMS_FORMAT:
+        raise InputError(f"not a GSP parameter file (expected {PARAMS_FORMAT!r})", file=file,
+                         field="format", value=obj.get("format"))
+    version = obj.get("format_version")
+    if version != PARAMS_FORMAT_VERSION:
+        raise FormatVersionError(f"{file}: format_version={version!r}: this graspstate reads "
+                                 f"parameter files of format_version {PARAMS_FORMAT_VERSION}")
+    return check_params(obj, file=file)
+
+
+def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict[str, Any]:
+    """The 9 hyperparameters from ``obj``, type- and range-checked (InputError otherwise)."""
+    for key in PARAM_KEYS:
+        if key not in obj:
+            raise InputError("missing key", file=file, field=key)
+    out: dict[str, Any] = {}
+    out["n_units"] = _int(obj, "n_units", file, low=1)
+    out["seed"] = _int(obj, "seed", file, low=0)
+    for key, low, high, low_open in (("input_scaling", 0.0, None, False),
+                                     ("spectral_radius", 0.0, None, False),
+                                     ("sparsity", 0.0, 1.0, False),
+                                     ("leak_rate", 0.0, 1.0, True),
+                                     ("ridge", 0.0, None, False)):
+        out[key] = _float(obj, key, file, low, high, low_open)
+    for key, allowed in (("sparsity_meaning", ("fraction_zero", "connectivity")),
+                         ("encoding", ("ordinal", "onehot"))):
+        if obj[key] not in allowed:
+            raise InputError(f"must be one of {list(allowed)}", file=file, field=key,
+                             value=obj[key], has_value=True)
+        out[key] = obj[key]
+    c = 1.0 - out["sparsity"] if out["sparsity_meaning"] == "fraction_zero" else out["sparsity"]
+    if c <= 0.0:
+        raise InputError("leaves W without connections", file=file, field="sparsity",
+                         value=out["sparsity"])
+    return out
+
+
+def save_params(path: str | Path, params: dict[str, Any], **extra: Any) -> None:
+    """Write ``params`` (checked) atomically with the format header; ``extra`` keys added."""
+    checked = check_params(params, file=path)
+    atomic_write_json(path, {"format": PARAMS_FORMAT, "format_version": PARAMS_FORMAT_VERSION,
+                             **extra, **checked})
+
+
+def _int(obj: dict[str, Any], key: str, file: Any, low: int) -> int:
+    v = obj[key]
+    if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float)
+                                                          and v.is_integer())):
+        raise InputError("must be an integer", file=file, field=key, value=v, has_value=True)
+    if int(v) < low:
+        raise InputError(f"must be >= {low}", file=file, field=key, value=v)
+    return int(v)
+
+
+def _float(obj: dict[str, Any], key: str, file: Any, low: float, high: float | None,
+           low_open: bool) -> float:
+    v = obj[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or v != v:
+        raise InputError("must be a number", file=file, field=key, value=v, has_value=True)
+    v = float(v)
+    if v < low or (low_open and v == low) or (high is not None and v > high):
+        rng = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}"
+        rng += "]" if high is not None else ")"
+        raise InputError(f"must be in {rng}", file=file, field=key, value=v)
+    return v

@@ -1,0 +1,207 @@
+"""Ridge regression readout in closed form, the intercept not penalised.
+
+With samples X (N, n) and targets Y (N, m), means x̄, ȳ and centred Xc = X − 1x̄ᵀ,
+Yc = Y − 1ȳᵀ, the readout minimises ``‖Yc − Xc W‖² + λ‖W‖²``:
+
+- primal form  W = (Xcᵀ Xc + λ I_n)⁻¹ Xcᵀ Yc                     (an n×n solve)
+- dual form    W = Xcᵀ (Xc Xcᵀ + λ I_N)⁻¹ Yc                     (an N×N solve)
+
+(the two are equal by the push-through identity), intercept ``c = ȳ − Wᵀx̄``, prediction
+``ŷ = Wᵀ x + c``. The dual form is used while N ≤ n (a GSP readout trained on a few
+14-step trials has N ≈ 40 ≪ n = 628).
+
+Sufficient statistics for :meth:`RidgeReadout.partial_fit`: in the dual regime the
+samples themselves and their Gram matrix G = X Xᵀ (grown block by block); the centred
+Gram is ``Kc = G − r1ᵀ − 1rᵀ + s`` with ``r = G1/N`` and ``s = 1ᵀG1/N²``. Once N exceeds n
+the statistics switch to the primal ones, Σ xxᵀ, Σ xyᵀ, Σ x, Σ y and N, with
+``Xcᵀ Xc = Σxxᵀ − N x̄x̄ᵀ`` and ``Xcᵀ Yc = Σxyᵀ − N x̄ȳᵀ``.
+
+Target encodings of the grasp state s ∈ {0, 1, 2}:
+
+- ``ordinal``: y = s (m = 1), the paper's "waveform"; state = clip(round(ŷ), 0, 2);
+- ``onehot``: y = e_s (m = 3); state = argmax ŷ.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from graspstate.states import N_STATES
+
+ENCODINGS = ("ordinal", "onehot")
+
+
+def encode_states(states: np.ndarray, encoding: str) -> np.ndarray:
+    """Targets (N, m) for integer states (N,)."""
+    s = np.asarray(states, dtype=np.int64).ravel()
+    if s.size and (s.min() < 0 or s.max() >= N_STATES):
+        raise ValueError(f"states must be in 0..{N_STATES - 1}")
+    if encoding == "ordinal":
+        return s.astype(np.float64)[:, None]
+    if encoding == "onehot":
+        return np.eye(N_STATES)[s]
+    raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+
+
+def decode_scores(scores: np.ndarray, encoding: str) -> np.ndarray:
+    """States (N,) from readout outputs (N, m): rounded-and-clipped or argmax."""
+    y = np.asarray(scores, dtype=np.float64)
+    if encoding == "ordinal":
+        return np.clip(np.rint(y[..., 0]), 0, N_STATES - 1).astype(np.int64)
+    if encoding == "onehot":
+        return np.argmax(y, axis=-1).astype(np.int64)
+    raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+
+
+def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float,
+               gram: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(W, c) by the dual form; ``gram`` = X Xᵀ if already known."""
+    n_samples = X.shape[0]
+    x_mean = X.mean(axis=0)
+    y_mean = Y.mean(axis=0)
+    g = X @ X.T if gram is None else gram
+    r = g.sum(axis=1) / n_samples
+    s = r.sum() / n_samples
+    kc = g - r[:, None] - r[None, :] + s
+    kc[np.diag_indices_from(kc)] += ridge
+    alpha = _solve_spd(kc, Y - y_mean)
+    w = (X - x_mean).T @ alpha
+    return w, y_mean - x_mean @ w
+
+
+def ridge_primal(sxx: np.ndarray, sxy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
+                 n_samples: int, ridge: float) -> tuple[np.ndarray, np.ndarray]:
+    """(W, c) by the primal form from the sufficient statistics."""
+    x_mean = sx / n_samples
+    y_mean = sy / n_samples
+    a = sxx - n_samples * np.outer(x_mean, x_mean)
+    a[np.diag_indices_from(a)] += ridge
+    w = _solve_spd(a, sxy - n_samples * np.outer(x_mean, y_mean))
+    return w, y_mean - x_mean @ w
+
+
+def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    try:
+        return scipy.linalg.solve(a, b, assume_a="pos", check_finite=False)
+    except np.linalg.LinAlgError:  # ridge = 0 with rank-deficient data
+        return scipy.linalg.lstsq(a, b, check_finite=False)[0]
+
+
+class RidgeReadout:
+    """Linear readout trained in closed form (see the module docstring).
+
+    Learned state: ``coef_`` (n, m), ``intercept_`` (m,), ``n_samples_seen_``,
+    ``solver_`` ("dual" or "primal", the form used by the last solve).
+    """
+
+    def __init__(self, ridge: float = 0.0045, encoding: str = "ordinal") -> None:
+        self.ridge = ridge
+        self.encoding = encoding
+
+    # ------------------------------------------------------------- training
+    def fit(self, X: np.ndarray, states: np.ndarray) -> RidgeReadout:
+        """Fit on states X (N, n) and integer targets (N,), forgetting earlier data."""
+        self._reset()
+        return self.partial_fit(X, states)
+
+    def partial_fit(self, X: np.ndarray, states: np.ndarray) -> RidgeReadout:
+        """Add samples to the sufficient statistics and re-solve (equals a batch fit)."""
+        X = np.asarray(X, dtype=np.float64)
+        Y = encode_states(states, self.encoding)
+        if X.ndim != 2 or X.shape[0] != Y.shape[0]:
+            raise ValueError(f"X must be (N, n) with N = len(states), got {X.shape}")
+        if self.ridge < 0:
+            raise ValueError(f"ridge must be >= 0, got {self.ridge}")
+        if not hasattr(self, "_stats"):
+            self._reset()
+        if X.shape[0] == 0:
+            return self
+        st = self._stats
+        if st["n_features"] is None:
+            st["n_features"] = X.shape[1]
+        elif st["n_features"] != X.shape[1]:
+            raise ValueError(f"X has {X.shape[1]} columns, the readout was fitted on "
+                             f"{st['n_features']}")
+        if st["mode"] == "dual" and st["n"] + X.shape[0] <= X.shape[1]:
+            self._add_dual(X, Y)
+        else:
+            if st["mode"] == "dual":
+                self._to_primal()
+            st["sxx"] += X.T @ X
+            st["sxy"] += X.T @ Y
+            st["sx"] += X.sum(axis=0)
+            st["sy"] += Y.sum(axis=0)
+            st["n"] += X.shape[0]
+        self._solve()
+        return self
+
+    def _reset(self) -> None:
+        self._stats: dict[str, Any] = {"mode": "dual", "n": 0, "n_features": None,
+                                       "X": None, "Y": None, "G": None}
+        for name in ("coef_", "intercept_", "n_samples_seen_", "solver_"):
+            if hasattr(self, name):
+                delattr(self, name)
+
+    def _add_dual(self, X: np.ndarray, Y: np.ndarray) -> None:
+        st = self._stats
+        if st["X"] is None:
+            st["X"], st["Y"], st["G"] = X.copy(), Y.copy(), X @ X.T
+        else:
+            cross = X @ st["X"].T
+            g = np.block([[st["G"], cross.T], [cross, X @ X.T]])
+            st["X"] = np.vstack([st["X"], X])
+            st["Y"] = np.vstack([st["Y"], Y])
+            st["G"] = g
+        st["n"] = st["X"].shape[0]
+
+    def _to_primal(self) -> None:
+        st = self._stats
+        n_feat = st["n_features"]
+        m = 1 if self.encoding == "ordinal" else N_STATES
+        X, Y = st["X"], st["Y"]
+        st.update(mode="primal", sxx=np.zeros((n_feat, n_feat)), sxy=np.zeros((n_feat, m)),
+                  sx=np.zeros(n_feat), sy=np.zeros(m), X=None, Y=None, G=None)
+        if X is not None:
+            st["sxx"] += X.T @ X
+            st["sxy"] += X.T @ Y
+            st["sx"] += X.sum(axis=0)
+            st["sy"] += Y.sum(axis=0)
+
+    def _solve(self) -> None:
+        st = self._stats
+        if st["mode"] == "dual":
+            w, c = ridge_dual(st["X"], st["Y"], float(self.ridge), st["G"])
+        else:
+            w, c = ridge_primal(st["sxx"], st["sxy"], st["sx"], st["sy"], st["n"],
+                                float(self.ridge))
+        self.coef_ = np.ascontiguousarray(w)
+        self.intercept_ = np.ascontiguousarray(c)
+        self.n_samples_seen_ = int(st["n"])
+        self.solver_ = st["mode"]
+
+    # ----------------------------------------------------------- prediction
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        """Raw readout outputs ŷ = Wᵀx + c, shape (N, m)."""
+        self._check_fitted()
+        return np.asarray(X, dtype=np.float64) @ self.coef_ + self.intercept_
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Grasp states (N,) decoded from the outputs."""
+        return decode_scores(self.decision_function(X), self.encoding)
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "coef_"):
+            raise RuntimeError("RidgeReadout is not fitted; call fit first")
+
+    def set_solution(self, coef: np.ndarray, intercept: np.ndarray,
+                     n_samples_seen: int) -> RidgeReadout:
+        """Install a saved solution (no statistics: the next partial_fit needs a refit)."""
+        self._reset()
+        self.coef_ = np.ascontiguousarray(coef, dtype=np.float64)
+        self.intercept_ = np.ascontiguousarray(intercept, dtype=np.float64)
+        self.n_samples_seen_ = int(n_samples_seen)
+        self.solver_ = "loaded"
+        return self

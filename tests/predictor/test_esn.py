@@ -1,0 +1,118 @@
+"""The reservoir: equations, initialisation, precisions, batch runs, ReservoirPy equality."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from graspstate.predictor.esn import EchoStateNetwork, connectivity_from_sparsity
+
+
+def naive_states(esn: EchoStateNetwork, U: np.ndarray) -> np.ndarray:
+    """x_t = (1-a) x_{t-1} + a tanh(W_in u_t + W x_{t-1} + b), written out densely."""
+    W = esn.W_.toarray()
+    x = np.zeros(W.shape[0])
+    out = []
+    for u in U:
+        x = (1 - esn.leak_rate) * x + esn.leak_rate * np.tanh(esn.W_in_ @ u + W @ x + esn.bias_)
+        out.append(x)
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def paper_esn() -> EchoStateNetwork:
+    return EchoStateNetwork()
+
+
+def test_run_follows_the_leaky_update(paper_esn):
+    U = np.random.default_rng(1).random((14, 3))
+    np.testing.assert_allclose(paper_esn.run(U), naive_states(paper_esn, U), atol=1e-12)
+
+
+def test_step_in_place_equals_run(paper_esn):
+    U = np.random.default_rng(2).random((14, 3))
+    x = paper_esn.zero_state()
+    states = []
+    for u in U:
+        paper_esn.step(u, x)
+        states.append(x.copy())
+    np.testing.assert_array_equal(np.array(states), paper_esn.run(U))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_run_batch_equals_runs(dtype):
+    esn = EchoStateNetwork(n_units=120, dtype=dtype)
+    U = np.random.default_rng(3).random((5, 14, 3))
+    batch = esn.run_batch(U)
+    assert batch.shape == (5, 14, 120)
+    for b in range(5):
+        np.testing.assert_allclose(batch[b], esn.run(U[b]), atol=1e-12 if dtype == np.float64
+                                   else 1e-5)
+
+
+def test_float32_within_1e5_of_float64():
+    U = np.random.default_rng(4).random((14, 3))
+    x64 = EchoStateNetwork(dtype=np.float64).run(U)
+    esn32 = EchoStateNetwork(dtype=np.float32)
+    assert esn32.run(U).dtype == np.float32
+    assert np.max(np.abs(esn32.run(U) - x64)) < 1e-5
+    np.testing.assert_array_equal(esn32.W_.toarray(), EchoStateNetwork().W_.toarray())
+
+
+def test_spectral_radius_and_input_scaling(paper_esn):
+    rho = np.max(np.abs(scipy.linalg.eigvals(paper_esn.W_.toarray())))
+    assert rho == pytest.approx(0.366, rel=1e-6)
+    assert set(np.unique(np.abs(paper_esn.W_in_))) == {0.671}
+    assert set(np.unique(np.abs(paper_esn.bias_))) == {1.0}
+
+
+@pytest.mark.parametrize(("meaning", "density"), [("fraction_zero", 0.184),
+                                                  ("connectivity", 0.816)])
+def test_both_readings_of_sparsity(meaning, density):
+    esn = EchoStateNetwork(n_units=200, sparsity=0.816, sparsity_meaning=meaning)
+    assert esn.W_.nnz == round(density * 200 * 200)
+    assert connectivity_from_sparsity(0.816, meaning) == pytest.approx(density)
+    assert esn.connectivity_ == pytest.approx(density)
+
+
+def test_seed_reproducible_and_distinct():
+    a, b, c = (EchoStateNetwork(n_units=80, seed=s) for s in (5, 5, 6))
+    np.testing.assert_array_equal(a.W_.toarray(), b.W_.toarray())
+    np.testing.assert_array_equal(a.W_in_, b.W_in_)
+    assert not np.array_equal(a.W_.toarray(), c.W_.toarray())
+
+
+@pytest.mark.parametrize("layout", ["csr", "dense"])
+def test_layouts_agree(layout):
+    U = np.random.default_rng(7).random((14, 3))
+    ref = naive_states(EchoStateNetwork(n_units=150), U)
+    esn = EchoStateNetwork(n_units=150, layout=layout)
+    np.testing.assert_allclose(esn.run(U), ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs", [{"leak_rate": 0.0}, {"leak_rate": 1.5},
+                                    {"sparsity_meaning": "dense"}, {"n_units": 0},
+                                    {"sparsity": 1.0}, {"dtype": np.int32}])
+def test_bad_hyperparameters_raise(kwargs):
+    with pytest.raises(ValueError):
+        EchoStateNetwork(**{"n_units": 30, **kwargs})
+
+
+def test_bad_input_shape_raises(paper_esn):
+    with pytest.raises(ValueError):
+        paper_esn.run(np.zeros((14, 2)))
+    with pytest.raises(ValueError):
+        paper_esn.run_batch(np.zeros((14, 3)))
+
+
+def test_states_equal_reservoirpy_given_same_matrices(paper_esn):
+    rpy = pytest.importorskip("reservoirpy")
+    from reservoirpy.nodes import Reservoir
+
+    assert rpy.__version__.startswith("0.4")
+    U = np.random.default_rng(8).random((14, 3))
+    node = Reservoir(W=paper_esn.W_.tocsr(), Win=paper_esn.W_in_.copy(),
+                     bias=paper_esn.bias_.copy(), lr=paper_esn.leak_rate)
+    ref = node.run(U)
+    assert np.max(np.abs(paper_esn.run(U) - ref)) <= 1e-9

@@ -1,0 +1,140 @@
+"""GraspStatePredictor: training pairs, partial_fit == fit, streaming, registry, save/load."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from graspstate.errors import FormatVersionError, InputError
+from graspstate.features import raw_step_features, trial_states
+from graspstate.predictor.gsp import GraspStatePredictor, next_step_pairs
+from graspstate.predictor.ridge import RidgeReadout
+
+SMALL = {"n_units": 100}
+
+
+@pytest.fixture
+def trials(make_trial):
+    return [make_trial("cup", f"t{i}", seed=i, grasp_step=3 + i % 2, deform_step=9 - i % 3)
+            for i in range(4)]
+
+
+def test_readout_is_trained_on_next_step_labels(trials):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    # rebuild the training set by hand: x_t with the label of step t + 1, t = 0..K-2
+    scaler = gsp.scaler("cup")
+    X, y = [], []
+    for t in trials[:2]:
+        states = gsp.esn_.run(scaler.transform(raw_step_features(t)))
+        X.append(states[:-1])
+        y.append(trial_states(t)[1:])
+    ref = RidgeReadout(gsp.ridge, gsp.encoding).fit(np.vstack(X), np.concatenate(y))
+    np.testing.assert_allclose(gsp.readout("cup").coef_, ref.coef_, atol=1e-12)
+    assert gsp.readout("cup").n_samples_seen_ == 2 * 13
+
+
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+def test_fits_training_trials_and_predicts_held_out(trials, encoding):
+    gsp = GraspStatePredictor(encoding=encoding).fit("cup", trials[:3])
+    # the onset step differs between these trials while u before it is identical, so a
+    # one-step-ahead readout cannot fit them all exactly
+    for t in trials[:3]:
+        truth, pred = next_step_pairs(gsp.predict(t), trial_states(t))
+        assert np.mean(truth == pred) >= 0.9
+    truth, pred = next_step_pairs(gsp.predict(trials[3]), trial_states(trials[3]))
+    assert np.mean(truth == pred) >= 0.75
+
+
+def test_partial_fit_equals_fit_with_and_without_new_bounds(trials, make_trial):
+    # a first trial spanning the widest range, so later trials keep the scaler bounds
+    wide = make_trial("cup", "wide", seed=9, grasp_step=0, deform_step=5)
+    seq = [wide, *trials[:3]]
+    batch = GraspStatePredictor(**SMALL).fit("cup", seq)
+    inc = GraspStatePredictor(**SMALL)
+    for t in seq:
+        inc.partial_fit("cup", t)
+    np.testing.assert_allclose(inc.readout("cup").coef_, batch.readout("cup").coef_, atol=1e-9)
+    np.testing.assert_allclose(inc.readout("cup").intercept_, batch.readout("cup").intercept_,
+                               atol=1e-9)
+    np.testing.assert_array_equal(inc.scaler("cup").low_, batch.scaler("cup").low_)
+    assert inc.trial_ids("cup") == ["wide", "t0", "t1", "t2"]
+
+
+def test_streaming_step_equals_batch_predict(trials):
+    gsp = GraspStatePredictor(encoding="onehot").fit("cup", trials[:3])
+    gsp.use("cup")
+    u = gsp.scaler("cup").transform(raw_step_features(trials[3]))
+    streamed = [gsp.step(u_t) for u_t in u]
+    np.testing.assert_array_equal([s for s, _ in streamed], gsp.predict(trials[3]))
+    np.testing.assert_allclose(np.array([sc for _, sc in streamed]),
+                               gsp.predict_scores(trials[3]), atol=1e-12)
+    gsp.reset()
+    assert gsp.step(u[0])[0] == streamed[0][0]
+
+
+def test_objects_have_their_own_readouts_and_use_switches(trials, make_trial):
+    soft = [make_trial("bun", f"b{i}", seed=10 + i, grasp_step=1, deform_step=4)
+            for i in range(3)]
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:3]).fit("bun", soft)
+    assert gsp.objects() == ["cup", "bun"]
+    assert not np.allclose(gsp.readout("cup").coef_, gsp.readout("bun").coef_)
+    u = gsp.scaler("bun").transform(raw_step_features(soft[0]))
+    gsp.use("bun")
+    bun_states = [gsp.step(x)[0] for x in u]
+    assert bun_states == gsp.predict(soft[0]).tolist()
+    gsp.use("cup")
+    assert gsp.active_object_ == "cup"
+    with pytest.raises(InputError, match="no readout"):
+        gsp.use("sandwich")
+
+
+def test_trial_without_annotation_is_an_input_error(make_trial):
+    with pytest.raises(InputError, match="annotation"):
+        GraspStatePredictor(**SMALL).fit("cup", [make_trial("cup", "t0", annotate=False)])
+
+
+def test_step_needs_an_active_object():
+    with pytest.raises(RuntimeError, match="use"):
+        GraspStatePredictor(**SMALL).step(np.zeros(3))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_save_load_round_trip_without_pickle(tmp_path, trials, dtype):
+    gsp = GraspStatePredictor(**SMALL, encoding="onehot", dtype=dtype).fit("cup", trials[:3])
+    gsp.use("cup")
+    gsp.save(tmp_path / "model")
+    with np.load(tmp_path / "model" / "gsp.npz", allow_pickle=False) as npz:
+        assert "W_data" in npz.files
+    meta = json.loads((tmp_path / "model" / "gsp.json").read_text())
+    assert meta["format_version"] == 1 and meta["params"]["encoding"] == "onehot"
+    back = GraspStatePredictor.load(tmp_path / "model")
+    assert back.active_object_ == "cup" and back.objects() == ["cup"]
+    np.testing.assert_array_equal(back.esn_.W_.toarray(), gsp.esn_.W_.toarray())
+    np.testing.assert_array_equal(back.predict(trials[3]), gsp.predict(trials[3]))
+    np.testing.assert_allclose(back.predict_scores(trials[3]), gsp.predict_scores(trials[3]),
+                               atol=1e-12)
+    # training continues after loading and equals a fresh batch fit
+    back.partial_fit("cup", trials[3])
+    ref = GraspStatePredictor(**SMALL, encoding="onehot", dtype=dtype).fit("cup", trials)
+    np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)
+
+
+def test_incompatible_version_fails_clearly(tmp_path, trials):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    meta["format_version"] = 99
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(FormatVersionError, match=r"format_version=99.*retrain"):
+        GraspStatePredictor.load(tmp_path / "m")
+    with pytest.raises(InputError, match="not a GSP model"):
+        GraspStatePredictor.load(tmp_path)
+
+
+def test_from_params_uses_the_file_values():
+    gsp = GraspStatePredictor.from_params({**GraspStatePredictor().params(), "n_units": 50,
+                                           "sparsity_meaning": "connectivity"})
+    assert gsp.esn_.W_.shape == (50, 50)
+    assert gsp.esn_.W_.nnz == round(0.816 * 2500)

@@ -1,0 +1,50 @@
+"""The hyperparameter file."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from graspstate.errors import FormatVersionError, InputError
+from graspstate.predictor.params import load_params, save_params
+
+
+def test_paper_defaults():
+    p = load_params(None)
+    assert p == {"n_units": 628, "input_scaling": 0.671, "spectral_radius": 0.366,
+                 "sparsity": 0.816, "sparsity_meaning": "fraction_zero", "leak_rate": 0.808,
+                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0}
+
+
+def test_round_trip_keeps_extra_keys(tmp_path):
+    p = dict(load_params(None), n_units=100, encoding="onehot")
+    save_params(tmp_path / "p.json", p, source="optuna", trial=12)
+    assert load_params(tmp_path / "p.json") == p
+    assert json.loads((tmp_path / "p.json").read_text())["trial"] == 12
+
+
+@pytest.mark.parametrize(("key", "value"), [("leak_rate", 0.0), ("leak_rate", 1.2),
+                                            ("n_units", 2.5), ("encoding", "softmax"),
+                                            ("sparsity", -0.1), ("ridge", "big"),
+                                            ("sparsity_meaning", "density")])
+def test_bad_values_name_the_field(tmp_path, key, value):
+    obj = {"format": "graspstate-gsp-params", "format_version": 1, **load_params(None),
+           key: value}
+    (tmp_path / "p.json").write_text(json.dumps(obj))
+    with pytest.raises(InputError) as err:
+        load_params(tmp_path / "p.json")
+    assert key in str(err.value) and "p.json" in str(err.value)
+
+
+def test_missing_key_and_version(tmp_path):
+    obj = {"format_version": 1, **load_params(None)}
+    del obj["ridge"]
+    (tmp_path / "a.json").write_text(json.dumps(obj))
+    with pytest.raises(InputError, match="ridge"):
+        load_params(tmp_path / "a.json")
+    (tmp_path / "b.json").write_text(json.dumps({**load_params(None), "format_version": 9}))
+    with pytest.raises(FormatVersionError, match="format_version"):
+        load_params(tmp_path / "b.json")
+    with pytest.raises(InputError, match="no such file"):
+        load_params(tmp_path / "none.json")

@@ -1,0 +1,72 @@
+"""The closed-form readout against scikit-learn, and partial_fit against fit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspstate.predictor.ridge import RidgeReadout, decode_scores, encode_states
+
+sklearn_linear = pytest.importorskip("sklearn.linear_model")
+
+
+def data(n_samples: int, n_features: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = np.tanh(rng.normal(size=(n_samples, n_features)))
+    states = rng.integers(0, 3, n_samples)
+    return X, states
+
+
+@pytest.mark.parametrize(("n_samples", "solver"), [(30, "dual"), (200, "primal")])
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+def test_matches_sklearn_ridge_with_unpenalised_intercept(n_samples, solver, encoding):
+    X, s = data(n_samples, 80)
+    ours = RidgeReadout(ridge=0.0045, encoding=encoding).fit(X, s)
+    assert ours.solver_ == solver
+    ref = sklearn_linear.Ridge(alpha=0.0045, fit_intercept=True, solver="svd").fit(
+        X, encode_states(s, encoding))
+    np.testing.assert_allclose(ours.coef_, ref.coef_.T.reshape(ours.coef_.shape), atol=1e-8)
+    np.testing.assert_allclose(ours.intercept_, np.atleast_1d(ref.intercept_), atol=1e-8)
+    np.testing.assert_allclose(ours.decision_function(X), ref.predict(X).reshape(n_samples, -1),
+                               atol=1e-8)
+
+
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+def test_partial_fit_equals_fit_across_the_dual_primal_switch(encoding):
+    X, s = data(120, 50, seed=1)
+    batch = RidgeReadout(encoding=encoding).fit(X, s)
+    inc = RidgeReadout(encoding=encoding)
+    for chunk in np.array_split(np.arange(120), 9):
+        inc.partial_fit(X[chunk], s[chunk])
+    assert inc.solver_ == "primal" and inc.n_samples_seen_ == 120
+    np.testing.assert_allclose(inc.coef_, batch.coef_, atol=1e-9)
+    np.testing.assert_allclose(inc.intercept_, batch.intercept_, atol=1e-9)
+
+
+def test_partial_fit_in_dual_regime_equals_fit():
+    X, s = data(40, 300, seed=2)
+    batch = RidgeReadout().fit(X, s)
+    inc = RidgeReadout()
+    for chunk in np.array_split(np.arange(40), 3):
+        inc.partial_fit(X[chunk], s[chunk])
+    assert inc.solver_ == "dual"
+    np.testing.assert_allclose(inc.coef_, batch.coef_, atol=1e-9)
+
+
+def test_decoding():
+    assert decode_scores(np.array([[-0.7], [0.49], [0.51], [1.6], [7.0]]), "ordinal").tolist() \
+        == [0, 0, 1, 2, 2]
+    assert decode_scores(np.array([[0.1, 0.7, 0.2], [0.5, 0.1, 0.9]]), "onehot").tolist() \
+        == [1, 2]
+    with pytest.raises(ValueError):
+        encode_states(np.array([0, 3]), "ordinal")
+    with pytest.raises(ValueError):
+        encode_states(np.array([0, 1]), "binary")
+
+
+def test_unfitted_and_shape_errors():
+    with pytest.raises(RuntimeError):
+        RidgeReadout().predict(np.zeros((1, 4)))
+    r = RidgeReadout().fit(*data(10, 4))
+    with pytest.raises(ValueError):
+        r.partial_fit(np.zeros((2, 5)), np.array([0, 1]))
