@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import cmocean
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
@@ -40,6 +40,10 @@ from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import tactile_displacement
+
+with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (matplotlib 3.11)
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import cmocean
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1

@@ -48,6 +48,24 @@ class Recorded:
     def json(self) -> Any:
         return json.loads(self.body)
 
+    def proto_json(self) -> Any:
+        """The body with field names in lowerCamelCase, as a proto3 JSON parser reads it
+        (it accepts both spellings; the SDK sends some nested names in snake_case)."""
+        return camel_keys(self.json())
+
+
+def camel_keys(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {_camel(k): camel_keys(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [camel_keys(v) for v in obj]
+    return obj
+
+
+def _camel(name: str) -> str:
+    head, *rest = name.split("_")
+    return head + "".join(w[:1].upper() + w[1:] for w in rest)
+
 
 @dataclass
 class _State:
@@ -213,7 +231,8 @@ class OpenAIServer(_Server):
         time.sleep(r.delay_s)
         if r.status != 200:
             h.send_json(r.status, {"error": {"message": r.error_message, "type": "server_error",
-                                             "code": str(r.status)}})
+                                             "code": str(r.status)}},
+                        {"retry-after-ms": "20"})
             return
         h.send_json(200, {
             "id": "chatcmpl-" + uuid.uuid4().hex[:8], "object": "chat.completion",

@@ -41,7 +41,8 @@ class GeminiBackend(Backend):
     def __init__(self, model: str = DEFAULT_MODEL, *, api_key: str | None = None,
                  base_url: str | None = None, api_version: str = DEFAULT_API_VERSION,
                  upload: str = "auto", timeout_s: float = 600.0, attempts: int = 5,
-                 initial_delay_s: float = 1.0, max_output_tokens: int | None = None,
+                 initial_delay_s: float = 1.0, retry_jitter_s: float = 1.0,
+                 max_output_tokens: int | None = None,
                  file_poll_s: float = 2.0, file_wait_s: float = 600.0) -> None:
         if upload not in ("auto", "inline", "files"):
             raise ValueError(f"upload must be auto, inline or files, not {upload!r}")
@@ -54,7 +55,8 @@ class GeminiBackend(Backend):
         self.file_poll_s = file_poll_s
         self.file_wait_s = file_wait_s
         retry = types.HttpRetryOptions(attempts=attempts, initial_delay=initial_delay_s,
-                                       max_delay=60.0, http_status_codes=list(RETRY_STATUS_CODES))
+                                       max_delay=60.0, jitter=retry_jitter_s,
+                                       http_status_codes=list(RETRY_STATUS_CODES))
         http = types.HttpOptions(base_url=base_url, api_version=api_version,
                                  timeout=int(timeout_s * 1000), retry_options=retry)
         self.client = genai.Client(api_key=key, http_options=http)

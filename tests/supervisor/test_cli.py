@@ -1,0 +1,109 @@
+"""``graspstate video``, ``label`` and ``evaluate sg`` end to end, and the kill test."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from servers import GeminiServer, OpenAIServer
+
+from graspstate.cli import main
+from graspstate.data.store import Dataset
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:
+    code = main(list(argv))
+    out = capsys.readouterr().out
+    return code, json.loads(out) if out.strip().startswith("{") else {}
+
+
+def supervisor_labels(ds: Dataset) -> dict[str, list]:
+    return {f"{t.object}/{t.trial_id}": [a for a in t.annotations if not a.is_human]
+            for t in ds.trials() if t.human_annotation is None}
+
+
+def test_video_command_lists_composites(ds: Dataset, capsys) -> None:
+    code, out = run_cli(capsys, "video", str(ds.root), "--objects", "paper_cup", "--json")
+    assert code == 0 and len(out["videos"]) == 5
+    assert all(Path(v["video"]).is_file() for v in out["videos"])
+
+
+@pytest.mark.parametrize("kind", ["gemini", "openai"])
+def test_label_against_local_server_then_rerun_sends_nothing(ds: Dataset, capsys,
+                                                             kind: str) -> None:
+    server_cls = GeminiServer if kind == "gemini" else OpenAIServer
+    with server_cls() as server:
+        url = server.url if kind == "gemini" else server.url + "/v1"
+        args = ["label", str(ds.root), "--backend", kind, "--base-url", url, "--api-key", "k",
+                "--shots", "2", "--concurrency", "2", "--json"]
+        if kind == "openai":
+            args += ["--model", "local-vlm", "--max-frames", "8"]
+        code, first = run_cli(capsys, *args)
+        assert code == 0 and first["labelled"] == 3 and first["requests"] == 3
+        path = ":generateContent" if kind == "gemini" else "/chat/completions"
+        assert len(server.calls(path)) == 3
+        assert all(len(v) == 1 for v in supervisor_labels(ds).values())
+        code, second = run_cli(capsys, *args)
+        assert code == 0 and second["requests"] == 0 and second["labelled"] == 0
+        assert second["skipped"] == 11
+        assert len(server.calls(path)) == 3
+
+
+def test_evaluate_sg_json_has_the_paper_layout(ds: Dataset, capsys) -> None:
+    code, out = run_cli(capsys, "evaluate", "sg", str(ds.root), "--backend", "heuristic",
+                        "--shots", "0,1,2", "--json")
+    assert code == 0
+    for obj in ("rice_ball", "paper_cup"):
+        for k in ("0", "1", "2"):
+            cell = out["per_object"][obj][k]
+            assert 0.0 <= cell["accuracy"] <= 1.0 and 0.0 <= cell["f1"] <= 1.0
+        assert out["per_object"][obj]["2"]["accuracy"] == 1.0
+    code, again = run_cli(capsys, "evaluate", "sg", str(ds.root), "--shots", "0,1,2", "--json")
+    assert again["requests"] == 0 and again["per_object"] == out["per_object"]
+
+
+def test_bad_input_exits_2_with_one_line(ds: Dataset, capsys) -> None:
+    assert main(["label", str(ds.root), "--shots", "7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "shots=7" in err and "\n" not in err
+    assert main(["evaluate", "sg", str(ds.root), "--shots", "0,x"]) == 2
+
+
+def test_killed_label_run_resumes_without_duplicates_or_losses(ds: Dataset) -> None:
+    with GeminiServer(default_delay_s=0.8) as server:
+        cmd = [sys.executable, "-m", "graspstate.cli", "label", str(ds.root), "--backend",
+               "gemini", "--base-url", server.url, "--api-key", "k", "--shots", "1", "--json"]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                if sum(1 for v in supervisor_labels(ds).values() if v) >= 1:
+                    break
+                assert proc.poll() is None, proc.stderr.read().decode()
+                time.sleep(0.05)
+            proc.send_signal(signal.SIGKILL)
+        finally:
+            proc.wait(timeout=30)
+        partial = supervisor_labels(ds)
+        done = sum(1 for v in partial.values() if v)
+        assert 1 <= done < 3, "the kill must land mid-run"
+        sent_before = len(server.calls(":generateContent"))
+        result = subprocess.run(cmd, capture_output=True, env=env, timeout=120, check=True)
+        summary = json.loads(result.stdout)
+        assert summary["labelled"] == 3 - done and not summary["failures"]
+        assert summary["skipped"] == 8 + done
+        assert len(server.calls(":generateContent")) - sent_before == summary["requests"]
+        final = supervisor_labels(ds)
+        assert all(len(v) == 1 for v in final.values())        # none lost, none doubled
+        for key, anns in partial.items():                       # earlier labels untouched
+            if anns:
+                assert final[key] == anns
+        humans = [t for t in ds.trials() if t.human_annotation is not None]
+        assert all(len(t.annotations) == 1 for t in humans)

@@ -1,0 +1,168 @@
+"""The google-genai SDK against a local server that speaks the Gemini REST protocol."""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Iterator
+
+import pytest
+from servers import GeminiServer, Reply
+
+from graspstate.data.store import Dataset
+from graspstate.supervisor.backends.base import BackendError
+from graspstate.supervisor.backends.gemini import DEFAULT_MODEL, GeminiBackend
+from graspstate.supervisor.prompt import LabelRequest, Reference
+from graspstate.supervisor.runner import label_dataset, video_ref
+from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
+from graspstate.video import ensure_composites
+
+
+@pytest.fixture
+def server() -> Iterator[GeminiServer]:
+    with GeminiServer() as s:
+        yield s
+
+
+def backend(server: GeminiServer, **kw: object) -> GeminiBackend:
+    opts: dict = {"api_key": "test-key", "base_url": server.url, "initial_delay_s": 0.01,
+                  "retry_jitter_s": 0.01, "file_poll_s": 0.01}
+    opts.update(kw)
+    return GeminiBackend(**opts)
+
+
+def request(ds: Dataset, k: int = 2) -> LabelRequest:
+    comps = ensure_composites(ds, "rice_ball")
+    refs = []
+    for r in ("trial_0", "trial_1")[:k]:
+        h = ds.load("rice_ball", r).human_annotation
+        refs.append(Reference(video_ref(r, comps[r]), h.t_grasp_s, h.t_deform_s))
+    return LabelRequest("rice_ball", video_ref("trial_2", comps["trial_2"]), tuple(refs))
+
+
+def test_inline_request_sends_videos_in_order_with_fps_times_and_schema(
+        ds: Dataset, server: GeminiServer) -> None:
+    req = request(ds)
+    result = backend(server).label(req)
+    assert result.label is not None and result.label.t_grasp_s == 1.3
+    assert result.reply.input_tokens == 1000 and result.reply.finish_reason == "STOP"
+    (call,) = server.calls(":generateContent")
+    assert call.path == f"/v1beta/models/{DEFAULT_MODEL}:generateContent"
+    assert call.headers["x-goog-api-key"] == "test-key"
+    body = call.proto_json()
+    (content,) = body["contents"]
+    assert content["role"] == "user"
+    parts = content["parts"]
+    videos = [p for p in parts if "inlineData" in p]
+    expected = [req.references[0].video, req.references[1].video, req.target]
+    assert [_b64(v["inlineData"]["data"]) for v in videos] == [
+        v.path.read_bytes() for v in expected]
+    assert all(v["inlineData"]["mimeType"] == "video/mp4" for v in videos)
+    assert [v["videoMetadata"]["fps"] for v in videos] == [v.fps for v in expected]
+    text = "\n".join(p.get("text", "") for p in parts)
+    for ref in req.references:
+        assert f"t_grasp = {_mmss(ref.t_grasp_s)}, t_deform = {_mmss(ref.t_deform_s)}" in text
+    # the references' times come right after their video, before the target
+    i_target = parts.index(videos[2])
+    assert "t_deform" in parts[parts.index(videos[1]) + 1]["text"] and i_target > 5
+    cfg = body["generationConfig"]
+    assert cfg["temperature"] == 0.0
+    assert cfg["responseMimeType"] == "application/json"
+    assert call.json()["generationConfig"]["responseJsonSchema"] == LABEL_JSON_SCHEMA
+
+
+def _b64(data: str) -> bytes:
+    """The SDK serialises bytes as URL-safe base64 (pydantic); accept either alphabet."""
+    return base64.urlsafe_b64decode(data.replace("+", "-").replace("/", "_")
+                                    + "=" * (-len(data) % 4))
+
+
+def _mmss(t: float) -> str:
+    from graspstate.video import format_mmss
+    return format_mmss(t, 2)
+
+
+def test_files_api_upload_waits_for_active(ds: Dataset, server: GeminiServer) -> None:
+    req = request(ds, k=1)
+    result = backend(server, upload="files").label(req)
+    assert result.label is not None
+    starts = [c for c in server.calls("/upload/v1beta/files")
+              if c.headers.get("x-goog-upload-command") == "start"]
+    assert len(starts) == 2
+    assert starts[0].headers["x-goog-upload-protocol"] == "resumable"
+    assert starts[0].headers["x-goog-upload-header-content-type"] == "video/mp4"
+    uploaded = {f["data"] for f in server.state.files.values()}
+    assert uploaded == {req.target.path.read_bytes(), req.references[0].video.path.read_bytes()}
+    assert len(server.calls("/v1beta/files/")) >= 4          # polled until ACTIVE
+    parts = server.calls(":generateContent")[0].proto_json()["contents"][0]["parts"]
+    uris = [p["fileData"]["fileUri"] for p in parts if "fileData" in p]
+    assert len(uris) == 2 and all("/v1beta/files/" in u for u in uris)
+    assert all("inlineData" not in p for p in parts)
+
+
+def test_429_then_success_is_retried_by_the_sdk(ds: Dataset, server: GeminiServer) -> None:
+    server.script(Reply(status=429), Reply(status=503))
+    result = backend(server).label(request(ds))
+    assert result.label is not None
+    assert len(server.calls(":generateContent")) == 3
+
+
+def test_persistent_503_is_a_backend_error(ds: Dataset, server: GeminiServer) -> None:
+    server.script(*[Reply(status=503)] * 3)
+    with pytest.raises(BackendError, match="503"):
+        backend(server, attempts=3).label(request(ds))
+    assert len(server.calls(":generateContent")) == 3
+
+
+def test_timeout_is_a_backend_error(ds: Dataset, server: GeminiServer) -> None:
+    server.script(Reply(delay_s=3.0))
+    with pytest.raises(BackendError, match=r"(?i)timeout|timed out"):
+        backend(server, timeout_s=0.5, attempts=1).label(request(ds))
+
+
+def test_runner_feeds_invalid_answers_back_then_records_failure(
+        ds: Dataset, server: GeminiServer) -> None:
+    bad_json = Reply(text='{"reasoning": "r", "t_grasp": "00:01')
+    out_of_range = Reply(text=json.dumps({"reasoning": "r", "t_grasp": "00:01.0",
+                                          "t_deform": "09:59.0"}))
+    truncated = Reply(text='{"reasoning": "long', finish="MAX_TOKENS")
+    server.script(bad_json, out_of_range, truncated)
+    summary = label_dataset(ds, backend(server), shots=2, objects=["rice_ball"])
+    # two targets; the first three answers (whichever target got them) were rejected
+    assert summary.requests == len(server.calls(":generateContent"))
+    failed_or_retried = [c.proto_json()["contents"] for c in server.calls(":generateContent")]
+    retries = [c for c in failed_or_retried if len(c) > 1]
+    assert retries, "a rejected answer must be sent back"
+    turn = retries[0]
+    assert [c["role"] for c in turn[:3]] == ["user", "model", "user"]
+    assert "rejected" in turn[2]["parts"][0]["text"]
+    labelled = {t.trial_id: t.annotations for t in ds.trials("rice_ball") if not
+                t.human_annotation}
+    n_ok = sum(1 for a in labelled.values() if a)
+    assert n_ok + len(summary.failures) == 2
+    for f in summary.failures:
+        assert f["reason"]
+        assert not labelled[f["trial_id"]]                 # never an invalid label
+
+
+def test_label_twice_sends_zero_requests_the_second_time(ds: Dataset,
+                                                         server: GeminiServer) -> None:
+    first = label_dataset(ds, backend(server), shots=2)
+    assert first.labelled == 3 and first.requests == 3
+    n = len(server.calls(":generateContent"))
+    # drop the labels: the rerun must replay from the cache, not ask again
+    for t in ds.trials():
+        if t.human_annotation is None:
+            p = ds.trial_dir(t.object, t.trial_id) / "annotations.json"
+            doc = json.loads(p.read_text())
+            doc["annotations"] = []
+            p.write_text(json.dumps(doc))
+    second = label_dataset(ds, backend(server), shots=2)
+    assert second.labelled == 3 and second.requests == 0 and second.cache_hits == 3
+    assert len(server.calls(":generateContent")) == n
+
+
+def test_missing_key_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("GEMINI_API_KEY", raising=False)
+    with pytest.raises(BackendError, match="GEMINI_API_KEY"):
+        GeminiBackend()

@@ -1,0 +1,102 @@
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import pytest
+
+from graspstate.data.store import Dataset
+from graspstate.data.trial import Annotation
+from graspstate.errors import InputError
+from graspstate.supervisor.backends.heuristic import HeuristicBackend
+from graspstate.supervisor.prompt import PROMPT_VERSION
+from graspstate.supervisor.runner import (
+    already_labelled,
+    label_dataset,
+    pick_references,
+    prompt_version_of,
+    run_lock,
+)
+
+SOURCE = "supervisor:heuristic:frames-v1"
+
+
+def _sources(ds: Dataset) -> dict[tuple[str, str], list[str]]:
+    return {(t.object, t.trial_id): [a.source for a in t.annotations] for t in ds.trials()}
+
+
+def test_labels_every_unannotated_trial_once_and_keeps_humans(ds: Dataset) -> None:
+    before = {(t.object, t.trial_id): t.annotations for t in ds.trials()}
+    summary = label_dataset(ds, HeuristicBackend(), shots=2)
+    assert summary.targets == 3 and summary.labelled == 3 and not summary.failures
+    assert summary.skipped == 8
+    for t in ds.trials():
+        old = before[(t.object, t.trial_id)]
+        if old:                                     # human-annotated: untouched
+            assert t.annotations == old
+        else:
+            (ann,) = t.annotations
+            assert ann.source == SOURCE and ann.reasoning
+            assert prompt_version_of(ann) == PROMPT_VERSION
+            assert "shots=2 refs=trial_0,trial_1" in ann.author
+    again = label_dataset(ds, HeuristicBackend(), shots=2)
+    assert (again.targets, again.requests, again.labelled) == (0, 0, 0)
+    assert all(len(v) == 1 for v in _sources(ds).values())
+
+
+def test_rerun_after_losing_labels_answers_from_the_cache(ds: Dataset) -> None:
+    label_dataset(ds, HeuristicBackend(), shots=1)
+    # throw the labels away (as if the run had died before writing them)
+    for t in ds.trials():
+        if t.human_annotation is None:
+            path = ds.trial_dir(t.object, t.trial_id) / "annotations.json"
+            doc = json.loads(path.read_text())
+            doc["annotations"] = []
+            path.write_text(json.dumps(doc))
+    summary = label_dataset(ds, HeuristicBackend(), shots=1)
+    assert summary.labelled == 3 and summary.requests == 0 and summary.cache_hits == 3
+
+
+def test_a_newer_prompt_version_relabels_but_other_sources_do_not_block() -> None:
+    t = SimpleNamespace(annotations=[
+        Annotation(1.0, 2.0, SOURCE, "graspstate-sg prompt=sg-0 shots=2 refs=a")])
+    assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    t.annotations.append(Annotation(1.0, 2.0, "supervisor:gemini:g", f"x prompt={PROMPT_VERSION}"))
+    assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    t.annotations.append(Annotation(1.0, 2.0, SOURCE, f"x prompt={PROMPT_VERSION}"))
+    assert already_labelled(t, SOURCE)  # type: ignore[arg-type]
+
+
+def test_references_are_human_annotated_trials(ds: Dataset) -> None:
+    trials = list(ds.trials("paper_cup"))
+    assert [t.trial_id for t in pick_references(trials, 2)] == ["trial_0", "trial_1"]
+    assert [t.trial_id for t in pick_references(trials, 1, ["trial_3"])] == ["trial_3"]
+    with pytest.raises(InputError, match="no human annotation"):
+        pick_references(trials, 1, ["new_4"])
+    with pytest.raises(InputError, match="fewer than"):
+        pick_references(trials, 5)
+
+
+def test_objects_filter_and_unknown_object(ds: Dataset) -> None:
+    summary = label_dataset(ds, HeuristicBackend(), shots=0, objects=["paper_cup"])
+    assert summary.labelled == 1 and list(summary.per_object) == ["paper_cup"]
+    with pytest.raises(InputError, match="no such object"):
+        label_dataset(ds, HeuristicBackend(), shots=0, objects=["teapot"])
+
+
+def test_a_second_concurrent_run_is_refused(ds: Dataset) -> None:
+    with run_lock(ds.cache_dir("supervisor") / ".label.lock"), pytest.raises(
+            InputError, match="another"):
+        label_dataset(ds, HeuristicBackend(), shots=0)
+
+
+def test_concurrency_gives_the_same_labels(ds: Dataset, tmp_path) -> None:
+    import shutil
+    other = tmp_path / "copy"
+    shutil.copytree(ds.root, other)
+    label_dataset(ds, HeuristicBackend(), shots=2, concurrency=1, use_cache=False)
+    label_dataset(Dataset(other), HeuristicBackend(), shots=2, concurrency=3, use_cache=False)
+    def times(d: Dataset) -> dict:
+        return {(t.object, t.trial_id): (t.active_annotation.t_grasp_s,
+                                         t.active_annotation.t_deform_s) for t in d.trials()}
+    assert times(ds) == times(Dataset(other))

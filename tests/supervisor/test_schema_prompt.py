@@ -1,0 +1,121 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from graspstate.supervisor.backends.base import BackendReply, check_reply
+from graspstate.supervisor.backends.heuristic import HeuristicBackend
+from graspstate.supervisor.cache import ResponseCache, cache_key
+from graspstate.supervisor.prompt import (
+    PROMPT_VERSION,
+    LabelRequest,
+    Reference,
+    TextPart,
+    VideoPart,
+    VideoRef,
+)
+from graspstate.supervisor.schema import LABEL_JSON_SCHEMA, LabelError, parse_label, parse_mmss
+
+
+def answer(**kw: object) -> str:
+    base = {"reasoning": "r", "t_grasp": "00:01.3", "t_deform": "00:03.3"}
+    base.update(kw)
+    return json.dumps(base)
+
+
+def test_parse_valid_answer_to_seconds() -> None:
+    lab = parse_label(answer(t_grasp="00:01.25", t_deform="01:02.5"), 70.0)
+    assert (lab.t_grasp_s, lab.t_deform_s, lab.reasoning) == (1.25, 62.5, "r")
+
+
+def test_parse_accepts_a_json_code_fence() -> None:
+    assert parse_label("```json\n" + answer() + "\n```", 5.0).t_deform_s == 3.3
+
+
+@pytest.mark.parametrize(("text", "reason"), [
+    ("", "empty"),
+    ('{"reasoning": "r", "t_grasp": "00:01.3"', "not valid JSON"),
+    (answer(extra=1), "extra"),
+    (json.dumps({"reasoning": "r", "t_grasp": "00:01.3"}), "t_deform"),
+    (answer(t_grasp="1.3"), "MM:SS"),
+    (answer(t_grasp="00:75.0"), "MM:SS"),
+    (answer(t_grasp=1.3), "t_grasp"),
+    (answer(t_deform="00:09.0"), "after the end"),
+    (answer(t_grasp="00:03.3", t_deform="00:01.3"), "before t_grasp"),
+])
+def test_parse_rejects_with_a_reason(text: str, reason: str) -> None:
+    with pytest.raises(LabelError, match=reason):
+        parse_label(text, 5.0)
+
+
+def test_time_just_past_the_end_is_clamped() -> None:
+    lab = parse_label(answer(t_deform="00:05.0"), 4.96)
+    assert lab.t_deform_s == 4.96
+
+
+def test_parse_mmss() -> None:
+    assert parse_mmss("02:03.456") == pytest.approx(123.456)
+    with pytest.raises(ValueError):
+        parse_mmss("2:3")
+
+
+def test_truncated_output_is_rejected_even_if_it_parses() -> None:
+    res = check_reply(BackendReply(answer(), "m", finish_reason="MAX_TOKENS"), 5.0)
+    assert res.label is None and "cut off" in (res.error or "")
+    assert check_reply(BackendReply(answer(), "m", finish_reason="STOP"), 5.0).label
+
+
+def test_schema_requires_all_fields_and_nothing_else() -> None:
+    assert set(LABEL_JSON_SCHEMA["required"]) == {"reasoning", "t_grasp", "t_deform"}
+    assert LABEL_JSON_SCHEMA["additionalProperties"] is False
+
+
+def _video(name: str, sha: str) -> VideoRef:
+    return VideoRef(name, Path(f"/x/{name}.mp4"), sha, 15.0, 6.0)
+
+
+def _request(ref_times: tuple[float, float] = (1.25, 3.5), fps: float = 15.0) -> LabelRequest:
+    target = VideoRef("t", Path("/x/t.mp4"), "sha-t", fps, 6.0)
+    refs = (Reference(_video("r1", "sha-1"), *ref_times), Reference(_video("r2", "sha-2"), 1.0,
+                                                                     4.0))
+    return LabelRequest("sandwich", target, refs)
+
+
+def test_prompt_orders_references_before_the_target_each_with_its_times() -> None:
+    parts = _request().parts()
+    videos = [p for p in parts if isinstance(p, VideoPart)]
+    assert [(v.video.trial_id, v.role) for v in videos] == [
+        ("r1", "reference"), ("r2", "reference"), ("t", "target")]
+    texts = [p.text for p in parts if isinstance(p, TextPart)]
+    assert "t_grasp (grasp completion)" in texts[0] and "sandwich" in texts[0]
+    i_r1 = parts.index(videos[0])
+    assert "t_grasp = 00:01.25, t_deform = 00:03.50" in parts[i_r1 + 1].text
+    assert "t_grasp = 00:01.00, t_deform = 00:04.00" in parts[parts.index(videos[1]) + 1].text
+    assert isinstance(parts[-1], TextPart) and parts[-2] is videos[2]
+
+
+def test_zero_shot_prompt_has_only_the_target() -> None:
+    req = LabelRequest("cup", _video("t", "s"))
+    assert [p.role for p in req.parts() if isinstance(p, VideoPart)] == ["target"]
+
+
+def test_cache_key_covers_every_input() -> None:
+    b = HeuristicBackend()
+    base = cache_key(b, _request())
+    assert cache_key(b, _request()) == base
+    assert cache_key(b, _request(ref_times=(1.3, 3.5))) != base
+    assert cache_key(b, _request(fps=10.0)) != base
+    assert cache_key(b, _request().with_feedback("x", "bad")) != base
+    other = LabelRequest("sandwich", _request().target, _request().references[::-1])
+    assert cache_key(b, other) != base
+    assert PROMPT_VERSION in json.dumps({"v": PROMPT_VERSION})
+
+
+def test_response_cache_round_trip(tmp_path: Path) -> None:
+    cache = ResponseCache(tmp_path)
+    reply = BackendReply("text", "m", 10, 2, "STOP")
+    assert cache.get("ab" * 32) is None
+    cache.put("ab" * 32, reply, {"k": 1})
+    assert cache.get("ab" * 32) == reply

@@ -1,0 +1,121 @@
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import av
+import cmocean
+import numpy as np
+import pytest
+
+from graspstate.data.camera import read_frame_times, read_mp4
+from graspstate.data.store import Dataset
+from graspstate.features import tactile_displacement
+from graspstate.video import (
+    Composite,
+    colorize,
+    composite_dir,
+    decode_colors,
+    decode_heatmap,
+    ensure_composites,
+    format_mmss,
+    make_layout,
+    object_color_scale,
+    write_composite,
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from synthetic import make_trial
+
+
+@pytest.mark.parametrize(("t", "decimals", "text"), [
+    (0.0, 1, "00:00.0"), (3.44, 1, "00:03.4"), (59.96, 1, "01:00.0"), (75.25, 2, "01:15.25"),
+    (600.0, 1, "10:00.0"), (1.2345, 3, "00:01.234"),
+])
+def test_format_mmss(t: float, decimals: int, text: str) -> None:
+    assert format_mmss(t, decimals) == text
+
+
+def test_format_mmss_rejects_negative() -> None:
+    with pytest.raises(ValueError):
+        format_mmss(-0.1)
+
+
+def test_colorize_is_cmocean_thermal_and_decodes_back() -> None:
+    values = np.linspace(0, 10.0, 57)
+    rgb = colorize(values, 10.0)
+    reference = (np.asarray(cmocean.cm.thermal(values / 10.0))[:, :3] * 255)
+    assert np.abs(rgb.astype(float) - reference).max() <= 4.0  # 256-entry table
+    assert np.abs(decode_colors(rgb) - values / 10.0).max() <= 1 / 255 + 1e-9
+    assert np.array_equal(colorize(np.array([-5.0, 50.0]), 10.0), colorize(np.array([0, 10.]),
+                                                                             10.0))
+
+
+def test_layout_puts_heatmap_right_of_camera() -> None:
+    lay = make_layout((96, 128))
+    assert lay.camera == (0, 28, 128, 96)
+    assert lay.fingers[0][0] > 128 and lay.fingers[1][0] > lay.fingers[0][0]
+    assert lay.width % 2 == 0 and lay.height % 2 == 0
+    assert make_layout(None).camera is None
+
+
+def test_composite_frames_carry_camera_heatmap_and_overlay(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "t1", contact_step=3, deform_step=8, seed=1)
+    vmax = object_color_scale([trial])
+    comp = write_composite(trial, tmp_path / "out", vmax)
+    with av.open(str(comp.video_path)) as c:
+        stream = c.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        assert stream.codec_context.pix_fmt == "yuv420p"
+    frames, times = read_mp4(comp.video_path)
+    cam_frames, cam_times = read_mp4(trial.camera_path)
+    assert np.allclose(times, cam_times)                     # one composite frame per camera frame
+    assert frames.shape[1:] == (comp.layout.height, comp.layout.width, 3)
+    x0, y0, w, h = comp.layout.camera
+    err = np.abs(frames[:, y0:y0 + h, x0:x0 + w].astype(float) - cam_frames.astype(float))
+    assert err.mean() < 4.0                                   # the camera half is the camera
+    disp = np.clip(tactile_displacement(trial)[:, :, :, 2], 0, None)
+    for i in (0, 15, 30, len(times) - 1):
+        j = max(int(np.searchsorted(trial.time_s, times[i] + 1e-9, side="right")) - 1, 0)
+        expected = np.clip(disp[j] / vmax, 0, 1)
+        assert np.abs(decode_heatmap(frames[i], comp.layout) - expected).max() < 0.05
+    header = frames[:, :28]
+    assert header.max() > 200                                 # white overlay text
+    assert np.abs(header[10].astype(int) - header[40].astype(int)).sum() > 0  # it changes
+    meta = json.loads(comp.meta_path.read_text())
+    assert meta["format_version"] == 1 and meta["vmax"] == vmax
+
+
+def test_composite_is_reused_until_an_input_changes(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "t1", contact_step=3, deform_step=8, seed=1)
+    first = write_composite(trial, tmp_path / "out", 500.0)
+    stamp = first.video_path.stat().st_mtime_ns
+    again = write_composite(trial, tmp_path / "out", 500.0)
+    assert again.video_path.stat().st_mtime_ns == stamp
+    rescaled = write_composite(trial, tmp_path / "out", 600.0)
+    assert rescaled.vmax == 600.0 and rescaled.video_sha256 != first.video_sha256
+    trial.tactile = trial.tactile + 50.0
+    trial.tactile[:, :, :, 2] += np.linspace(0, 90, trial.n_samples)[:, None, None]
+    changed = write_composite(trial, tmp_path / "out", 600.0)
+    assert changed.video_sha256 != rescaled.video_sha256
+
+
+def test_trial_without_camera_gets_heatmap_only(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "t2", contact_step=3, deform_step=8, seed=2,
+                       camera=False)
+    comp = write_composite(trial, tmp_path / "out", 500.0)
+    assert comp.layout.camera is None
+    times = read_frame_times(comp.video_path)
+    assert times[0] == 0.0 and times[-1] <= trial.duration_s + 1e-3
+    assert np.allclose(np.diff(times), 1 / 15, atol=1.5e-3)
+
+
+def test_one_colour_scale_per_object(template_ds: Path) -> None:
+    ds = Dataset(template_ds)
+    comps = ensure_composites(ds, "rice_ball")
+    scales = {c.vmax for c in comps.values()}
+    assert len(scales) == 1
+    assert scales == {object_color_scale(list(ds.trials("rice_ball")))}
+    assert all(c.meta_path.parent == composite_dir(ds, "rice_ball") for c in comps.values())
+    assert Composite.load(next(iter(comps.values())).meta_path).layout.cell_px > 0
