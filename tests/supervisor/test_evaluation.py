@@ -1,0 +1,68 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.metrics import accuracy_score, f1_score
+
+from graspstate.data.store import Dataset
+from graspstate.errors import InputError
+from graspstate.evaluation.sg import PAPER_TABLE, evaluate_sg, fold_plan
+from graspstate.features import labels_from_times, step_times, trial_states
+from graspstate.supervisor.backends.heuristic import HeuristicBackend
+from graspstate.supervisor.cache import ResponseCache, cache_key
+from graspstate.supervisor.prompt import LabelRequest, Reference
+from graspstate.supervisor.runner import video_ref
+from graspstate.supervisor.schema import parse_label
+from graspstate.video import ensure_composites
+
+IDS = ["t0", "t1", "t2", "t3"]
+
+
+def test_fold_plan_matches_the_paper_counts() -> None:
+    for k, n_targets in ((0, 4), (1, 3), (2, 2)):
+        plan = fold_plan(IDS, k)
+        assert len(plan) == 4
+        for f, (refs, targets) in enumerate(plan):
+            assert len(refs) == k and len(targets) == n_targets
+            assert IDS[f] not in refs                   # references from the other folds
+            assert not set(refs) & set(targets)
+    assert fold_plan(IDS, 2)[0][0] == ["t1", "t2"]
+    assert fold_plan(IDS, 2)[3][0] == ["t0", "t1"]
+    with pytest.raises(InputError):
+        fold_plan(IDS, 4)
+    with pytest.raises(InputError):
+        fold_plan(["a", "b"], 2)
+
+
+def test_evaluation_scores_match_scikit_learn_on_the_same_labels(ds: Dataset) -> None:
+    backend = HeuristicBackend()
+    result = evaluate_sg(ds, backend, shots=(0, 1), objects=["rice_ball"])
+    cache = ResponseCache(ds.cache_dir("supervisor") / "responses")
+    comps = ensure_composites(ds, "rice_ball")
+    trials = {t.trial_id: t for t in ds.trials("rice_ball") if t.human_annotation}
+    for k in (0, 1):
+        y_true, y_pred = [], []
+        for refs, targets in fold_plan(sorted(trials), k):
+            ref_parts = tuple(Reference(video_ref(r, comps[r]),
+                                        trials[r].human_annotation.t_grasp_s,
+                                        trials[r].human_annotation.t_deform_s) for r in refs)
+            for tid in targets:
+                req = LabelRequest("rice_ball", video_ref(tid, comps[tid]), ref_parts)
+                reply = cache.get(cache_key(backend, req))     # what the evaluation saw
+                lab = parse_label(reply.text, trials[tid].duration_s)
+                y_pred.append(labels_from_times(step_times(trials[tid]), lab.t_grasp_s,
+                                                lab.t_deform_s))
+                y_true.append(trial_states(trials[tid], trials[tid].human_annotation))
+        t, p = np.concatenate(y_true), np.concatenate(y_pred)
+        cell = result["per_object"]["rice_ball"][str(k)]
+        assert cell["accuracy"] == pytest.approx(accuracy_score(t, p))
+        assert cell["f1"] == pytest.approx(f1_score(t, p, average="macro"))
+        assert cell["targets_per_fold"] == 4 - k and cell["folds"] == 4
+
+
+def test_unannotated_trials_are_never_targets_and_labels_are_not_written(ds: Dataset) -> None:
+    before = {(t.object, t.trial_id): t.annotations for t in ds.trials()}
+    result = evaluate_sg(ds, HeuristicBackend(), shots=(2,))
+    assert result["per_object"]["paper_cup"]["2"]["steps"] == 4 * 2 * 14
+    assert {(t.object, t.trial_id): t.annotations for t in ds.trials()} == before
+    assert set(PAPER_TABLE) == {"rice_ball", "sandwich", "paper_cup"}
