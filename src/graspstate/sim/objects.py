@@ -1,0 +1,160 @@
+"""The simulated objects: one parameter set each (mechanics, variation, looks).
+
+Contact law of one finger on the object (per finger, indentation ``e`` in mm of the elastic
+element, force in N)::
+
+    F(e) = kappa * (k1 * e + k2 * e**2)
+
+with ``kappa`` the trial's stiffness factor (lognormal, ``stiffness_spread``; for the rice ball
+also ``exp(-temperature_coeff_per_C * (T - 20 C))``: warm rice is softer). Past the trial's
+deformation-onset force ``F_on`` the object deforms plastically, as ``post_onset`` says:
+
+- ``compact`` (rice ball): grains compact, dent ``p = plastic_limit_mm * (1 - exp(-(F_max -
+  F_on) * plastic_mm_per_N / plastic_limit_mm))`` and the stiffness grows by
+  ``1 + hardening * p / plastic_limit_mm`` (compacted rice resists more);
+- ``dent`` (bread): ``p = plastic_mm_per_N * (F_max - F_on)``, kept when the force drops;
+- ``buckle`` (paper cup): the wall buckles: a dent jump ``buckle_jump_mm`` and the wall's
+  stiffness drops to ``post_onset_stiffness_ratio`` of its value, then ``dent`` flow;
+- ``crush`` (sponge cake): foam cells collapse: ``dent`` flow with strong creep;
+- ``crease`` (tofu tray): the tray wall creases: a small jump and drop, then ``dent`` flow.
+
+``F_max`` is the largest force that finger has pressed with so far; plastic dents grow toward
+their target with time constant ``plastic_tau_s``. Viscoelastic creep adds up to
+``creep_fraction * F / (kappa * k1)`` mm with time constant ``creep_tau_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+from graspstate.sim.geometry import Shape
+
+PostOnset = Literal["compact", "dent", "buckle", "crush", "crease"]
+RGB = tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class ObjectParams:
+    """Mechanics, trial-to-trial variation and looks of one object (units in names)."""
+
+    name: str
+    description: str
+    mass_kg: float
+    friction_mean: float            # finger-object Coulomb coefficient, mean
+    friction_spread: float          # its standard deviation over trials
+    k1_N_per_mm: float
+    k2_N_per_mm2: float
+    stiffness_spread: float         # sigma of log(kappa) over trials
+    onset_force_N: float            # deformation onset (object force on one finger), mean
+    onset_spread: float             # sigma of log(F_on) over trials
+    post_onset: PostOnset
+    plastic_mm_per_N: float
+    visual_threshold_mm: float      # a dent this deep (beyond the flush face) is visible
+    shape: Shape
+    grasp_height_mm: float          # height of the finger pad centre above the table
+    depth_radius_mm: float          # curvature of the surface across the pad (not visible)
+    colours: dict[str, RGB] = field(default_factory=dict)
+    plastic_limit_mm: float = 0.0   # compact: dent limit
+    hardening: float = 0.0          # compact: stiffening per unit of p / limit
+    buckle_jump_mm: float = 0.0     # buckle / crease
+    post_onset_stiffness_ratio: float = 1.0
+    plastic_tau_s: float = 0.25
+    creep_fraction: float = 0.15
+    creep_tau_s: float = 0.6
+    temperature_coeff_per_C: float = 0.0
+    temperature_range_C: tuple[float, float] = (20.0, 20.0)
+    table_friction: float = 0.4     # object-table coefficient (holds the object in place)
+    placement_spread_mm: float = 0.7  # sd of the lateral offset from the gripper centre
+    height_spread_mm: float = 2.0     # sd of the grasp height
+    tilt_spread_deg: float = 1.0      # sd of the tilt in the image plane
+
+    @property
+    def weight_N(self) -> float:
+        return self.mass_kg * 9.81
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["colours"] = {k: list(v) for k, v in self.colours.items()}
+        out["temperature_range_C"] = list(self.temperature_range_C)
+        return out
+
+
+OBJECTS: dict[str, ObjectParams] = {
+    "rice_ball": ObjectParams(
+        name="rice_ball",
+        description="onigiri wrapped in film, nori band at the bottom; rice compacts",
+        mass_kg=0.11, friction_mean=0.45, friction_spread=0.05,
+        k1_N_per_mm=0.14, k2_N_per_mm2=0.08, stiffness_spread=0.06,
+        temperature_coeff_per_C=0.025, temperature_range_C=(14.0, 28.0),
+        onset_force_N=0.55, onset_spread=0.06,
+        post_onset="compact", plastic_mm_per_N=6.0, plastic_limit_mm=3.5, hardening=0.8,
+        visual_threshold_mm=1.6, creep_fraction=0.20, creep_tau_s=0.7,
+        shape=Shape("rounded_triangle", width=90.0, height=84.0, corner_radius=40.0),
+        grasp_height_mm=40.0, depth_radius_mm=28.0, table_friction=0.25,
+        height_spread_mm=1.2,
+        colours={"body": (244, 243, 236), "grain": (225, 224, 214), "nori": (22, 36, 28),
+                 "film": (250, 252, 255)},
+    ),
+    "sandwich": ObjectParams(
+        name="sandwich",
+        description="egg sandwich seen on its cut face; bread dents and stays dented",
+        mass_kg=0.13, friction_mean=0.55, friction_spread=0.05,
+        k1_N_per_mm=0.45, k2_N_per_mm2=0.06, stiffness_spread=0.10,
+        onset_force_N=0.60, onset_spread=0.08,
+        post_onset="dent", plastic_mm_per_N=5.0,
+        visual_threshold_mm=2.0, creep_fraction=0.25, creep_tau_s=0.5,
+        shape=Shape("rounded_box", width=46.0, height=72.0, corner_radius=7.0, face_bulge=1.2),
+        grasp_height_mm=36.0, depth_radius_mm=40.0,
+        colours={"bread": (240, 228, 200), "crust": (176, 118, 62), "egg": (240, 206, 86),
+                 "lettuce": (110, 170, 70)},
+    ),
+    "paper_cup": ObjectParams(
+        name="paper_cup",
+        description="empty paper cup; the wall buckles and its resistance drops",
+        mass_kg=0.012, friction_mean=0.35, friction_spread=0.04,
+        k1_N_per_mm=0.34, k2_N_per_mm2=0.03, stiffness_spread=0.08,
+        onset_force_N=0.74, onset_spread=0.07,
+        post_onset="buckle", plastic_mm_per_N=3.0, buckle_jump_mm=1.6,
+        post_onset_stiffness_ratio=0.45, plastic_tau_s=0.08,
+        visual_threshold_mm=1.5, creep_fraction=0.05, creep_tau_s=0.4,
+        shape=Shape("trapezoid", width=70.0, height=84.0, corner_radius=3.0, bottom_width=66.0),
+        grasp_height_mm=48.0, depth_radius_mm=33.0, table_friction=0.35,
+        colours={"paper": (246, 246, 242), "band": (196, 40, 48), "rim": (230, 230, 226)},
+    ),
+    "sponge_cake": ObjectParams(
+        name="sponge_cake",
+        description="castella slice, brown crust on top; the foam crushes",
+        mass_kg=0.05, friction_mean=0.6, friction_spread=0.06,
+        k1_N_per_mm=0.20, k2_N_per_mm2=0.03, stiffness_spread=0.10,
+        onset_force_N=0.50, onset_spread=0.08,
+        post_onset="crush", plastic_mm_per_N=5.0,
+        visual_threshold_mm=2.4, creep_fraction=0.35, creep_tau_s=0.9,
+        shape=Shape("rounded_box", width=52.0, height=46.0, corner_radius=3.0, face_bulge=0.6),
+        grasp_height_mm=22.0, depth_radius_mm=60.0,
+        colours={"crumb": (246, 212, 120), "crust": (140, 78, 34), "paper": (236, 232, 220)},
+    ),
+    "tofu_pack": ObjectParams(
+        name="tofu_pack",
+        description="silken tofu in a thin PET tray under film; the tray wall creases",
+        mass_kg=0.17, friction_mean=0.3, friction_spread=0.04,
+        k1_N_per_mm=0.25, k2_N_per_mm2=0.05, stiffness_spread=0.08,
+        onset_force_N=0.82, onset_spread=0.06,
+        post_onset="crease", plastic_mm_per_N=2.5, buckle_jump_mm=0.9,
+        post_onset_stiffness_ratio=0.7, plastic_tau_s=0.12,
+        visual_threshold_mm=1.3, creep_fraction=0.1, creep_tau_s=0.5,
+        shape=Shape("trapezoid", width=64.0, height=40.0, corner_radius=4.0, bottom_width=61.0),
+        grasp_height_mm=22.0, depth_radius_mm=90.0, table_friction=0.2,
+        colours={"tray": (214, 226, 232), "tofu": (248, 246, 236), "film": (200, 215, 235)},
+    ),
+}
+
+PAPER_OBJECTS: tuple[str, str, str] = ("rice_ball", "sandwich", "paper_cup")
+
+
+def get_object(name: str) -> ObjectParams:
+    """The parameter set named ``name``; KeyError lists the known ones."""
+    try:
+        return OBJECTS[name]
+    except KeyError:
+        raise KeyError(f"unknown object {name!r}; known: {', '.join(OBJECTS)}") from None
