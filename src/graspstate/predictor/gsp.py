@@ -156,9 +156,22 @@ class GraspStatePredictor:
         if len(trials) == 0:
             raise InputError("needs at least one trial", field="object", value=obj)
         pairs = [labelled_steps(t) for t in trials]
+        return self.fit_features(obj, [r for r, _ in pairs], [s for _, s in pairs],
+                                 [t.trial_id for t in trials])
+
+    def fit_features(self, obj: str, raws: Sequence[np.ndarray], states: Sequence[np.ndarray],
+                     trial_ids: Sequence[str] | None = None) -> GraspStatePredictor:
+        """:meth:`fit` from precomputed raw step features (K, 3) and states (K,) per trial."""
+        if len(raws) == 0 or len(raws) != len(states):
+            raise ValueError("needs as many state sequences as feature sequences, at least 1")
+        for r, s in zip(raws, states, strict=True):
+            if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] != s.shape[0] or r.shape[0] < 2:
+                raise ValueError(f"features (K, 3) with K >= 2 and K states, got {r.shape} "
+                                 f"and {s.shape}")
+        ids = list(trial_ids) if trial_ids is not None else [f"#{i}" for i in range(len(raws))]
         entry = ObjectReadout(FeatureScaler(), RidgeReadout(self.ridge, self.encoding),
-                              [r for r, _ in pairs], [s for _, s in pairs],
-                              [t.trial_id for t in trials])
+                              [np.asarray(r, dtype=np.float64) for r in raws],
+                              [np.asarray(s, dtype=np.int64) for s in states], ids)
         self._refit(entry)
         self._install(obj, entry)
         return self
@@ -221,8 +234,10 @@ class GraspStatePredictor:
         _, entry = self._resolve(trial, obj)
         return self.scores_from_features(entry, raw_step_features(trial))
 
-    def scores_from_features(self, entry: ObjectReadout, raw: np.ndarray) -> np.ndarray:
-        return entry.readout.decision_function(self._states_for(entry.scaler, raw))
+    def scores_from_features(self, entry: ObjectReadout | str, raw: np.ndarray) -> np.ndarray:
+        """Readout outputs (K, m) for raw step features (K, 3) under an object's readout."""
+        e = self._entry(entry) if isinstance(entry, str) else entry
+        return e.readout.decision_function(self._states_for(e.scaler, raw))
 
     def predict(self, trial: Trial, obj: str | None = None) -> np.ndarray:
         """Predicted next-step states (K,): entry t is the state predicted for step t + 1.
