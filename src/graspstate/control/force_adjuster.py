@@ -98,6 +98,7 @@ class ControlResult:
     steps: list[StepRecord]
     trial: Trial | None
     commands_N: list[float] = field(default_factory=list)
+    clock_start_s: float = 0.0      # robot-clock time of the trial's t = 0
 
     @property
     def faulted(self) -> bool:
@@ -163,14 +164,15 @@ class ForceAdjuster:
     robot's clock), ``read_timeout_s`` (a sensor read slower than this is a fault),
     ``stuck_steps`` / ``stuck_tolerance_N`` (the measured force changing by less than the
     tolerance over that many steps while the command rose is a stuck reading),
-    ``record_camera`` (write the camera frames to the trial's MP4).
+    ``record_camera`` / ``camera_fps`` (read the camera at about that rate and write the frames
+    to the trial's MP4).
     """
 
     def __init__(self, *, force_steps_N: Sequence[float] = DEFAULT_FORCE_STEPS_N,
                  max_force_N: float = 1.4, step_duration_s: float = 1.0,
                  samples_per_step: int = 10, read_timeout_s: float = 0.5,
                  stuck_steps: int = 3, stuck_tolerance_N: float = 0.01,
-                 record_camera: bool = True) -> None:
+                 record_camera: bool = True, camera_fps: float = 15.0) -> None:
         self.force_steps_N = tuple(float(f) for f in force_steps_N)
         self.max_force_N = float(max_force_N)
         self.step_duration_s = float(step_duration_s)
@@ -179,6 +181,7 @@ class ForceAdjuster:
         self.stuck_steps = int(stuck_steps)
         self.stuck_tolerance_N = float(stuck_tolerance_N)
         self.record_camera = bool(record_camera)
+        self.camera_fps = float(camera_fps)
 
     # ------------------------------------------------------------------ run
     def run(self, predictor: StatePredictor, object_name: str, gripper: Gripper,
@@ -199,7 +202,8 @@ class ForceAdjuster:
         result = ControlResult(object=object_name, chosen_force_N=chosen,
                                max_commanded_N=max(run.commands, default=0.0),
                                stop_reason=reason, detail=detail, steps=run.steps,
-                               trial=None, commands_N=list(run.commands))
+                               trial=None, commands_N=list(run.commands),
+                               clock_start_s=float(run.t0))
         result.trial = run.to_trial(object_name, trial_id, ladder, result, camera_dir, extra)
         return result
 
@@ -227,6 +231,7 @@ class _Run:
         self.commands: list[float] = []
         self.baseline: np.ndarray | None = None
         self.settled_force: list[float] = []
+        self.next_frame_t = 0.0
         self.t0 = clock.now()
 
     # ------------------------------------------------------------ actuation
@@ -272,7 +277,8 @@ class _Run:
         self.step[i] = k
         self.tac[i] = tac
         self.n = i + 1
-        if self.camera is not None:
+        if self.camera is not None and t >= self.next_frame_t:
+            self.next_frame_t = t + 1.0 / self.cfg.camera_fps
             frame, ft = self._timed("camera", self.camera.read)
             ft = float(ft) - self.t0
             if not self.frame_times or ft >= self.frame_times[-1] + 1e-3:
@@ -379,6 +385,7 @@ def control_record(result: ControlResult) -> dict[str, Any]:
         "detail": result.detail,
         "faulted": result.faulted,
         "commands_N": [float(c) for c in result.commands_N],
+        "clock_start_s": float(result.clock_start_s),
         "steps": [{
             "step": s.step, "commanded_N": s.commanded_N, "measured_N": s.measured_N,
             "t_s": s.t_s, "u": [float(v) for v in s.u],

@@ -22,15 +22,23 @@ Every closed-loop run is stored as a trial (``extra["control"]`` the controller'
 
 from __future__ import annotations
 
+import math
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from graspstate.control.force_adjuster import ForceAdjuster, StatePredictor
+from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
-from graspstate.features import labels_from_times, step_times
+from graspstate.errors import InputError
+from graspstate.features import labels_from_times, step_times, trial_states
 from graspstate.metrics import score
+from graspstate.sim import FRESH_STREAM, PAPER_OBJECTS, SimRobot, get_object, trial_seed
+from graspstate.sim.transport import TransportPlan, simulate_transport
+from graspstate.sim.trials import CAMERA_FPS, STEP_DURATION_S, TACTILE_RATE_HZ
 from graspstate.states import APPROPRIATE, STATE_NAMES
 
 REPORT_FORMAT_VERSION = 1
@@ -196,5 +204,178 @@ def plot_stability(trials: Sequence[Trial], entries: Sequence[dict[str, Any]],
     return path
 
 
-__all__ = ["PAPER_TABLE", "appropriate_interval_N", "closed_loop_pairs", "ground_truth_states",
-           "plot_stability", "stability_report", "summarize", "trial_entry"]
+# ------------------------------------------------------------ the simulated protocol
+def sim_adjuster(max_force_N: float = 1.4, record_camera: bool = False) -> ForceAdjuster:
+    """A ForceAdjuster sampling like the simulator's recorded trials (1 s steps, 40 Hz), so the
+    online u_k are read exactly as the training trials' features were."""
+    return ForceAdjuster(max_force_N=max_force_N, step_duration_s=STEP_DURATION_S,
+                         samples_per_step=round(STEP_DURATION_S * TACTILE_RATE_HZ),
+                         record_camera=record_camera, camera_fps=CAMERA_FPS)
+
+
+def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, *,
+                        trial_id: str, adjuster: ForceAdjuster | None = None,
+                        plan: TransportPlan = TransportPlan(),  # noqa: B008 - frozen
+                        camera_dir: str | Path | None = None) -> Trial:
+    """One closed-loop grasp and transport on a fresh :class:`SimRobot`, as a Trial.
+
+    ``extra["control"]`` is the adjuster's record, ``extra["ground_truth"]`` the simulator's
+    physics (``t_grasp_s``/``t_deform_s`` on this trial's clock, the steps they fall in and
+    the appropriate force interval of the executed steps), ``extra["transport"]`` the outcome
+    (not attempted when the ramp stopped on a fault).
+    """
+    adjuster = adjuster if adjuster is not None else sim_adjuster()
+    robot = SimRobot(get_object(object_name), seed=seed)
+    camera = robot.camera if adjuster.record_camera else None
+    result = adjuster.run(predictor, object_name, robot.gripper, robot.tactile, camera=camera,
+                          clock=robot.clock, trial_id=trial_id, camera_dir=camera_dir)
+    trial = result.trial
+    if trial is None:
+        raise RuntimeError(f"{object_name} seed {seed}: the ramp recorded no sample "
+                           f"({result.stop_reason}: {result.detail})")
+    gt = robot.ground_truth()
+    shift = result.clock_start_s
+    t_grasp = None if gt["t_grasp_s"] is None else float(gt["t_grasp_s"]) - shift
+    t_deform = None if gt["t_deform_s"] is None else float(gt["t_deform_s"]) - shift
+    states = ground_truth_states(trial, t_grasp, t_deform)
+    truth = {**gt, "t_grasp_s": t_grasp, "t_deform_s": t_deform,
+             "grasp_step": _first(states, APPROPRIATE, above=True),
+             "deform_step": _first(states, 2, above=False),
+             "appropriate_force_N": appropriate_interval_N(trial, states),
+             "states": [int(v) for v in states]}
+    transport: dict[str, Any]
+    if result.faulted or result.chosen_force_N is None:
+        transport = {"attempted": False, "success": False,
+                     "reason": f"ramp stopped on a fault: {result.stop_reason}"}
+    else:
+        held = robot.object_state()
+        outcome = simulate_transport(held.grip_force_N, mass_kg=held.mass_kg,
+                                     friction=held.friction,
+                                     onset_force_N=float(gt["deformation_onset_force_N"]),
+                                     pressed_past_onset=held.onset_passed, plan=plan)
+        transport = {"attempted": True, **outcome.to_json(),
+                     "commanded_force_N": held.commanded_force_N,
+                     "visible_deformation_mm": held.visible_deformation_mm,
+                     "visibly_deformed": held.damaged,
+                     "friction_needed": (outcome.required_peak_N / (2 * held.grip_force_N)
+                                         if held.grip_force_N > 0 else math.inf),
+                     "plan": plan.to_json()}
+    trial.extra["ground_truth"] = truth
+    trial.extra["transport"] = transport
+    trial.extra["simulator"] = {"seed": int(seed), "stream": "fresh",
+                                "step_duration_s": adjuster.step_duration_s,
+                                "samples_per_step": adjuster.samples_per_step}
+    return trial.validate()
+
+
+def _first(states: np.ndarray, value: int, *, above: bool) -> int | None:
+    hits = np.flatnonzero(states >= value) if above else np.flatnonzero(states == value)
+    return int(hits[0]) if hits.size else None
+
+
+def is_closed_loop(trial: Trial) -> bool:
+    return isinstance(trial.extra.get("control"), dict)
+
+
+def training_trials(ds: Dataset, obj: str) -> list[Trial]:
+    """The object's labelled trials that are not closed-loop runs."""
+    return [t for t in ds.trials(obj) if not is_closed_loop(t) and trial_states(t) is not None]
+
+
+def fit_predictor(ds: Dataset, objects: Sequence[str], params: dict[str, Any] | None = None
+                  ) -> Any:
+    """A GraspStatePredictor (``params`` or the paper's) fitted per object on ``ds``."""
+    from graspstate.predictor.gsp import GraspStatePredictor
+    from graspstate.predictor.params import load_params
+
+    model = GraspStatePredictor.from_params(params if params is not None else load_params(None))
+    for obj in objects:
+        trials = training_trials(ds, obj)
+        if not trials:
+            raise InputError("no labelled trial of this object to train on", file=ds.root,
+                             field="object", value=obj)
+        model.fit(obj, trials)
+    return model
+
+
+def used_seeds(ds: Dataset | None) -> set[int]:
+    """Simulator seeds of every trial in ``ds`` (training and earlier runs)."""
+    out: set[int] = set()
+    if ds is None:
+        return out
+    for t in ds.trials():
+        for key in ("ground_truth", "simulator"):
+            seed = (t.extra.get(key) or {}).get("seed")
+            if isinstance(seed, int):
+                out.add(seed)
+    return out
+
+
+def fresh_seeds(seed: int, obj: str, n: int, exclude: set[int]) -> list[int]:
+    """``n`` closed-loop seeds of ``obj`` from the simulator's fresh stream, none in ``exclude``."""
+    seeds: list[int] = []
+    i = 0
+    while len(seeds) < n:
+        s = trial_seed(seed, obj, i, stream=FRESH_STREAM)
+        if s not in exclude:
+            seeds.append(s)
+        i += 1
+    return seeds
+
+
+def run_stability(predictor: StatePredictor, objects: Sequence[str] = PAPER_OBJECTS,
+                  n_trials: int = 3, seed: int = 0, *, runs: Dataset | None = None,
+                  exclude_seeds: set[int] | None = None, figure: str | Path | None = None,
+                  max_force_N: float = 1.4, record_camera: bool = False,
+                  plan: TransportPlan = TransportPlan(),  # noqa: B008 - frozen
+                  id_prefix: str = "cl") -> dict[str, Any]:
+    """The paper's stability protocol on fresh simulated trials; returns the report JSON.
+
+    ``n_trials`` closed-loop runs per object on seeds from the simulator's fresh stream (never
+    a dataset's), skipping ``exclude_seeds`` and every seed already in ``runs``. The runs are
+    added to ``runs`` (all or nothing) when given. Report: ``{"trials": [{"object",
+    "chosen_force_N", "max_commanded_N", "in_appropriate_interval", "transport_success",
+    ...}], "per_object": {...}, "overall": {"accuracy", "f1", "iou_appropriate", ...}}`` with
+    the paper's figures beside ours (``"paper"``).
+    """
+    if n_trials < 1:
+        raise InputError("needs at least one trial per object", field="trials", value=n_trials)
+    adjuster = sim_adjuster(max_force_N, record_camera)
+    exclude = set(exclude_seeds or set()) | used_seeds(runs)
+    trials: list[Trial] = []
+    with tempfile.TemporaryDirectory(prefix="graspstate-cl-") as tmp:
+        for obj in objects:
+            get_object(obj)
+            for i, s in enumerate(fresh_seeds(seed, obj, n_trials, exclude)):
+                tid = f"{id_prefix}-s{seed}-{i + 1:02d}"
+                if runs is not None and runs.has_trial(obj, tid):
+                    tid = f"{id_prefix}-s{seed}-{i + 1:02d}-{s % 100000:05d}"
+                trials.append(run_closed_loop_sim(predictor, obj, s, trial_id=tid,
+                                                  adjuster=adjuster, plan=plan,
+                                                  camera_dir=tmp))
+        if runs is not None:
+            runs.add_trials(trials)
+    report = stability_report(trials, figure=figure)
+    report["seed"] = int(seed)
+    report["runs"] = None if runs is None else str(runs.root)
+    return report
+
+
+__all__ = [
+    "PAPER_TABLE",
+    "appropriate_interval_N",
+    "closed_loop_pairs",
+    "fit_predictor",
+    "fresh_seeds",
+    "ground_truth_states",
+    "is_closed_loop",
+    "plot_stability",
+    "run_closed_loop_sim",
+    "run_stability",
+    "sim_adjuster",
+    "stability_report",
+    "summarize",
+    "training_trials",
+    "trial_entry",
+    "used_seeds",
+]

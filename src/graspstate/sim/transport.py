@@ -10,7 +10,8 @@ During the motion the object must be given the force ``m * (a(t) - g)`` (``g = (
 -9.81) m/s²``); the part of it that the contacts carry in shear is, conservatively, all of
 it: ``T(t) = m * |a(t) - g|``. The object **slips** at the first time ``T(t) > T_max``. It is
 **damaged** when the held force is at or past the object's deformation-onset force
-``F_on`` (the force from which it deforms plastically). Transport succeeds when neither
+``F_on`` (the force from which it deforms plastically), or when it was already pressed past
+it before the transport. Transport succeeds when neither
 happens.
 
 The motion is four phases, each a trapezoidal (bang-coast-bang) velocity profile with a
@@ -143,10 +144,14 @@ def required_shear_N(mass_kg: float, accel: np.ndarray) -> np.ndarray:
 
 
 def simulate_transport(held_force_N: float, *, mass_kg: float, friction: float,
-                       onset_force_N: float,
+                       onset_force_N: float, pressed_past_onset: bool = False,
                        plan: TransportPlan = TransportPlan()
                        ) -> TransportOutcome:
-    """Carry the object held with ``held_force_N`` through ``plan``; see the module doc."""
+    """Carry the object held with ``held_force_N`` through ``plan``; see the module doc.
+
+    ``pressed_past_onset``: the object was already pressed past its onset before the
+    transport (e.g. a force overshoot during the ramp); it counts as damaged too.
+    """
     for name, value in (("held_force_N", held_force_N), ("mass_kg", mass_kg),
                         ("friction", friction), ("onset_force_N", onset_force_N)):
         if not math.isfinite(value) or value < 0:
@@ -156,7 +161,7 @@ def simulate_transport(held_force_N: float, *, mass_kg: float, friction: float,
     capacity = 2.0 * friction * held_force_N
     over = np.flatnonzero(need > capacity)
     slipped = bool(over.size)
-    damaged = held_force_N >= onset_force_N
+    damaged = held_force_N >= onset_force_N or bool(pressed_past_onset)
     peak = float(need.max())
     return TransportOutcome(
         success=not slipped and not damaged, slipped=slipped, damaged=damaged,
