@@ -6,13 +6,180 @@ import argparse
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
-from graspstate.cli.app import App, Output
+from rich.console import Console
+from rich.table import Table
+
+from graspstate.cli.app import App, Output, fmt
+from graspstate.errors import InputError
 
 
 def register(app: App) -> None:
+    app.command("control", "closed-loop grip-force adjustment with the GSP and simulated "
+                           "transport on fresh simulated trials (paper §IV-C-3)",
+                _configure_control, _run_control)
+    app.command("stability", "the paper's stability protocol: train the GSP on DS, run the "
+                             "closed loop on 3 objects x 3 fresh simulated trials, table + PNG",
+                _configure_stability, _run_stability, group="evaluate")
     app.command("rosbag", "import grasp trials from a ROS 1 .bag or ROS 2 .db3/.mcap bag",
                 _configure_import_rosbag, _run_import_rosbag, group="import")
+
+
+# -------------------------------------------------------------------- control
+def _common_closed_loop(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the fresh simulated trials (the simulator's fresh stream: "
+                        "never a dataset's trials)")
+    p.add_argument("--model", type=Path, help="a saved GSP folder (instead of training)")
+    p.add_argument("--params", type=Path,
+                   help="GSP hyperparameter file when training (default: the paper's)")
+    p.add_argument("--max-force", type=float, default=1.4,
+                   help="never command more than this (N, default 1.4)")
+    p.add_argument("--runs", type=Path,
+                   help="dataset folder to record the closed-loop trials in (default: the "
+                        "training dataset)")
+    p.add_argument("--camera", action="store_true",
+                   help="record the hand camera of each run into its trial (slower)")
+    p.add_argument("--figure", type=Path, help="write the paper-style PNG here")
+
+
+def _configure_control(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sim", action="store_true", required=True,
+                   help="run on the simulated robot (the real robot: see docs/control.md)")
+    p.add_argument("--object", "--objects", dest="objects", required=True,
+                   help="object name, or comma-separated names")
+    p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
+    p.add_argument("--dataset", type=Path,
+                   help="train each object's readout on this dataset's labelled trials")
+    _common_closed_loop(p)
+
+
+def _configure_stability(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path, help="training dataset (e.g. from graspstate simulate)")
+    p.add_argument("--objects", default=None,
+                   help="comma-separated objects (default: the paper's three)")
+    p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
+    p.add_argument("--from-runs", action="store_true",
+                   help="do not run anything: report on the closed-loop trials stored in "
+                        "--runs (or DATASET)")
+    _common_closed_loop(p)
+
+
+def _objects(text: str | None, default: tuple[str, ...]) -> list[str]:
+    if not text:
+        return list(default)
+    names = [o.strip() for o in text.split(",") if o.strip()]
+    if not names:
+        raise InputError("needs at least one object name", field="--objects", value=text)
+    return names
+
+
+def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
+    from graspstate.evaluation.stability import fit_predictor
+
+    if args.model is not None:
+        from graspstate.predictor.gsp import GraspStatePredictor
+
+        model = GraspStatePredictor.load(args.model)
+        missing = [o for o in objects if o not in model.objects()]
+        if missing:
+            raise InputError(f"the model has no readout for these objects (it has "
+                             f"{model.objects()})", file=args.model, field="object",
+                             value=missing[0])
+        return model
+    if ds is None:
+        raise InputError("give --model MODEL or --dataset DS to train on", field="--model")
+    params = None
+    if args.params is not None:
+        from graspstate.predictor.params import load_params
+
+        params = load_params(args.params)
+    return fit_predictor(ds, objects, params)
+
+
+def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
+                 objects: list[str]) -> int:
+    from graspstate.data.store import Dataset
+    from graspstate.evaluation.stability import run_stability, used_seeds
+    from graspstate.sim import get_object
+
+    for o in objects:
+        try:
+            get_object(o)
+        except KeyError as exc:
+            raise InputError(str(exc.args[0]), field="--object", value=o) from None
+    if args.max_force <= 0 or args.max_force != args.max_force:
+        raise InputError("must be a positive number of newtons", field="--max-force",
+                         value=args.max_force)
+    ds = Dataset(train_root) if train_root is not None else None
+    runs_root = args.runs if args.runs is not None else train_root
+    if runs_root is None:
+        raise InputError("give --runs RUNS (where the closed-loop trials are recorded)",
+                         field="--runs")
+    runs = Dataset.create(runs_root)
+    model = _predictor(args, ds, objects)
+    out.info(f"closed loop: {len(objects)} object(s) x {args.trials} fresh simulated trial(s)")
+    report = run_stability(model, objects, args.trials, args.seed, runs=runs,
+                           exclude_seeds=used_seeds(ds), figure=args.figure,
+                           max_force_N=args.max_force, record_camera=args.camera)
+    out.emit(report, lambda c: _render(c, report))
+    return 0
+
+
+def _run_control(args: argparse.Namespace, out: Output) -> int:
+    return _closed_loop(args, out, args.dataset, _objects(args.objects, ()))
+
+
+def _run_stability(args: argparse.Namespace, out: Output) -> int:
+    from graspstate.sim import PAPER_OBJECTS
+
+    if args.from_runs:
+        from graspstate.data.store import Dataset
+        from graspstate.evaluation.stability import is_closed_loop, stability_report
+
+        runs = Dataset(args.runs if args.runs is not None else args.dataset)
+        objects = _objects(args.objects, tuple(runs.objects()))
+        trials = [t for o in objects for t in runs.trials(o) if is_closed_loop(t)]
+        if not trials:
+            raise InputError("no closed-loop trial stored here", file=runs.root)
+        report = stability_report(trials, figure=args.figure)
+        out.emit(report, lambda c: _render(c, report))
+        return 0
+    return _closed_loop(args, out, args.dataset, _objects(args.objects, PAPER_OBJECTS))
+
+
+def _render(console: Console, report: dict[str, Any]) -> None:
+    runs = Table(title="closed-loop trials")
+    for col in ("object", "trial", "held N", "GT appropriate N", "in interval", "stop",
+                "transport"):
+        runs.add_column(col)
+    for r in report["trials"]:
+        gt = r["gt_appropriate_N"]
+        tr = r["transport"]
+        why = "ok" if r["transport_success"] else (
+            "slipped" if tr.get("slipped") else "damaged" if tr.get("damaged") else
+            tr.get("reason", "failed"))
+        runs.add_row(r["object"], r["trial_id"], fmt(r["chosen_force_N"], 1),
+                     "—" if gt is None else f"{gt[0]:.1f}–{gt[1]:.1f}",
+                     "yes" if r["in_appropriate_interval"] else "no", str(r["stop_reason"]),
+                     why)
+    console.print(runs)
+    table = Table(title="stability (paper Table IV beside ours)")
+    for col in ("object", "accuracy", "F1", "IoU@Appr.", "paper acc.", "paper F1",
+                "paper IoU", "in interval", "transport ok"):
+        table.add_column(col)
+    rows = [*report["per_object"].items(), ("all objects", report["overall"])]
+    for name, v in rows:
+        paper = v.get("paper") or {}
+        table.add_row(name, fmt(v["accuracy"]), fmt(v["f1"]), fmt(v["iou_appropriate"]),
+                      fmt(paper.get("accuracy")), fmt(paper.get("f1")),
+                      fmt(paper.get("iou_appropriate")),
+                      f"{v['in_appropriate_interval']}/{v['trials']}",
+                      f"{v['transport_success']}/{v['trials']}")
+    console.print(table)
+    if report.get("figure"):
+        console.print(f"figure: {report['figure']}")
 
 
 # -------------------------------------------------------------- import rosbag
