@@ -1,0 +1,156 @@
+"""The closed loop on the simulated robot: records, physics ground truth, faults, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.cli import main
+from graspstate.control.force_adjuster import FAULT_REASONS, ForceAdjuster
+from graspstate.data.camera import read_frame_times
+from graspstate.data.store import Dataset
+from graspstate.evaluation.stability import (
+    fit_predictor,
+    fresh_seeds,
+    run_closed_loop_sim,
+    sim_adjuster,
+    stability_report,
+    used_seeds,
+)
+from graspstate.features import labels_from_times, raw_step_features, step_times
+from graspstate.sim import SimRobot, simulate_dataset
+
+from .test_force_adjuster import DropoutSensor, NaNSensor, StuckForceGripper
+
+OBJ = "paper_cup"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory):
+    root = tmp_path_factory.mktemp("sim") / "ds"
+    ds = simulate_dataset(root, objects=(OBJ,), n_trials=3, seed=0, render=False)
+    return ds, fit_predictor(ds, [OBJ])
+
+
+class RecordingGripper:
+    """Passes commands to the sim and keeps every one (to check the maximum)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.commands = inner, []
+
+    def apply_force(self, newtons: float) -> None:
+        self.commands.append(float(newtons))
+        self.inner.apply_force(newtons)
+
+    def read_force(self) -> float:
+        return self.inner.read_force()
+
+
+def test_closed_loop_trial_carries_physics_truth_and_its_own_record(trained) -> None:
+    ds, model = trained
+    seed = fresh_seeds(0, OBJ, 1, used_seeds(ds))[0]
+    assert seed not in used_seeds(ds)
+    trial = run_closed_loop_sim(model, OBJ, seed, trial_id="cl-test")
+    control, gt = trial.extra["control"], trial.extra["ground_truth"]
+    assert control["max_commanded_N"] <= 1.4 + 1e-12
+    assert len(control["steps"]) == trial.n_steps
+    # the ground truth is the simulator's, replayed independently from the same seed
+    replay = SimRobot(OBJ, seed=seed)
+    for step in control["commands_N"]:
+        replay.apply_force(step)
+        replay.sleep(1.0)
+    assert gt["t_grasp_s"] == pytest.approx(replay.ground_truth()["t_grasp_s"])
+    states = labels_from_times(step_times(trial), gt["t_grasp_s"] or math.inf,
+                               gt["t_deform_s"] or math.inf)
+    assert gt["states"] == states.tolist()
+    # online u_k are exactly the offline features of the recorded trial
+    online = np.array([s["u"] for s in control["steps"]])
+    offline = model.scaler(OBJ).transform(raw_step_features(trial))
+    np.testing.assert_allclose(online, offline, atol=1e-12)
+    transport = trial.extra["transport"]
+    assert transport["attempted"] is True and "slipped" in transport
+    assert transport["held_force_N"] > 0
+
+
+def test_fault_injection_on_the_simulated_robot(trained) -> None:
+    _, model = trained
+    adjuster = sim_adjuster()
+    cases = {
+        "dropout": lambda r: (r.gripper, DropoutSensor(r.tactile, 130, TimeoutError("gone"))),
+        "nan": lambda r: (r.gripper, NaNSensor(r.tactile, 90, RuntimeError())),
+        "stuck": lambda r: (StuckForceGripper(r.gripper, 100), r.tactile),
+    }
+    for name, make in cases.items():
+        robot = SimRobot(OBJ, seed=12345)
+        gripper, tactile = make(robot)
+        rec = RecordingGripper(gripper)
+        res = adjuster.run(model, OBJ, rec, tactile, clock=robot.clock, trial_id=name)
+        assert res.stop_reason in FAULT_REASONS, name
+        assert max(rec.commands) <= 1.4 + 1e-12
+        assert robot.commanded_force_N == rec.commands[-1]  # held, not raised after the fault
+        assert all(b > a for a, b in zip(rec.commands, rec.commands[1:], strict=False))
+
+
+def test_lower_maximum_is_never_exceeded_on_the_sim(trained) -> None:
+    _, model = trained
+    robot = SimRobot(OBJ, seed=777)
+    rec = RecordingGripper(robot.gripper)
+    res = ForceAdjuster(max_force_N=0.45, samples_per_step=40).run(
+        model, OBJ, rec, robot.tactile, clock=robot.clock)
+    assert max(rec.commands) <= 0.45 and res.max_commanded_N <= 0.45
+    assert robot.commanded_force_N <= 0.45
+
+
+def test_camera_is_recorded_on_the_trial_clock(trained) -> None:
+    _, model = trained
+    trial = run_closed_loop_sim(model, OBJ, 4242, trial_id="cam",
+                                adjuster=sim_adjuster(record_camera=True))
+    assert trial.camera_path is not None
+    times = read_frame_times(trial.camera_path)
+    assert times.size >= 10 * trial.n_steps  # ~15 fps over 1 s steps
+    assert times[0] >= 0 and times[-1] <= trial.duration_s + 0.1
+
+
+def test_cli_control_then_report_from_stored_runs(trained, tmp_path: Path, capsys) -> None:
+    ds, _ = trained
+    runs = tmp_path / "runs"
+    code = main(["control", "--sim", "--object", OBJ, "--trials", "2", "--dataset",
+                 str(ds.root), "--runs", str(runs), "--seed", "3", "--json"])
+    assert code == 0
+    live = json.loads(capsys.readouterr().out)
+    assert len(live["trials"]) == 2
+    for row in live["trials"]:
+        for key, kind in (("object", str), ("chosen_force_N", float), ("max_commanded_N", float),
+                          ("in_appropriate_interval", bool), ("transport_success", bool)):
+            assert isinstance(row[key], kind)
+        assert row["max_commanded_N"] <= 1.4
+    assert set(live["overall"]) >= {"accuracy", "f1", "iou_appropriate"}
+    stored = Dataset(runs)
+    assert len(stored.trial_ids(OBJ)) == 2
+    assert stability_report(list(stored.trials()))["overall"] == live["overall"]
+    code = main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
+                 "--json"])
+    assert code == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["overall"] == live["overall"]
+    # the same command again picks new fresh seeds instead of colliding
+    assert main(["control", "--sim", "--object", OBJ, "--trials", "1", "--dataset",
+                 str(ds.root), "--runs", str(runs), "--seed", "3", "--json"]) == 0
+    capsys.readouterr()
+    assert len(Dataset(runs).trial_ids(OBJ)) == 3
+    assert len(used_seeds(Dataset(runs))) == 3
+
+
+def test_cli_errors_name_the_problem(trained, tmp_path: Path, capsys) -> None:
+    ds, _ = trained
+    assert main(["control", "--sim", "--object", "teapot", "--dataset", str(ds.root)]) == 2
+    assert "teapot" in capsys.readouterr().err
+    assert main(["control", "--sim", "--object", OBJ, "--runs", str(tmp_path / "r")]) == 2
+    assert "--model" in capsys.readouterr().err
+    assert main(["control", "--sim", "--object", "sandwich", "--dataset", str(ds.root),
+                 "--runs", str(tmp_path / "r2")]) == 2
+    assert "sandwich" in capsys.readouterr().err
