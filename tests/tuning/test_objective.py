@@ -14,7 +14,13 @@ from graspstate.errors import InputError
 from graspstate.features import FeatureScaler
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.params import load_params
-from graspstate.tuning.objective import PredictabilityObjective, build_objective, labelled_sequences
+from graspstate.tuning.objective import (
+    PredictabilityObjective,
+    build_objective,
+    build_reservoir,
+    dual_ridge_predict,
+    labelled_sequences,
+)
 from graspstate.tuning.study import evaluate_trial, full_rmse
 
 from .conftest import make_dataset
@@ -45,15 +51,45 @@ def reference_rmse(trials_by_object, params):
     return math.sqrt(float(e @ e) / e.size)
 
 
-def test_objective_matches_the_reference(tune_dataset):
-    objective = build_objective(tune_dataset)
+@pytest.mark.parametrize("sparsity", [0.816, 0.3])  # sparse and dense reservoir layouts
+def test_objective_matches_the_reference(tune_dataset, sparsity):
+    params = {**SMALL, "sparsity": sparsity}
+    seqs = labelled_sequences(list(Dataset(tune_dataset).trials()))
+    objective = PredictabilityObjective(seqs, radius="arpack")
     assert objective.n_folds == 4
     by_object = {}
-    for s in labelled_sequences(list(Dataset(tune_dataset).trials())):
+    for s in seqs:
         by_object.setdefault(s.object, []).append(s)
-    assert full_rmse(objective, SMALL) == pytest.approx(reference_rmse(by_object, SMALL),
-                                                         rel=1e-7)
-    assert full_rmse(objective, SMALL) > 0
+    assert full_rmse(objective, params) == pytest.approx(reference_rmse(by_object, params),
+                                                          rel=1e-7)
+    assert full_rmse(objective, params) > 0
+
+
+def test_cheap_radius_reservoir_is_the_predictors_up_to_the_scale_of_w():
+    params = {**SMALL, "n_units": 300}
+    exact = EchoStateNetwork(n_units=300, input_scaling=SMALL["input_scaling"],
+                             spectral_radius=SMALL["spectral_radius"],
+                             sparsity=SMALL["sparsity"], leak_rate=SMALL["leak_rate"],
+                             seed=SMALL["seed"])
+    cheap = build_reservoir(params, "circular")
+    np.testing.assert_array_equal(cheap.W_in_, exact.W_in_)
+    np.testing.assert_array_equal(cheap.bias_, exact.bias_)
+    np.testing.assert_array_equal(cheap.W_.indices, exact.W_.indices)
+    ratio = cheap.W_.data / exact.W_.data
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-12)
+    assert abs(ratio[0] - 1) < 0.05  # the circular law is within a few % at n = 300
+    rho = np.max(np.abs(np.linalg.eigvals(cheap.W_.toarray())))
+    assert rho == pytest.approx(SMALL["spectral_radius"], rel=0.05)
+
+
+def test_dual_ridge_predict_matches_scikit_learn():
+    rng = np.random.default_rng(0)
+    X, Z = rng.normal(size=(3, 20, 50)), rng.normal(size=(3, 7, 50))
+    y = rng.normal(size=(3, 20))
+    got = dual_ridge_predict(X, y, Z, 0.3)
+    for o in range(3):
+        want = Ridge(alpha=0.3).fit(X[o], y[o]).predict(Z[o])
+        np.testing.assert_allclose(got[o], want, rtol=1e-9, atol=1e-12)
 
 
 def test_folds_pool_into_the_full_rmse(tune_dataset):
@@ -101,3 +137,32 @@ def test_a_poor_trial_is_pruned_after_its_first_fold(tune_dataset):
         evaluate_trial(trial, objective, SMALL)
     assert objective.calls == [0]
     assert trial.params.keys() >= {"n_units", "ridge", "leak_rate"}
+
+
+def test_sequences_of_different_lengths_match_the_reference(tmp_path):
+    from .conftest import ramp_trial
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([ramp_trial("a", f"t{k}", seed=k, grasp_step=2, deform_step=7,
+                              n_steps=14 if k != 2 else 10) for k in range(4)]
+                  + [ramp_trial("b", f"t{k}", seed=9 + k, grasp_step=3, deform_step=9)
+                     for k in range(3)])
+    seqs = labelled_sequences(list(ds.trials()))
+    objective = PredictabilityObjective(seqs, radius="arpack")
+    by_object = {}
+    for s in seqs:
+        by_object.setdefault(s.object, []).append(s)
+    assert objective.n_folds == 4  # object b (3 trials) sits out fold 3
+    assert full_rmse(objective, SMALL) == pytest.approx(reference_rmse(by_object, SMALL),
+                                                         rel=1e-7)
+
+
+def test_objective_equals_the_evaluation_modules_predictability_rmse(tune_dataset):
+    from graspstate.evaluation.gsp import predictability_rmse
+
+    ds = Dataset(tune_dataset)
+    by_object = {o: [ds.load(o, t) for t in ds.trial_ids(o)] for o in ds.objects()}
+    objective = build_objective(tune_dataset, radius="arpack")
+    for params in (SMALL, load_params(None)):
+        assert full_rmse(objective, params) == pytest.approx(
+            predictability_rmse(by_object, params), rel=1e-9)

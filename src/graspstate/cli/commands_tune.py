@@ -98,10 +98,18 @@ def _run(args: argparse.Namespace, out: Output) -> int:
         return 1
     summary = summarize(storage, args.study, base)
     paper_rmse = full_rmse(objective, paper)
+    # The search scales W with the cheap circular-law radius; evaluate/control build the
+    # predictor's reservoir with the exact one. Both sets re-scored that way, for the record.
+    exact = build_objective(args.dataset, radius="arpack")
+    exact_rmse = {"paper_rmse": full_rmse(exact, paper),
+                  "best_rmse": (None if summary.best_params is None
+                                else full_rmse(exact, summary.best_params))}
 
     params_file = out_dir / "params.json"
     if summary.best_params is not None:
-        save_params(params_file, summary.best_params)
+        save_params(params_file, summary.best_params,
+                    source=f"graspstate tune: study {args.study}, trial {summary.best_trial}",
+                    rmse=summary.best_rmse)
     png = out_dir / "history.png"
     history_png(png, summary.history, paper_rmse=paper_rmse,
                 title=f"study {args.study}: {summary.n_trials} trials "
@@ -112,6 +120,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
         "best_rmse": summary.best_rmse, "paper_rmse": paper_rmse,
         "best_no_worse_than_paper": (summary.best_rmse is not None
                                      and summary.best_rmse <= paper_rmse),
+        "exact_radius": exact_rmse,
         "best_trial": summary.best_trial, "best_params": summary.best_params,
         "paper_params": paper, "study": args.study, "storage": describe(storage),
         "workers": args.workers, "seed": args.seed, "elapsed_s": elapsed,
@@ -133,7 +142,11 @@ def _render(console: Any, p: dict[str, Any]) -> None:
                 "ridge"):
         b, q = best.get(key), p["paper_params"].get(key)
         table.add_row(key, "—" if b is None else f"{b:.4g}", f"{q:.4g}")
-    table.add_row("RMSE", fmt(p["best_rmse"], 4), fmt(p["paper_rmse"], 4), style="bold")
+    table.add_row("RMSE (search)", fmt(p["best_rmse"], 4), fmt(p["paper_rmse"], 4),
+                  style="bold")
+    ex = p["exact_radius"]
+    table.add_row("RMSE (exact ρ, as evaluate gsp)", fmt(ex["best_rmse"], 4),
+                  fmt(ex["paper_rmse"], 4))
     console.print(table)
     console.print(f"{p['n_trials']} trials ({p['n_complete']} complete, {p['n_pruned']} pruned, "
                   f"{p['n_failed']} failed) in {p['elapsed_s']:.1f} s on {p['storage']}")

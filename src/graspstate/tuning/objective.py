@@ -31,15 +31,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
-from graspstate.features import FeatureScaler, raw_step_features, trial_states
-from graspstate.predictor.esn import EchoStateNetwork
-from graspstate.predictor.ridge import encode_states, ridge_dual
+from graspstate.features import N_FEATURES, FeatureScaler, raw_step_features, trial_states
+from graspstate.predictor.esn import (
+    EchoStateNetwork,
+    bernoulli,
+    connectivity_from_sparsity,
+    random_recurrent,
+)
 
 N_FOLDS = 4
+RADIUS_METHODS = ("circular", "arpack")
+# Above this connectivity a dense BLAS product per step beats the sparse one (same result).
+DENSE_ABOVE = 0.25
 
 
 @dataclass(frozen=True)
@@ -69,22 +77,61 @@ def labelled_sequences(trials: Sequence[Trial]) -> list[LabelledSequence]:
 
 
 @dataclass(frozen=True)
-class _FoldData:
-    """One fold, ready for the reservoir: inputs (B, K, 3) and, per object, its rows."""
+class _SolveGroup:
+    """Objects of one fold whose training and test row counts agree, solved as one batch.
 
-    inputs: np.ndarray            # (B, K_max, 3), scaled per object with the fold's scaler
-    lengths: np.ndarray           # (B,)
-    train: dict[str, np.ndarray]  # object -> sequence indices (into B) for training
-    test: dict[str, np.ndarray]   # object -> sequence indices for testing
-    states: list[np.ndarray]      # per sequence, (K,)
+    Rows index the fold's states flattened to (B * K_max, n): sequence b, step t -> b K + t.
+    """
+
+    train_rows: np.ndarray  # (O, N) int: x_t of the training sequences, t = 0..K-2
+    train_y: np.ndarray     # (O, N): s_{t+1}
+    test_rows: np.ndarray   # (O, M) int
+    test_y: np.ndarray      # (O, M)
+
+
+@dataclass(frozen=True)
+class _FoldData:
+    """One fold, ready for the reservoir: inputs (B, K_max, 3) and the batched solves."""
+
+    inputs: np.ndarray               # scaled per object with the fold's own scaler
+    groups: tuple[_SolveGroup, ...]
+
+
+def dual_ridge_predict(X: np.ndarray, y: np.ndarray, Z: np.ndarray, ridge: float) -> np.ndarray:
+    """Ridge predictions at Z for O independent problems at once, dual form.
+
+    For each problem (X (N, n), y (N,)) with means x̄, ȳ and Xc = X - 1x̄ᵀ, the readout
+    minimising ``‖y - ȳ - Xc w‖² + λ‖w‖²`` (intercept not penalised) predicts::
+
+        ŷ(z) = ȳ + (z - x̄)ᵀ Xcᵀ (Xc Xcᵀ + λ I_N)⁻¹ (y - ȳ)
+
+    (:func:`graspstate.predictor.ridge.ridge_dual` without forming w). X (O, N, n), y (O, N),
+    Z (O, M, n) -> (O, M). One batched N x N solve; N ≈ 40 ≪ n.
+    """
+    x_mean = X.mean(axis=1, keepdims=True)
+    y_mean = y.mean(axis=1, keepdims=True)
+    xc = X - x_mean
+    xct = xc.transpose(0, 2, 1)
+    k = xc @ xct
+    idx = np.arange(k.shape[1])
+    k[:, idx, idx] += ridge
+    rhs = (y - y_mean)[..., None]
+    try:
+        alpha = np.linalg.solve(k, rhs)
+    except np.linalg.LinAlgError:  # singular at a tiny ridge: least squares instead
+        alpha = np.stack([np.linalg.lstsq(k[o], rhs[o], rcond=None)[0] for o in range(len(k))])
+    return ((Z - x_mean) @ xct @ alpha)[..., 0] + y_mean
 
 
 class PredictabilityObjective:
     """:class:`graspstate.tuning.study.FoldedObjective` for the predictability protocol."""
 
     def __init__(self, sequences: Sequence[LabelledSequence], n_folds: int = N_FOLDS,
-                 dtype: Any = np.float64) -> None:
+                 radius: str = "circular", dtype: Any = np.float64) -> None:
+        if radius not in RADIUS_METHODS:
+            raise ValueError(f"radius must be one of {RADIUS_METHODS}, got {radius!r}")
         self.sequences = list(sequences)
+        self.radius = radius
         self.dtype = dtype
         by_object: dict[str, list[int]] = {}
         for i, s in enumerate(self.sequences):
@@ -103,27 +150,37 @@ class PredictabilityObjective:
 
     def _fold(self, groups: dict[str, list[np.ndarray]], k: int) -> _FoldData:
         rows: list[np.ndarray] = []
-        states: list[np.ndarray] = []
-        train: dict[str, np.ndarray] = {}
-        test: dict[str, np.ndarray] = {}
-        for obj, gs in groups.items():
+        per_object: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        k_max = max(s.raw.shape[0] for s in self.sequences)
+        for gs in groups.values():
             if k >= len(gs):
                 continue
             test_idx = gs[k]
             train_idx = np.concatenate([g for j, g in enumerate(gs) if j != k])
             scaler = FeatureScaler().fit(self.sequences[i].raw for i in train_idx)
-            start = len(rows)
-            for i in np.concatenate([train_idx, test_idx]):
-                rows.append(scaler.transform(self.sequences[i].raw))
-                states.append(self.sequences[i].states)
-            train[obj] = np.arange(start, start + len(train_idx))
-            test[obj] = np.arange(start + len(train_idx), len(rows))
-        lengths = np.array([r.shape[0] for r in rows])
-        inputs = np.zeros((len(rows), int(lengths.max()), 3))
+            pairs = []
+            for part in (train_idx, test_idx):
+                flat, target = [], []
+                for i in part:
+                    seq = self.sequences[i]
+                    b = len(rows)
+                    rows.append(scaler.transform(seq.raw))
+                    n_steps = seq.raw.shape[0]
+                    flat.append(b * k_max + np.arange(n_steps - 1))
+                    target.append(seq.states[1:].astype(np.float64))
+                pairs += [np.concatenate(flat), np.concatenate(target)]
+            per_object.append((pairs[0], pairs[1], pairs[2], pairs[3]))
+        inputs = np.zeros((len(rows), k_max, N_FEATURES))
         for b, r in enumerate(rows):
             inputs[b, :r.shape[0]] = r
-            inputs[b, r.shape[0]:] = r[-1]  # hold the last reading (never reaches real steps)
-        return _FoldData(inputs, lengths, train, test, states)
+            inputs[b, r.shape[0]:] = r[-1]  # padding: after the real steps, never read
+        by_shape: dict[tuple[int, int], list[int]] = {}
+        for o, (tr, _, te, _) in enumerate(per_object):
+            by_shape.setdefault((tr.size, te.size), []).append(o)
+        solve_groups = tuple(
+            _SolveGroup(*(np.stack([per_object[o][j] for o in members]) for j in range(4)))
+            for members in by_shape.values())
+        return _FoldData(inputs, solve_groups)
 
     # ------------------------------------------------------------------ scoring
     def reservoir(self, params: Mapping[str, Any]) -> EchoStateNetwork:
@@ -131,12 +188,7 @@ class PredictabilityObjective:
         key = tuple(params[k] for k in ("n_units", "input_scaling", "spectral_radius",
                                         "sparsity", "sparsity_meaning", "leak_rate", "seed"))
         if self._esn is None or key != self._esn_key:
-            self._esn = EchoStateNetwork(
-                n_units=int(params["n_units"]), input_scaling=float(params["input_scaling"]),
-                spectral_radius=float(params["spectral_radius"]),
-                sparsity=float(params["sparsity"]), leak_rate=float(params["leak_rate"]),
-                seed=int(params["seed"]), sparsity_meaning=params["sparsity_meaning"],
-                dtype=self.dtype)
+            self._esn = build_reservoir(params, self.radius, self.dtype)
             self._esn_key = key
         return self._esn
 
@@ -146,13 +198,13 @@ class PredictabilityObjective:
             raise InputError("the tuning objective is the ordinal readout's RMSE",
                              field="encoding", value=params.get("encoding"))
         data = self._folds[fold]
-        states = self.reservoir(params).run_batch(data.inputs).astype(np.float64)
+        esn = self.reservoir(params)
+        states = esn.run_batch(data.inputs).reshape(-1, esn.n_units_).astype(np.float64)
         sse, count = 0.0, 0
-        for obj, train_idx in data.train.items():
-            x_train, y_train = _one_step_pairs(states, data, train_idx)
-            w, c = ridge_dual(x_train, encode_states(y_train, "ordinal"), float(params["ridge"]))
-            x_test, y_test = _one_step_pairs(states, data, data.test[obj])
-            err = (x_test @ w + c)[:, 0] - y_test
+        for g in data.groups:
+            pred = dual_ridge_predict(states[g.train_rows], g.train_y, states[g.test_rows],
+                                      float(params["ridge"]))
+            err = (pred - g.test_y).ravel()
             sse += float(err @ err)
             count += err.size
         return sse, count
@@ -178,17 +230,54 @@ class PredictabilityObjective:
         return text
 
 
-def _one_step_pairs(states: np.ndarray, data: _FoldData,
-                    idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows (x_t, s_{t+1}), t = 0..K-2, of the given sequences, stacked."""
-    xs, ys = [], []
-    for b in idx:
-        k = int(data.lengths[b])
-        xs.append(states[b, :k - 1])
-        ys.append(data.states[b][1:k])
-    return np.vstack(xs), np.concatenate(ys)
+def circular_law_radius(w: sp.csr_array) -> float:
+    """Cheap estimate of ρ(W) for a random W with i.i.d. entries: ``‖W‖_F / sqrt(n)``.
+
+    By the circular law the eigenvalues of an n x n matrix with i.i.d. zero-mean entries of
+    variance σ² fill the disk of radius ``σ sqrt(n)``; with ``nnz`` non-zeros,
+    ``σ² n = Σ w_ij² / n``. O(nnz) instead of hundreds of Arnoldi mat-vecs; within about
+    1-3 % of the exact radius at n = 300..1000 (benchmarks/bench_tune.py prints the gap).
+    """
+    n = w.shape[0]
+    return float(np.sqrt(np.dot(w.data, w.data) / n))
 
 
-def build_objective(dataset: str | Path) -> PredictabilityObjective:
-    """The objective on every annotated trial of the dataset at ``dataset``."""
-    return PredictabilityObjective(labelled_sequences(list(Dataset(dataset).trials())))
+def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
+                    dtype: Any = np.float64) -> EchoStateNetwork:
+    """The predictor's ESN for ``params`` (same seed streams, same W, W_in and b draws as
+    :meth:`EchoStateNetwork.initialize`), W scaled to ``spectral_radius`` using the exact
+    radius (``"arpack"``, what ``EchoStateNetwork`` does) or the circular-law estimate."""
+    n = int(params["n_units"])
+    c = connectivity_from_sparsity(float(params["sparsity"]), params["sparsity_meaning"])
+    if radius == "arpack":
+        return EchoStateNetwork(
+            n_units=n, input_scaling=float(params["input_scaling"]),
+            spectral_radius=float(params["spectral_radius"]), sparsity=float(params["sparsity"]),
+            leak_rate=float(params["leak_rate"]), seed=int(params["seed"]),
+            sparsity_meaning=params["sparsity_meaning"], dtype=dtype,
+            layout="dense" if c > DENSE_ABOVE else "csr")
+    rng_w, rng_in, rng_b = (np.random.default_rng(s) for s in
+                            np.random.SeedSequence(int(params["seed"])).spawn(3))
+    w = random_recurrent(n, c, rng_w)
+    rho = circular_law_radius(w)
+    if rho > 0:
+        w = w * (float(params["spectral_radius"]) / rho)
+    w_in = float(params["input_scaling"]) * bernoulli((n, N_FEATURES), 1.0, rng_in)
+    bias = bernoulli((n,), 1.0, rng_b)
+    return EchoStateNetwork.from_matrices(
+        w, w_in, bias, float(params["leak_rate"]), dtype=dtype, n_units=n,
+        input_scaling=float(params["input_scaling"]),
+        spectral_radius=float(params["spectral_radius"]), sparsity=float(params["sparsity"]),
+        seed=int(params["seed"]), sparsity_meaning=params["sparsity_meaning"],
+        bias_scaling=1.0, input_connectivity=1.0,
+        layout="dense" if c > DENSE_ABOVE else "csr")
+
+
+def build_objective(dataset: str | Path, radius: str = "circular") -> PredictabilityObjective:
+    """The objective on every annotated trial of the dataset at ``dataset``.
+
+    ``radius="arpack"`` gives exactly :func:`graspstate.evaluation.gsp.predictability_rmse`
+    (the predictor's own reservoir); the default cheap radius is what the search uses.
+    """
+    return PredictabilityObjective(labelled_sequences(list(Dataset(dataset).trials())),
+                                   radius=radius)
