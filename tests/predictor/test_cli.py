@@ -1,0 +1,83 @@
+"""``graspstate train`` and ``graspstate evaluate gsp`` end to end on a small dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from graspstate.cli import main
+from graspstate.data.store import Dataset
+from graspstate.predictor.gsp import GraspStatePredictor
+from graspstate.predictor.params import load_params, save_params
+
+
+@pytest.fixture
+def dataset(tmp_path, make_trial):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(obj, f"trial_{i + 1:02d}", seed=i + 5 * k, grasp_step=2 + k + i % 2,
+                              deform_step=8 + k - i % 2)
+                   for k, obj in enumerate(["rice_ball", "sandwich"]) for i in range(4)])
+    return tmp_path / "ds"
+
+
+@pytest.fixture
+def small_params(tmp_path):
+    path = tmp_path / "params.json"
+    save_params(path, dict(load_params(None), n_units=80))
+    return path
+
+
+def run_json(capsys, argv):
+    code = main(argv)
+    out = capsys.readouterr().out
+    return code, json.loads(out)
+
+
+def test_train_saves_a_model_that_predicts(tmp_path, dataset, small_params, capsys):
+    code, payload = run_json(capsys, ["train", str(dataset), "--out", str(tmp_path / "m"),
+                                      "--params", str(small_params), "--objects", "sandwich",
+                                      "--json"])
+    assert code == 0
+    assert list(payload["objects"]) == ["sandwich"]
+    assert payload["objects"]["sandwich"]["n_pairs"] == 4 * 13
+    model = GraspStatePredictor.load(tmp_path / "m")
+    assert model.objects() == ["sandwich"] and model.esn_.W_.shape == (80, 80)
+    trial = Dataset(dataset).load("sandwich", "trial_01")
+    assert model.predict(trial).shape == (14,)
+
+
+def test_evaluate_predictability_json(dataset, small_params, capsys):
+    code, res = run_json(capsys, ["evaluate", "gsp", str(dataset), "--params",
+                                  str(small_params), "--json"])
+    assert code == 0
+    for obj in ("rice_ball", "sandwich"):
+        r = res["per_object"][obj]
+        assert {"accuracy", "f1", "iou_appropriate"} <= set(r)
+        assert r["paper"]["accuracy"] == 1.0
+        assert set(r["verdict"]) == {"force_threshold", "logistic_regression"}
+
+
+def test_evaluate_adaptability_json_and_figure(tmp_path, dataset, small_params, capsys):
+    fig = tmp_path / "a.png"
+    code, res = run_json(capsys, ["evaluate", "gsp", str(dataset), "--protocol", "adaptability",
+                                  "--params", str(small_params), "--figure", str(fig),
+                                  "--no-baselines", "--json"])
+    assert code == 0
+    assert list(res["per_object"]["rice_ball"]) == ["1", "2", "3"]
+    assert np.isfinite(res["per_object"]["rice_ball"]["3"]["iou_appropriate"])
+    assert fig.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_input_exits_2(tmp_path, dataset, small_params, make_trial, capsys):
+    assert main(["evaluate", "gsp", str(dataset), "--objects", "tofu"]) == 2
+    assert "tofu" in capsys.readouterr().err
+    Dataset(dataset).add_trials([make_trial("sandwich", "trial_09", annotate=False)])
+    assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params)]) == 2
+    assert "annotations" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**load_params(None), "format_version": 1, "leak_rate": 2}))
+    assert main(["train", str(dataset), "--out", str(tmp_path / "m"), "--params",
+                 str(bad)]) == 2
+    assert "leak_rate" in capsys.readouterr().err
