@@ -3,7 +3,8 @@
 Runs full 14-step ramps against instant in-memory sensors and a constant predictor, times
 every call into them, and reports the controller's own time per force step:
 
-    overhead_step = (wall time of the ramp - time inside sensor/robot/clock/predictor) / steps
+    overhead_step = (wall time of the ramp - time inside sensor/robot/clock/predictor
+                     - calls x the timing wrapper's own cost) / steps
 
 The peer, in the same run, is the obvious way to build u_k: recompute the features of the
 whole trial so far with :func:`graspstate.features.raw_step_features` at every step (what an
@@ -29,21 +30,35 @@ from graspstate.data.trial import Trial
 from graspstate.features import FeatureScaler, raw_step_features
 from graspstate.states import APPROPRIATE
 
-SAMPLES_PER_STEP = 10
+SAMPLES_PER_STEP = 10  # --samples-per-step; the simulator's trials have 40 (40 Hz, 1 s steps)
 
 
 class Meter:
+    """Times calls into the rig; ``calls`` lets the wrappers' own cost be subtracted too."""
+
     def __init__(self) -> None:
         self.inside = 0.0
+        self.calls = 0
 
     def timed(self, fn):
         def wrapper(*a, **k):
+            self.calls += 1
             t = time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
                 self.inside += time.perf_counter() - t
         return wrapper
+
+
+def wrapper_cost(n: int = 20000) -> float:
+    """Seconds per wrapped call spent outside the timed interval (the meter's own cost)."""
+    meter = Meter()
+    f = meter.timed(lambda: None)
+    t = time.perf_counter()
+    for _ in range(n):
+        f()
+    return max(0.0, (time.perf_counter() - t - meter.inside) / n)
 
 
 class InstantRig:
@@ -94,11 +109,13 @@ class ConstantPredictor:
         return APPROPRIATE, self._scores
 
 
-def controller_overhead(runs: int, seed: int) -> tuple[list[float], Trial]:
+def controller_overhead(runs: int, seed: int, samples_per_step: int = SAMPLES_PER_STEP
+                        ) -> tuple[list[float], Trial]:
     rng = np.random.default_rng(seed)
-    adjuster = ForceAdjuster(samples_per_step=SAMPLES_PER_STEP, record_camera=False)
+    adjuster = ForceAdjuster(samples_per_step=samples_per_step, record_camera=False)
     per_step = []
     trial = None
+    cost = wrapper_cost()
     for _ in range(runs):
         meter = Meter()
         rig = InstantRig(meter, rng)
@@ -107,7 +124,7 @@ def controller_overhead(runs: int, seed: int) -> tuple[list[float], Trial]:
         result = adjuster.run(pred, "bench", rig, rig, clock=rig)
         wall = time.perf_counter() - t
         steps = len(result.steps)
-        per_step.append((wall - meter.inside) / steps)
+        per_step.append((wall - meter.inside - meter.calls * cost) / steps)
         trial = result.trial
     assert trial is not None
     return per_step, trial
@@ -129,35 +146,38 @@ def peer_recompute(trial: Trial, runs: int) -> list[float]:
 
 
 def esn_step_time(runs: int) -> float | None:
+    """Median time of one reservoir update of the paper-sized GSP (628 units), for scale."""
     try:
-        from graspstate.predictor.esn import EchoStateNetwork  # type: ignore[attr-defined]
-    except Exception:  # the predictor is not there (or has another shape): skip
+        from graspstate.predictor.esn import EchoStateNetwork
+    except ImportError:
         return None
-    try:
-        esn = EchoStateNetwork(seed=0)
-        state = esn.initial_state() if hasattr(esn, "initial_state") else None
-        u = np.array([0.3, 0.3, 0.5])
-        times = []
-        for _ in range(runs):
-            t = time.perf_counter()
-            state = esn.step(state, u) if state is not None else esn.step(u)
-            times.append(time.perf_counter() - t)
-        return statistics.median(times)
-    except Exception:
-        return None
+    esn = EchoStateNetwork(seed=0)
+    x = esn.zero_state()
+    scratch = np.empty_like(x)
+    u = np.array([0.3, 0.3, 0.5])
+    for _ in range(50):
+        esn.step(u, x, scratch)
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        esn.step(u, x, scratch)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--samples-per-step", type=int, default=SAMPLES_PER_STEP)
     args = parser.parse_args()
-    controller_overhead(20, args.seed)  # warm up
-    ours, trial = controller_overhead(args.runs, args.seed)
+    n = args.samples_per_step
+    controller_overhead(20, args.seed, n)  # warm up
+    ours, trial = controller_overhead(args.runs, args.seed, n)
     peer = peer_recompute(trial, args.runs)
     med, p90 = statistics.median(ours), float(np.percentile(ours, 90))
     peer_med = statistics.median(peer)
-    print(f"ForceAdjuster own overhead per force step ({SAMPLES_PER_STEP} samples/step, "
+    print(f"ForceAdjuster own overhead per force step ({n} samples/step, "
           f"{args.runs} ramps of 14 steps):")
     print(f"  median {med * 1e6:8.1f} us   p90 {p90 * 1e6:8.1f} us   (target: median <= 100 us)")
     print(f"peer: recompute features of the trial so far each step: median "
@@ -165,7 +185,8 @@ def main() -> None:
     print(f"ratio peer / ours: {peer_med / med:6.2f}x")
     esn = esn_step_time(args.runs)
     if esn is not None:
-        print(f"for scale: one ESN step of the GSP: median {esn * 1e6:8.1f} us")
+        print(f"for scale: one reservoir step of the GSP (628 units): median "
+              f"{esn * 1e6:8.1f} us")
     print("PASS" if med <= 100e-6 else "FAIL", "median <= 100 us")
 
 

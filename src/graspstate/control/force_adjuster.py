@@ -252,38 +252,81 @@ class _Run:
                                 f"(limit {self.cfg.read_timeout_s:g} s)")
         return value
 
-    def sample(self, k: int) -> None:
-        start = self.clock.now()
-        tac = self.tactile.read()
-        if type(tac) is not np.ndarray or tac.dtype != np.float64:
-            tac = np.asarray(tac, dtype=np.float64)
-        if tac.shape != TACTILE_SHAPE:
-            raise SensorFault(f"tactile reading has shape {tac.shape}, expected {TACTILE_SHAPE}")
-        force = float(self.gripper.read_force())
-        end = self.clock.now()
-        if end - start > self.cfg.read_timeout_s:
-            raise SensorTimeout(f"sensor reads took {end - start:.3f} s "
-                                f"(limit {self.cfg.read_timeout_s:g} s)")
-        if not np.isfinite(tac).all():
-            raise SensorFault("tactile reading holds a non-finite value")
-        if not math.isfinite(force):
-            raise SensorFault(f"force reading is not finite: {force!r}")
-        t = end - self.t0
+    def sample_step(self, k: int, dt: float) -> None:
+        """Sample step ``k``: ``samples_per_step`` times sleep ``dt`` and read the sensors.
+
+        The hot loop of the controller: locals only; samples are kept in lists and written
+        to the buffers once per step (also when a read fails, so the record keeps them).
+        """
+        now, sleep = self.clock.now, self.clock.sleep
+        read, read_force = self.tactile.read, self.gripper.read_force
+        timeout, t0, tac_buf = self.cfg.read_timeout_s, self.t0, self.tac
+        camera = self.camera
+        times: list[float] = []
+        forces: list[float] = []
         i = self.n
-        if i and t <= self.time_s[i - 1]:
-            t = float(np.nextafter(self.time_s[i - 1], np.inf))
-        self.time_s[i] = t
-        self.force_N[i] = force
-        self.step[i] = k
-        self.tac[i] = tac
-        self.n = i + 1
-        if self.camera is not None and t >= self.next_frame_t:
-            self.next_frame_t = t + 1.0 / self.cfg.camera_fps
-            frame, ft = self._timed("camera", self.camera.read)
-            ft = float(ft) - self.t0
-            if not self.frame_times or ft >= self.frame_times[-1] + 1e-3:
-                self.frames.append(np.asarray(frame, dtype=np.uint8))
-                self.frame_times.append(max(ft, 0.0))
+        try:
+            for _ in range(self.cfg.samples_per_step):
+                sleep(dt)
+                start = now()
+                tac = read()
+                if type(tac) is not np.ndarray or tac.dtype != np.float64:
+                    tac = np.asarray(tac, dtype=np.float64)
+                if tac.shape != TACTILE_SHAPE:
+                    raise SensorFault(f"tactile reading has shape {tac.shape}, expected "
+                                      f"{TACTILE_SHAPE}")
+                force = read_force()
+                end = now()
+                if end - start > timeout:
+                    raise SensorTimeout(f"sensor reads took {end - start:.3f} s "
+                                        f"(limit {timeout:g} s)")
+                tac_buf[i + len(times)] = tac
+                times.append(end - t0)
+                forces.append(force)
+                if camera is not None and end - t0 >= self.next_frame_t:
+                    self.grab_frame(end - t0)
+        finally:
+            self.flush(k, times, forces)
+
+    def flush(self, k: int, times: list[float], forces: list[float]) -> None:
+        m = len(times)
+        if m == 0:
+            return
+        i = self.n
+        t = np.asarray(times, dtype=np.float64)
+        prev = self.time_s[i - 1] if i else -np.inf
+        if t[0] <= prev or (m > 1 and np.any(np.diff(t) <= 0)):
+            for j in range(m):  # a clock that did not advance: keep time strictly increasing
+                prev = t[j] = max(t[j], float(np.nextafter(prev, np.inf)))
+        self.time_s[i: i + m] = t
+        try:
+            self.force_N[i: i + m] = np.asarray(forces, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise SensorFault(f"force reading is not a number: {exc}") from exc
+        self.step[i: i + m] = k
+        self.n = i + m
+
+    def grab_frame(self, t: float) -> None:
+        self.next_frame_t = t + 1.0 / self.cfg.camera_fps
+        assert self.camera is not None
+        frame, ft = self._timed("camera", self.camera.read)
+        ft = float(ft) - self.t0
+        if not self.frame_times or ft >= self.frame_times[-1] + 1e-3:
+            self.frames.append(np.asarray(frame, dtype=np.uint8))
+            self.frame_times.append(max(ft, 0.0))
+
+    def check_step(self, first: int) -> None:
+        """Samples ``first..n-1`` are finite; else keep only those before the first bad one."""
+        tac = self.tac[first: self.n]
+        force = self.force_N[first: self.n]
+        if np.isfinite(tac).all() and np.isfinite(force).all():
+            return
+        bad_tac = ~np.isfinite(tac).reshape(tac.shape[0], -1).all(axis=1)
+        bad = np.flatnonzero(bad_tac | ~np.isfinite(force))[0]
+        what = "tactile reading holds a non-finite value" if bad_tac[bad] else \
+            f"force reading is not finite: {float(force[bad])!r}"
+        self.n = first + int(bad)
+        raise SensorFault(f"{what} (step {int(self.step[first])}, sample {int(bad)})")
 
     # --------------------------------------------------------------- the ramp
     def ramp(self, predictor: StatePredictor, scaler: FeatureScaler) -> tuple[str, str]:
@@ -298,10 +341,10 @@ class _Run:
                 return ACTUATOR_FAULT, str(exc)
             except Exception as exc:  # the robot SDK failed: stop where we are
                 return ACTUATOR_FAULT, f"{type(exc).__name__}: {exc}"
+            first = self.n
             try:
-                for _ in range(cfg.samples_per_step):
-                    self.clock.sleep(dt)
-                    self.sample(k)
+                self.sample_step(k, dt)
+                self.check_step(first)
             except SensorTimeout as exc:
                 return SENSOR_TIMEOUT, str(exc)
             except SensorFault as exc:
