@@ -1,10 +1,11 @@
 """Quasi-static mechanics of a two-finger, force-controlled gripper closing on a soft object.
 
 Gripper (HSR-like, one motor, both fingers coupled; stroke ``s`` mm per finger from the open
-position). The drive force follows the command with a first-order lag and is resisted by
-the linkage's return spring with preload::
+position). The drive force follows the command with a first-order lag, off by the trial's
+force-control gain ``G`` (drive friction, motor temperature), and is resisted by the
+linkage's return spring with preload::
 
-    dF_act/dt = (F_cmd - F_act) / tau_drive
+    dF_act/dt = (G F_cmd - F_act) / tau_drive
     2 F_act = 2 (F0 + k_s s) + F_L(s) + F_R(s)          (solved for s at every tick)
 
 Each finger meets the object's surface profile over its pad (see :mod:`geometry`). With
@@ -48,6 +49,7 @@ DRIVE_SPRING_N_PER_MM = 0.04  # k_s
 DRIVE_TAU_S = 0.12            # lag of the drive force behind the command
 FORCE_SENSOR_TAU_S = 0.04     # low-pass of the force reading
 CLOSING_FORCE_DROP = 0.004    # N per mm/s of finger closing speed (motor loop lag)
+DRIVE_GAIN_SD = 0.06          # sd of log(actual / commanded drive force) over trials
 PROFILE_RESOLUTION_MM = 0.25  # row spacing of the surface profile across the pad
 
 
@@ -66,6 +68,7 @@ class TrialConditions:
     friction: float
     opening_gap_mm: float       # gap of the nearer finger when the gripper starts to close
     force_bias_N: float         # offset of the force reading
+    drive_gain: float           # actual drive force / commanded (force-control error)
 
     def to_json(self) -> dict[str, Any]:
         return {k: float(v) for k, v in asdict(self).items()}
@@ -93,6 +96,7 @@ def draw_conditions(obj: ObjectParams, rng: np.random.Generator) -> TrialConditi
         friction=max(0.05, obj.friction_mean + _clipped_normal(rng, obj.friction_spread)),
         opening_gap_mm=float(rng.uniform(3.0, 6.0)),
         force_bias_N=_clipped_normal(rng, 0.008),
+        drive_gain=math.exp(_clipped_normal(rng, DRIVE_GAIN_SD)),
     )
 
 
@@ -267,7 +271,8 @@ class GripMechanics:
     def advance(self, dt: float) -> None:
         """Advance the state by ``dt`` seconds (one tick)."""
         obj = self.obj
-        self.drive_N += (self.command_N - self.drive_N) * (1.0 - math.exp(-dt / DRIVE_TAU_S))
+        target = self.command_N * self.cond.drive_gain
+        self.drive_N += (target - self.drive_N) * (1.0 - math.exp(-dt / DRIVE_TAU_S))
         prev_stroke = self.stroke_mm
         limit = obj.table_friction * obj.weight_N
         stroke = self._solve_stroke(0.0)
@@ -282,7 +287,9 @@ class GripMechanics:
         self.time_s += dt
         for finger, f in ((self.left, fl), (self.right, fr)):
             self._update_material(finger, f, dt)
-        measured = self.drive_N - CLOSING_FORCE_DROP * max(self.stroke_speed_mm_s, 0.0)
+        # the reading is the drive's own estimate: it assumes the nominal gain
+        measured = (self.drive_N / self.cond.drive_gain
+                    - CLOSING_FORCE_DROP * max(self.stroke_speed_mm_s, 0.0))
         self.reading_N += (measured - self.reading_N) * (1.0 - math.exp(-dt / FORCE_SENSOR_TAU_S))
         self._update_ground_truth()
 
