@@ -45,8 +45,20 @@ def _common_closed_loop(p: argparse.ArgumentParser) -> None:
 
 
 def _configure_control(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sim", action="store_true", required=True,
-                   help="run on the simulated robot (the real robot: see docs/control.md)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", action="store_true",
+                       help="run on the simulated robot, then simulate the transport")
+    where.add_argument("--robot", choices=("hsr",),
+                       help="run one grasp on a real Toyota HSR (hsrb_interface) with XELA "
+                            "fingertips from xela_server; no transport (your motion code)")
+    p.add_argument("--xela-url", default="ws://127.0.0.1:5000", help="--robot: xela_server")
+    p.add_argument("--xela-sensors", default="1,2",
+                   help="--robot: XELA sensor numbers of the left,right fingertips")
+    p.add_argument("--step-duration", type=float, default=1.0,
+                   help="--robot: seconds each force step is held")
+    p.add_argument("--samples-per-step", type=int, default=10,
+                   help="--robot: sensor samples per step (the last one is the step's value)")
+    p.add_argument("--trial-id", help="--robot: id of the recorded trial")
     p.add_argument("--object", "--objects", dest="objects", required=True,
                    help="object name, or comma-separated names")
     p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
@@ -128,7 +140,60 @@ def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
 
 
 def _run_control(args: argparse.Namespace, out: Output) -> int:
+    if args.robot:
+        return _real_robot(args, out)
     return _closed_loop(args, out, args.dataset, _objects(args.objects, ()))
+
+
+def _real_robot(args: argparse.Namespace, out: Output) -> int:
+    """One closed-loop grasp on the real robot, recorded as a trial in --runs."""
+    from datetime import UTC, datetime
+
+    from graspstate.control.adapters.hsr import HsrGripper
+    from graspstate.control.adapters.xela import XelaWebsocketSensor
+    from graspstate.control.force_adjuster import ForceAdjuster
+    from graspstate.data.store import Dataset
+    from graspstate.robot import WallClock
+
+    objects = _objects(args.objects, ())
+    if len(objects) != 1:
+        raise InputError("the real robot grasps one object at a time", field="--object",
+                         value=args.objects)
+    obj = objects[0]
+    try:
+        left, right = (int(v) for v in args.xela_sensors.split(","))
+    except ValueError:
+        raise InputError("must be two sensor numbers, e.g. 1,2", field="--xela-sensors",
+                         value=args.xela_sensors) from None
+    if not (args.max_force > 0 and args.step_duration > 0 and args.samples_per_step >= 1):
+        raise InputError("--max-force and --step-duration must be > 0, --samples-per-step "
+                         ">= 1", field="--max-force", value=args.max_force)
+    ds = Dataset(args.dataset) if args.dataset is not None else None
+    runs_root = args.runs if args.runs is not None else args.dataset
+    if runs_root is None:
+        raise InputError("give --runs RUNS (where the closed-loop trial is recorded)",
+                         field="--runs")
+    model = _predictor(args, ds, [obj])
+    runs = Dataset.create(runs_root)
+    trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+    gripper = HsrGripper(max_force_N=args.max_force)
+    adjuster = ForceAdjuster(max_force_N=args.max_force, step_duration_s=args.step_duration,
+                             samples_per_step=args.samples_per_step,
+                             read_timeout_s=max(0.5, args.step_duration / 2),
+                             record_camera=False)
+    with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right)) as tactile:
+        result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
+                              trial_id=trial_id,
+                              extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,
+                                               "xela_sensors": [left, right]}})
+    if result.trial is not None:
+        runs.add_trials([result.trial])
+    payload = {"object": obj, "trial_id": trial_id, "runs": str(runs.root),
+               "recorded": result.trial is not None, **result.control_record()}
+    out.emit(payload, lambda c: c.print(
+        f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
+        f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}"))
+    return 1 if result.faulted else 0
 
 
 def _run_stability(args: argparse.Namespace, out: Output) -> int:

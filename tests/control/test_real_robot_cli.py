@@ -1,0 +1,118 @@
+"""``graspstate control --robot hsr`` end to end against stand-ins for the robot's services.
+
+The HSR is a fake ``hsrb_interface`` module (records every call); the fingertips are a local
+websocket server speaking xela_server's JSON, whose z counts rise with the force the fake
+gripper was last commanded. This tests our wiring of adapters, controller and store, not the
+robot.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.server import serve
+
+from graspstate.cli import main
+from graspstate.data.store import Dataset
+from graspstate.predictor.gsp import GraspStatePredictor
+
+from .xela_fake_server import encode_frame, greeting
+
+
+class FakeHsr:
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+        self.force = 0.0
+
+    # gripper item
+    def apply_force(self, effort: float, delicate: bool = False, sync: bool = True) -> None:
+        self.calls.append((effort, delicate, sync))
+        self.force = effort
+
+    # whole_body item
+    @property
+    def joint_state(self) -> types.SimpleNamespace:
+        return types.SimpleNamespace(name=["hand_motor_joint"], effort=[-self.force * 0.07])
+
+
+@pytest.fixture
+def fake_robot(monkeypatch: pytest.MonkeyPatch):
+    hsr = FakeHsr()
+    module = types.ModuleType("hsrb_interface")
+
+    class Robot:
+        def get(self, name: str, item_type: object = None) -> FakeHsr:
+            return hsr
+
+    module.Robot = Robot
+    monkeypatch.setitem(sys.modules, "hsrb_interface", module)
+    stop = threading.Event()
+
+    def handler(ws) -> None:
+        try:
+            ws.send(greeting())
+            seq = 0
+            rest = np.full((16, 3), 37400)
+            while not stop.is_set():
+                seq += 1
+                press = rest.copy()
+                press[:, 2] += int(max(hsr.force - 0.3, 0.0) * 2500)
+                ws.send(encode_frame(seq, {1: press, 2: press + 3}))
+                time.sleep(0.004)
+        except ConnectionClosed:
+            return
+
+    server = serve(handler, "127.0.0.1", 0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    url = f"ws://127.0.0.1:{server.socket.getsockname()[1]}"
+    yield hsr, url
+    stop.set()
+    server.shutdown()
+    thread.join(timeout=5)
+
+
+def test_real_robot_grasp_is_recorded(fake_robot, make_trial, tmp_path: Path, capsys) -> None:
+    hsr, url = fake_robot
+    model = GraspStatePredictor(n_units=60).fit(
+        "rice_ball", [make_trial(seed=s, trial_id=f"t{s}") for s in range(3)])
+    model.save(tmp_path / "model")
+    runs = tmp_path / "runs"
+    code = main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+                 str(tmp_path / "model"), "--runs", str(runs), "--xela-url", url,
+                 "--step-duration", "0.06", "--samples-per-step", "3", "--max-force", "1.0",
+                 "--trial-id", "hsr-1", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0, out
+    assert out["recorded"] and not out["faulted"]
+    efforts = [c[0] for c in hsr.calls]
+    assert max(efforts) <= 1.0 and efforts == sorted(efforts)
+    assert all(c[1] == (c[0] < 0.8) and c[2] is False for c in hsr.calls)
+    trial = Dataset(runs).load("rice_ball", "hsr-1")
+    assert trial.extra["robot"]["kind"] == "hsr"
+    assert trial.extra["control"]["commands_N"] == pytest.approx(efforts)
+    # the recorded tactile is what the fake server streamed (z rises past 0.3 N)
+    assert trial.tactile[0, 0, 0, 2] == 37400
+    np.testing.assert_allclose(trial.force_N[-1], efforts[-1], atol=1e-9)
+
+
+def test_real_robot_stops_safely_when_xela_is_down(fake_robot, make_trial, tmp_path: Path,
+                                                  capsys) -> None:
+    hsr, _ = fake_robot
+    model = GraspStatePredictor(n_units=40).fit("rice_ball", [make_trial(), make_trial(seed=2)])
+    model.save(tmp_path / "model")
+    code = main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+                 str(tmp_path / "model"), "--runs", str(tmp_path / "runs"),
+                 "--xela-url", "ws://127.0.0.1:9", "--step-duration", "0.05",
+                 "--samples-per-step", "2", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["faulted"] and out["stop_reason"] == "sensor_timeout"
+    assert [c[0] for c in hsr.calls] == [0.1]  # the first level only, never raised
