@@ -2,22 +2,24 @@
 ReservoirPy-based objective (same protocol, same hyperparameter sets) in the same run.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_tune.py [--dataset DS]
-        [--trials 60] [--rpy-trials 12] [--sets 12]
+        [--trials 60] [--sets 12]
 
 Without ``--dataset`` it simulates the default dataset (``graspstate.sim.simulate_dataset``,
-seed 0, no video) into a temporary folder. Three figures:
+seed 0, no video) into a temporary folder. It prints:
 
-1. study throughput: ``--trials`` trials of a fresh study (seeded TPE, fold pruning, journal
-   file) with 1 and with 2 worker processes, wall time from first ask to last tell;
-2. the same study with the ReservoirPy objective (1 worker, ``--rpy-trials`` trials);
-3. per-evaluation cost: ``--sets`` fixed hyperparameter sets (Optuna's RandomSampler, seed 0,
-   over the search space) scored in full (4 folds, no pruning) by both objectives, with the
-   largest difference in RMSE between the two (they differ only through the random reservoir
-   draws, so the RMSEs are close but not equal).
+1. ``graspstate tune``'s study (seeded TPE, fold pruning, journal file, claim lock) with 1
+   and with 2 worker processes: trials per second over the wall time (with the workers'
+   start-up) and over the trials' own span (first start to last finish);
+2. the same ``--sets`` trials through Optuna for both objectives: a RandomSampler with seed 0
+   (so both see the same hyperparameter sets), no pruning, a journal file; trials per second
+   and the ratio (target >= 10x);
+3. a check that the two objectives compute the same thing: ReservoirPy given the predictor's
+   own matrices (exact radius) reproduces graspstate's RMSE for the paper's set.
 
 The ReservoirPy objective is written as a ReservoirPy user would: per trial one
-``Reservoir`` (units, lr, sr, input_scaling, rc_connectivity, seed), per sequence
-``reset()`` + ``run()``, per object and fold ``Ridge(ridge).fit`` then ``predict``.
+``Reservoir`` (units, lr, sr, input_scaling, rc_connectivity, bias, seed: ReservoirPy draws and
+scales W itself), per sequence ``reset()`` + ``run()``, per object and fold
+``Ridge(ridge).fit`` then ``predict``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -43,10 +44,16 @@ import optuna  # noqa: E402
 from graspstate.features import FeatureScaler  # noqa: E402
 from graspstate.predictor.esn import connectivity_from_sparsity  # noqa: E402
 from graspstate.predictor.params import load_params  # noqa: E402
-from graspstate.tuning.objective import PredictabilityObjective, build_objective  # noqa: E402
+from graspstate.tuning.objective import (  # noqa: E402
+    PredictabilityObjective,
+    build_objective,
+    build_reservoir,
+)
 from graspstate.tuning.space import suggest_params  # noqa: E402
+from graspstate.tuning.storage import open_storage  # noqa: E402
 from graspstate.tuning.study import (  # noqa: E402
     TuneRequest,
+    evaluate_trial,
     full_rmse,
     prepare_study,
     run_workers,
@@ -104,39 +111,67 @@ class ReservoirPyObjective:
         return sse, count
 
 
-def build_reservoirpy_objective(dataset: Path) -> ReservoirPyObjective:
-    return ReservoirPyObjective(build_objective(dataset))
-
-
-def study_rate(dataset: Path, work: Path, name: str, n_trials: int, workers: int,
-               factory: str) -> tuple[float, Any]:
+def study_rate(dataset: Path, work: Path, name: str, n_trials: int,
+               workers: int) -> tuple[float, float, Any]:
+    """``graspstate tune``'s runner: (trials/s over wall time, over the trials' span, summary)."""
     request = TuneRequest(dataset=dataset, n_trials=n_trials, storage=str(work / f"{name}.j"),
                           study_name=name, seed=0, workers=workers,
-                          base_params=load_params(None), objective_factory=factory)
+                          base_params=load_params(None))
     prepare_study(request, {"bench": name})
     t0 = time.perf_counter()
     run_workers(request)
     wall = time.perf_counter() - t0
     summary = summarize(request.storage, name, request.base_params)
-    return summary.n_trials / wall, summary
+    store = open_storage(request.storage)
+    trials = optuna.load_study(study_name=name, storage=store.storage).get_trials()
+    store.close()
+    span = (max(t.datetime_complete for t in trials)
+            - min(t.datetime_start for t in trials)).total_seconds()
+    return summary.n_trials / wall, summary.n_trials / span, summary
+
+
+def random_trials_rate(objective: Any, work: Path, name: str, n_trials: int) -> float:
+    """Trials/s of ``n_trials`` RandomSampler(seed 0) trials, no pruning, journal storage."""
+    store = open_storage(str(work / f"{name}.j"))
+    study = optuna.create_study(study_name=name, storage=store.storage,
+                                sampler=optuna.samplers.RandomSampler(seed=0),
+                                pruner=optuna.pruners.NopPruner())
+    base = load_params(None)
+    t0 = time.perf_counter()
+    study.optimize(lambda t: evaluate_trial(t, objective, base), n_trials=n_trials)
+    rate = n_trials / (time.perf_counter() - t0)
+    store.close()
+    return rate
 
 
 def fixed_sets(n: int) -> list[dict[str, Any]]:
+    """The first ``n`` sets a RandomSampler(seed 0) draws (what section 2 evaluates)."""
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     base = load_params(None)
     return [suggest_params(study.ask(), base) for _ in range(n)]
+
+
+def same_matrices_rmse(ours_exact: PredictabilityObjective) -> tuple[float, float]:
+    """Paper's set: graspstate (exact radius) and ReservoirPy run on the same W, W_in, b."""
+    from reservoirpy.nodes import Reservoir
+
+    params = load_params(None)
+    esn = build_reservoir(params, "arpack")
+    rpy = ReservoirPyObjective(ours_exact)
+    rpy._key = tuple(sorted(params.items()))
+    rpy._reservoir = Reservoir(units=esn.n_units_, lr=params["leak_rate"], W=esn.W_,
+                               Win=esn.W_in_, bias=esn.bias_, input_dim=3)
+    return full_rmse(ours_exact, params), full_rmse(rpy, params)
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", type=Path, default=None)
     p.add_argument("--trials", type=int, default=60)
-    p.add_argument("--rpy-trials", type=int, default=12)
     p.add_argument("--sets", type=int, default=12)
     args = p.parse_args()
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     with tempfile.TemporaryDirectory(prefix="bench_tune.") as tmp:
         work = Path(tmp)
         dataset = args.dataset
@@ -150,41 +185,32 @@ def main() -> int:
         print(f"dataset: {dataset if args.dataset else 'simulated default (seed 0)'}: "
               f"{ours.describe()}")
         print(f"threads per process: OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
-        full_rmse(ours, load_params(None))  # warm-up: numba kernels, imports
-
-        ours_factory = "graspstate.tuning.objective:build_objective"
-        rpy_factory = "bench_tune:build_reservoirpy_objective"
-        rate1, s1 = study_rate(dataset, work, "ours1", args.trials, 1, ours_factory)
-        rate2, s2 = study_rate(dataset, work, "ours2", args.trials, 2, ours_factory)
-        rate_r, sr = study_rate(dataset, work, "rpy1", args.rpy_trials, 1, rpy_factory)
-        print("\nstudy throughput (fresh study, seeded TPE, fold pruning, journal file):")
-        print(f"  graspstate, 1 worker : {rate1:7.2f} trials/s  ({s1.n_trials} trials, "
-              f"{s1.n_pruned} pruned, best RMSE {s1.best_rmse:.4f})")
-        print(f"  graspstate, 2 workers: {rate2:7.2f} trials/s  ({s2.n_trials} trials, "
-              f"{s2.n_pruned} pruned, best RMSE {s2.best_rmse:.4f})  "
-              f"x{rate2 / rate1:.2f} vs 1 worker (includes process start-up)")
-        print(f"  ReservoirPy, 1 worker: {rate_r:7.2f} trials/s  ({sr.n_trials} trials, "
-              f"{sr.n_pruned} pruned)")
-        print(f"  ratio graspstate/ReservoirPy (1 worker): x{rate1 / rate_r:.1f}")
-
-        sets = fixed_sets(args.sets)
         rpy = ReservoirPyObjective(ours)
-        full_rmse(rpy, sets[0])  # warm-up
-        t0 = time.perf_counter()
-        ours_rmse = [full_rmse(ours, q) for q in sets]
-        t_ours = (time.perf_counter() - t0) / len(sets)
-        t0 = time.perf_counter()
-        rpy_rmse = [full_rmse(rpy, q) for q in sets]
-        t_rpy = (time.perf_counter() - t0) / len(sets)
-        diff = max(abs(a - b) for a, b in zip(ours_rmse, rpy_rmse, strict=True)
-                   if math.isfinite(a) and math.isfinite(b))
-        units = [q["n_units"] for q in sets]
-        print(f"\nfull evaluation (4 folds, no pruning) of {len(sets)} fixed random sets "
-              f"(n_units {min(units)}..{max(units)}), 1 process:")
-        print(f"  graspstate : {1e3 * t_ours:8.1f} ms/set  ({1 / t_ours:6.2f} sets/s)")
-        print(f"  ReservoirPy: {1e3 * t_rpy:8.1f} ms/set  ({1 / t_rpy:6.2f} sets/s)")
-        print(f"  ratio: x{t_rpy / t_ours:.1f} (target >= x10); largest |RMSE difference| "
-              f"{diff:.4f} (different random reservoirs)")
+        full_rmse(ours, load_params(None))  # warm-up: numba kernels, imports
+        full_rmse(rpy, load_params(None))
+
+        print("\n1. graspstate tune (seeded TPE, fold pruning, journal file):")
+        rates = {}
+        for workers in (1, 2):
+            wall, span, s = study_rate(dataset, work, f"tpe{workers}", args.trials, workers)
+            rates[workers] = span
+            print(f"  {workers} worker(s): {wall:6.2f} trials/s wall (with start-up), "
+                  f"{span:6.2f} trials/s over the trials' span; {s.n_trials} trials, "
+                  f"{s.n_pruned} pruned, best RMSE {s.best_rmse:.4f}")
+        print(f"  2 workers / 1 worker (span): x{rates[2] / rates[1]:.2f}")
+
+        r_ours = random_trials_rate(ours, work, "rand-ours", args.sets)
+        r_rpy = random_trials_rate(rpy, work, "rand-rpy", args.sets)
+        units = [q["n_units"] for q in fixed_sets(args.sets)]
+        print(f"\n2. the same {args.sets} random sets (n_units {min(units)}..{max(units)}), "
+              "no pruning, 1 process:")
+        print(f"  graspstate : {r_ours:7.2f} trials/s")
+        print(f"  ReservoirPy: {r_rpy:7.2f} trials/s")
+        print(f"  ratio: x{r_ours / r_rpy:.1f} (target >= x10)")
+
+        a, b = same_matrices_rmse(build_objective(dataset, radius="arpack"))
+        print(f"\n3. same matrices, paper's set: graspstate RMSE {a:.12f}, ReservoirPy "
+              f"{b:.12f} (|diff| {abs(a - b):.1e})")
     return 0
 
 

@@ -166,3 +166,35 @@ def test_objective_equals_the_evaluation_modules_predictability_rmse(tune_datase
     for params in (SMALL, load_params(None)):
         assert full_rmse(objective, params) == pytest.approx(
             predictability_rmse(by_object, params), rel=1e-9)
+
+
+def test_reservoirpy_on_the_same_matrices_gives_the_same_rmse(tune_dataset):
+    """Independent reference: ReservoirPy's Reservoir and Ridge nodes run the protocol on the
+    predictor's own W, W_in and b (the ReservoirPy objective of benchmarks/bench_tune.py)."""
+    pytest.importorskip("reservoirpy")
+    from reservoirpy.nodes import Reservoir
+    from reservoirpy.nodes import Ridge as RpyRidge
+
+    esn = build_reservoir(SMALL, "circular")
+    seqs = labelled_sequences(list(Dataset(tune_dataset).trials()))
+    errors = []
+    for obj in sorted({s.object for s in seqs}):
+        mine = [s for s in seqs if s.object == obj]
+        for k in range(len(mine)):
+            train = [s for j, s in enumerate(mine) if j != k]
+            scaler = FeatureScaler().fit(s.raw for s in train)
+            res = Reservoir(units=esn.n_units_, lr=SMALL["leak_rate"], W=esn.W_,
+                            Win=esn.W_in_, bias=esn.bias_, input_dim=3)
+
+            def run(seq, res=res, scaler=scaler):
+                if res.initialized:
+                    res.reset()
+                return res.run(scaler.transform(seq.raw))[:-1]
+
+            x = np.vstack([run(s) for s in train])
+            y = np.concatenate([s.states[1:] for s in train]).astype(float)[:, None]
+            readout = RpyRidge(ridge=SMALL["ridge"]).fit(x, y)
+            errors.append(readout.predict(run(mine[k]))[:, 0] - mine[k].states[1:])
+    e = np.concatenate(errors)
+    want = math.sqrt(float(e @ e) / e.size)
+    assert full_rmse(build_objective(tune_dataset), SMALL) == pytest.approx(want, rel=1e-9)
