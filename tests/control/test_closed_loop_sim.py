@@ -63,7 +63,8 @@ def test_closed_loop_trial_carries_physics_truth_and_its_own_record(trained) -> 
     for step in control["commands_N"]:
         replay.apply_force(step)
         replay.sleep(1.0)
-    assert gt["t_grasp_s"] == pytest.approx(replay.ground_truth()["t_grasp_s"])
+    # same physics; the closed loop sleeps in 25 ms pieces, so times agree to one 10 ms tick
+    assert gt["t_grasp_s"] == pytest.approx(replay.ground_truth()["t_grasp_s"], abs=0.011)
     states = labels_from_times(step_times(trial), gt["t_grasp_s"] or math.inf,
                                gt["t_deform_s"] or math.inf)
     assert gt["states"] == states.tolist()

@@ -79,3 +79,54 @@ def test_damage_at_or_past_onset() -> None:
     assert simulate_transport(0.79, mass_kg=0.01, friction=0.5, onset_force_N=0.8).success
     with pytest.raises(ValueError):
         simulate_transport(float("nan"), mass_kg=0.01, friction=0.5, onset_force_N=0.8)
+
+
+class HeldObject:
+    """A stand-in robot: constant friction and mass; grip and dent follow given functions."""
+
+    def __init__(self, grip, dent, threshold=1.0, mass=0.05, mu=0.5) -> None:
+        self.t, self.grip, self.dent, self.threshold = 0.0, grip, dent, threshold
+        self.mass, self.mu = mass, mu
+
+    def sleep(self, s: float) -> None:
+        self.t += s
+
+    def object_state(self):
+        from types import SimpleNamespace
+
+        d = self.dent(self.t)
+        return SimpleNamespace(mass_kg=self.mass, friction=self.mu, grip_force_N=self.grip(self.t),
+                               visible_deformation_mm=d, damaged=d >= self.threshold,
+                               onset_passed=d > 0)
+
+    def ground_truth(self):
+        return {"deformation_onset_force_N": 0.7}
+
+
+def test_carry_on_robot_with_constant_grip_equals_the_pure_rule() -> None:
+    from graspstate.sim.transport import carry_on_robot
+
+    for grip in (0.3, 0.6, 0.9):
+        robot = HeldObject(lambda t, g=grip: g, lambda t: 0.0)
+        got = carry_on_robot(robot)
+        ref = simulate_transport(grip, mass_kg=0.05, friction=0.5, onset_force_N=5.0)
+        assert (got.slipped, got.slip_phase) == (ref.slipped, ref.slip_phase)
+        assert got.margin == pytest.approx(ref.margin)
+        assert got.duration_s == pytest.approx(ref.duration_s)
+        assert robot.t == pytest.approx(ref.duration_s, abs=0.02)  # the robot's time advanced
+
+
+def test_carry_on_robot_sees_grip_loss_and_growing_dents() -> None:
+    from graspstate.sim.transport import carry_on_robot
+
+    # grip relaxes 0.04 N/s from 0.6 N; capacity 2 mu F = F falls below the weight
+    # m g = 0.4905 N at t = (0.6 - 0.4905) / 0.04 = 2.74 s (by hand), after the lift
+    relaxing = HeldObject(lambda t: max(0.6 - 0.04 * t, 0.2), lambda t: 0.0)
+    out = carry_on_robot(relaxing)
+    assert out.slipped and out.slip_phase == "rotate"
+    assert out.slip_time_s == pytest.approx(2.74, abs=0.05)
+    # a dent growing past the visual threshold during the carry is damage
+    creeping = HeldObject(lambda t: 1.0, lambda t: 0.1 * t, threshold=1.0)
+    out = carry_on_robot(creeping)
+    assert out.damaged and not out.slipped and not out.success
+    assert out.max_visible_deformation_mm >= 1.0 and out.pressed_past_onset

@@ -3,9 +3,10 @@
 Protocol: for each object, fresh simulated trials (seeds the training dataset did not use)
 run the :class:`~graspstate.control.ForceAdjuster`: raise the force from 0.1 N by 0.1 N
 until the GSP predicts that the next step is excessive, hold the current level, then carry
-the object (:func:`graspstate.sim.transport.simulate_transport`: lift, rotate 90°, move 2 m,
-place). Per trial we report the chosen force, whether it lies in the ground-truth
-appropriate interval, and the transport outcome.
+the object (:func:`graspstate.sim.transport.carry_on_robot`: lift, rotate 90°, move 2 m,
+place, the simulator's physics stepped through the motion while the force is held). Per
+trial we report the chosen force, whether it lies in the ground-truth appropriate interval,
+and the transport outcome.
 
 Scoring follows the predictor's convention (:func:`graspstate.predictor.gsp.next_step_pairs`):
 the prediction made at step k is for step k + 1, so the online predictions ``p_0..p_{n-2}``
@@ -37,7 +38,7 @@ from graspstate.errors import InputError
 from graspstate.features import labels_from_times, step_times, trial_states
 from graspstate.metrics import score
 from graspstate.sim import FRESH_STREAM, PAPER_OBJECTS, SimRobot, get_object, trial_seed
-from graspstate.sim.transport import TransportPlan, simulate_transport
+from graspstate.sim.transport import TransportPlan, carry_on_robot
 from graspstate.sim.trials import CAMERA_FPS, STEP_DURATION_S, TACTILE_RATE_HZ
 from graspstate.states import APPROPRIATE, STATE_NAMES
 
@@ -249,16 +250,14 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
                      "reason": f"ramp stopped on a fault: {result.stop_reason}"}
     else:
         held = robot.object_state()
-        outcome = simulate_transport(held.grip_force_N, mass_kg=held.mass_kg,
-                                     friction=held.friction,
-                                     onset_force_N=float(gt["deformation_onset_force_N"]),
-                                     pressed_past_onset=held.onset_passed, plan=plan)
+        outcome = carry_on_robot(robot, plan)
         transport = {"attempted": True, **outcome.to_json(),
                      "commanded_force_N": held.commanded_force_N,
-                     "visible_deformation_mm": held.visible_deformation_mm,
-                     "visibly_deformed": held.damaged,
-                     "friction_needed": (outcome.required_peak_N / (2 * held.grip_force_N)
-                                         if held.grip_force_N > 0 else math.inf),
+                     "friction": held.friction, "mass_kg": held.mass_kg,
+                     # the coefficient that would have held: peak need / (2 * min grip)
+                     "friction_needed": (outcome.required_peak_N * held.friction
+                                         / outcome.capacity_N
+                                         if outcome.capacity_N > 0 else math.inf),
                      "plan": plan.to_json()}
     trial.extra["ground_truth"] = truth
     trial.extra["transport"] = transport

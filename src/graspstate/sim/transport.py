@@ -68,6 +68,9 @@ class TransportOutcome:
     margin: float              # capacity / required_peak (>= 1 holds)
     onset_force_N: float
     duration_s: float
+    damage_rule: str = "held force >= onset"
+    pressed_past_onset: bool = False
+    max_visible_deformation_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -172,5 +175,52 @@ def simulate_transport(held_force_N: float, *, mass_kg: float, friction: float,
         onset_force_N=float(onset_force_N), duration_s=float(t[-1]))
 
 
-__all__ = ["PHASES", "TransportOutcome", "TransportPlan", "required_shear_N",
-           "simulate_transport", "transport_profile", "trapezoid"]
+def carry_on_robot(robot: Any, plan: TransportPlan = TransportPlan()
+                   ) -> TransportOutcome:
+    """Carry the object held by a simulated robot, stepping its physics through the motion.
+
+    ``robot`` is a :class:`graspstate.sim.SimRobot` (anything with ``sleep(seconds)``,
+    ``object_state()`` and ``ground_truth()``) holding its current command. At every sample
+    of :func:`transport_profile` the robot's time advances by ``dt`` and the grip is read
+    back: the normal force ``F(t)`` the fingers now press with (creep and plastic flow can
+    lower it) gives the capacity ``2 mu F(t)``; the object slips at the first sample where
+    ``m |a(t) - g|`` exceeds it. It is **damaged** when, at any moment of the carry, its
+    visible deformation reaches the object's visual threshold (the simulator's
+    ``ObjectState.damaged``: what a person sees as a dent), which also covers plastic flow
+    still growing after the ramp; pressing past the plastic onset force without a visible
+    dent is reported (``pressed_past_onset``) but is not damage to the eye.
+    """
+    t, accel, phase = transport_profile(plan)
+    state = robot.object_state()
+    need = required_shear_N(state.mass_kg, accel)
+    grip = np.empty(t.size)
+    worst_dent = state.visible_deformation_mm
+    damaged = state.damaged
+    past_onset = state.onset_passed
+    dt = float(np.median(np.diff(t))) if t.size > 1 else plan.dt_s
+    for i in range(t.size):
+        if i:
+            robot.sleep(dt)
+            state = robot.object_state()
+        grip[i] = state.grip_force_N
+        worst_dent = max(worst_dent, state.visible_deformation_mm)
+        damaged = damaged or state.damaged
+        past_onset = past_onset or state.onset_passed
+    capacity = 2.0 * state.friction * grip
+    over = np.flatnonzero(need > capacity)
+    slipped = bool(over.size)
+    peak = float(need.max())
+    cap_min = float(capacity.min())
+    onset = float(robot.ground_truth().get("deformation_onset_force_N", math.nan))
+    return TransportOutcome(
+        success=not slipped and not damaged, slipped=slipped, damaged=bool(damaged),
+        slip_phase=PHASES[int(phase[over[0]])] if slipped else None,
+        slip_time_s=float(t[over[0]]) if slipped else None,
+        held_force_N=float(grip[0]), capacity_N=cap_min, required_peak_N=peak,
+        margin=cap_min / peak if peak > 0 else math.inf, onset_force_N=onset,
+        duration_s=float(t[-1]), damage_rule="visible deformation >= visual threshold",
+        pressed_past_onset=bool(past_onset), max_visible_deformation_mm=float(worst_dent))
+
+
+__all__ = ["PHASES", "TransportOutcome", "TransportPlan", "carry_on_robot",
+           "required_shear_N", "simulate_transport", "transport_profile", "trapezoid"]
