@@ -72,6 +72,9 @@ def test_closed_loop_trial_carries_physics_truth_and_its_own_record(trained) -> 
     online = np.array([s["u"] for s in control["steps"]])
     offline = model.scaler(OBJ).transform(raw_step_features(trial))
     np.testing.assert_allclose(online, offline, atol=1e-12)
+    # and the online predictions are the predictor's batch predictions on the recorded trial
+    batch = model.predict(trial, OBJ)
+    assert [s["predicted_next"] for s in control["steps"]] == [int(v) for v in batch]
     transport = trial.extra["transport"]
     assert transport["attempted"] is True and "slipped" in transport
     assert transport["held_force_N"] > 0
