@@ -15,9 +15,10 @@ def history_png(path: str | Path, history: Sequence[dict[str, Any]], *,
                 paper_rmse: float | None, title: str) -> None:
     """Write the history PNG (atomically).
 
-    x: trial number; y: RMSE. Complete trials are dots, pruned trials crosses at the last
-    pooled RMSE they reported, the line is the best complete RMSE so far, and the dashed line
-    the paper's set on the same data.
+    x: trial number; y: RMSE. Complete trials are dots; pruned trials are crosses at the
+    pooled RMSE of the folds they ran (an easy first fold can sit below the full RMSE of
+    complete trials: the pruner compares fold by fold, with other trials' same folds); the
+    line is the best complete RMSE so far and the dashed line the paper's set on the same data.
     """
     import matplotlib
 
@@ -40,7 +41,7 @@ def history_png(path: str | Path, history: Sequence[dict[str, Any]], *,
         ax.step(best_x, best_y, where="post", color="tab:red", label="best so far", zorder=2)
     if pruned:
         ax.scatter(*zip(*pruned, strict=True), s=22, marker="x", color="0.55",
-                   label="pruned (last fold reported)", zorder=3)
+                   label="pruned (pooled RMSE of the folds it ran)", zorder=3)
     if paper_rmse is not None and _finite(paper_rmse):
         ax.axhline(paper_rmse, color="tab:green", linestyle="--",
                    label=f"paper's set ({paper_rmse:.4f})")
