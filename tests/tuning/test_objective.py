@@ -163,7 +163,7 @@ def test_objective_equals_the_evaluation_modules_predictability_rmse(tune_datase
     ds = Dataset(tune_dataset)
     by_object = {o: [ds.load(o, t) for t in ds.trial_ids(o)] for o in ds.objects()}
     objective = build_objective(tune_dataset, radius="arpack")
-    for params in (SMALL, load_params(None)):
+    for params in (SMALL, load_params(None), {**SMALL, "encoding": "onehot"}):
         assert full_rmse(objective, params) == pytest.approx(
             predictability_rmse(by_object, params), rel=1e-9)
 

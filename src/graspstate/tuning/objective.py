@@ -193,10 +193,11 @@ class PredictabilityObjective:
         return self._esn
 
     def fold_errors(self, params: Mapping[str, Any], fold: int) -> tuple[float, int]:
-        """(Σ e², number of test steps) of fold ``fold`` over every object."""
-        if params.get("encoding", "ordinal") != "ordinal":
-            raise InputError("the tuning objective is the ordinal readout's RMSE",
-                             field="encoding", value=params.get("encoding"))
+        """(Σ e², number of test steps) of fold ``fold`` over every object.
+
+        The readout is the ordinal one whatever ``params["encoding"]`` says, as in
+        :func:`graspstate.evaluation.gsp.predictability_rmse`.
+        """
         data = self._folds[fold]
         esn = self.reservoir(params)
         states = esn.run_batch(data.inputs).reshape(-1, esn.n_units_).astype(np.float64)
