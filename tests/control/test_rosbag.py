@@ -189,6 +189,10 @@ def test_several_ramps_in_one_bag_and_cli_import(tmp_path: Path, capsys) -> None
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     assert out["imported"] == 2 and out["trials"] == ["two_01", "two_02"]
+    # the foundation's dataset checks read them back (load validates every trial)
+    assert main(["dataset", "info", str(ds), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [t["steps"] for t in info["objects"]["rice_ball"]["trials"]] == [N_STEPS, N_STEPS]
     loaded = Dataset(ds).load("rice_ball", "two_02")
     np.testing.assert_array_equal(loaded.tactile, expected[1][0])
     assert loaded.extra["source"]["format"] == "rosbag"
