@@ -268,8 +268,9 @@ class GripMechanics:
         return sign * 0.5 * (lo + hi)
 
     # ------------------------------------------------------------------ step
-    def advance(self, dt: float) -> None:
-        """Advance the state by ``dt`` seconds (one tick)."""
+    def advance(self, dt: float, now: float | None = None) -> None:
+        """Advance the state by ``dt`` seconds (one tick) to time ``now`` (default
+        ``time_s + dt``)."""
         obj = self.obj
         target = self.command_N * self.cond.drive_gain
         self.drive_N += (target - self.drive_N) * (1.0 - math.exp(-dt / DRIVE_TAU_S))
@@ -284,7 +285,7 @@ class GripMechanics:
         self.stroke_speed_mm_s = (stroke - prev_stroke) / dt
         fl, fr = self._forces(stroke, 0.0)
         self.force_left_N, self.force_right_N = fl, fr
-        self.time_s += dt
+        self.time_s = self.time_s + dt if now is None else float(now)
         for finger, f in ((self.left, fl), (self.right, fr)):
             self._update_material(finger, f, dt)
         # the reading is the drive's own estimate: it assumes the nominal gain

@@ -103,6 +103,7 @@ class SimRobot:
         self._camera_seed = cam
         self.physics_dt_s = float(physics_dt_s)
         self._time = 0.0
+        self._ticks = 0
         self.tactile = SimTactile(self)
         self.camera = SimCamera(self)
         self._update_contacts()
@@ -132,16 +133,18 @@ class SimRobot:
         return self._time
 
     def sleep(self, seconds: float) -> None:
+        """Let simulated time pass. The physics ticks on a fixed grid of ``physics_dt_s``
+        (state held between ticks), so results do not depend on when sensors are read."""
         target = self._time + max(0.0, float(seconds))
-        while target - self._time > 1e-12:
-            dt = min(self.physics_dt_s, target - self._time)
-            self._tick(dt)
-            self._time = min(target, self._time + dt)
+        dt = self.physics_dt_s
+        while (self._ticks + 1) * dt <= target + 1e-9:
+            self._ticks += 1
+            self._tick(dt, self._ticks * dt)
         self._time = target
 
     # ------------------------------------------------------------- internals
-    def _tick(self, dt: float) -> None:
-        self.mechanics.advance(dt)
+    def _tick(self, dt: float, now: float) -> None:
+        self.mechanics.advance(dt, now=now)
         self._update_contacts()
         for ch in self._channels:
             ch.advance(dt)
@@ -154,7 +157,7 @@ class SimRobot:
             ch.set_contact(patch_loads(force, m.approach(finger), finger.rows_y,
                                        finger.deficit_mm, centre,
                                        self.conditions.depth_offset_mm,
-                                       self.object.depth_radius_mm))
+                                       self.object.depth_radius_mm, yielded=finger.onset))
 
     # ------------------------------------------------------------ inspection
     @property

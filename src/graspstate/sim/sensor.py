@@ -7,7 +7,9 @@ image's vertical ``y``, columns across the pad ``w``. Load path, per finger and 
    ``h(y, w) = delta - deficit(y) - (w - w0)^2 / (2 R_w)`` (approach ``delta``, the surface
    profile's ``deficit`` across the pad rows, the surface curvature ``R_w`` across the pad);
    the finger force ``F`` is shared in proportion to ``max(h, 0)``. The patch grows with
-   force and with the object's compliance (and jumps when it deforms plastically).
+   force and with the object's compliance (and jumps when it deforms plastically). Past the
+   deformation onset the yielded material carries at most ``YIELD_PLATEAU * max(h)``: the
+   pressure flattens and spreads, so the same force lights up more taxels.
 2. Skin spreading: each grid cell's load reaches the taxels through a Gaussian of width
    ``SKIN_SPREAD_MM``; loads past the pad edge are lost. ``f_j`` is taxel ``j``'s load (N).
 3. Saturating Hall response with per-taxel gain ``g_j`` (lognormal, sigma ``GAIN_SPREAD``):
@@ -41,8 +43,8 @@ X_BASELINE, Y_BASELINE = 48_900.0, 16_390.0
 XY_BASELINE_SPREAD = 20.0
 TRIAL_OFFSET_SD = 15.0         # per-trial baseline shift (temperature), counts
 GAIN_SPREAD = 0.10
-A_SAT = 6_000.0                # counts of z at saturation (gain 1)
-F_SAT = 0.12                   # N per taxel at which the response reaches 63 %
+A_SAT = 5_000.0                # counts of z at saturation (gain 1)
+F_SAT = 0.10                   # N per taxel at which the response reaches 63 %
 CREEP_GAIN = 0.06
 CREEP_TAU_S = 2.5
 SHEAR_GAIN = 0.08
@@ -54,6 +56,7 @@ WANDER_SD = (1.0, 1.0, 2.0)    # stationary sd of the OU wander, counts
 WANDER_TAU_S = 3.0
 SKIN_SPREAD_MM = 1.6
 GRID = 16
+YIELD_PLATEAU = 0.4            # yielded material: pressure capped at this share of the peak
 RAW_MAX = 65_535.0
 
 
@@ -91,11 +94,13 @@ def spread_matrix() -> np.ndarray:
 
 def patch_loads(force_N: float, approach_mm: float, deficit_rows_y: np.ndarray,
                 deficit_mm: np.ndarray, pad_centre_y: float, depth_offset_mm: float,
-                depth_radius_mm: float) -> np.ndarray:
+                depth_radius_mm: float, yielded: bool = False) -> np.ndarray:
     """Load (N) on each pad grid cell (GRID*GRID,), Winkler share of ``force_N``.
 
     ``deficit_rows_y``/``deficit_mm``: the surface profile's deficit on world rows; rows of
-    the pad without object get no load.
+    the pad without object get no load. Once the material under the pad has ``yielded``
+    (deformation onset passed), the pressure cannot exceed the yield plateau
+    ``YIELD_PLATEAU * max(h)`` and the rest of the load spreads over the patch.
     """
     out = np.zeros(GRID * GRID)
     if force_N <= 0.0:
@@ -114,6 +119,9 @@ def patch_loads(force_N: float, approach_mm: float, deficit_rows_y: np.ndarray,
         iw = int(np.argmin(np.abs(gw - depth_offset_mm)))
         out[iy * GRID + iw] = force_N
         return out
+    if yielded:
+        h = np.minimum(h, YIELD_PLATEAU * h.max())
+        total = h.sum()
     return force_N * h / total
 
 

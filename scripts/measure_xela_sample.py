@@ -1,0 +1,82 @@
+"""Measure the XELA calibration figures of docs/simulator.md from the real sample.
+
+Usage::
+
+    .venv/bin/python scripts/measure_xela_sample.py [SAMPLE_DIR] [--simulated] [--json]
+
+SAMPLE_DIR defaults to $GRASPSTATE_SHARED/data/xela_real_sample (else ../shared/...). Every
+episode folder's ``xela_sensor1.csv`` and ``xela_sensor2.csv`` is read with
+``graspstate.data.xela.read_xela_sensor_csv`` and measured with
+``graspstate.sim.calibration.sensor_statistics``. ``--simulated`` also measures the same
+statistics on the simulator's default dataset (seed 0, both fingertips of every trial, no
+video) for the side-by-side table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from graspstate.data.xela import read_xela_sensor_csv
+from graspstate.sim import PAPER_OBJECTS, simulate_trial, trial_seed
+from graspstate.sim.calibration import sensor_statistics, summarize
+
+
+def default_sample() -> Path:
+    shared = os.environ.get("GRASPSTATE_SHARED")
+    base = Path(shared) if shared else Path(__file__).resolve().parents[1] / ".." / "shared"
+    return base / "data" / "xela_real_sample"
+
+
+def real_statistics(sample: Path) -> dict:
+    episodes = sorted(p for p in sample.iterdir() if (p / "xela_sensor1.csv").is_file())
+    if not episodes:
+        raise SystemExit(f"no episode folders with xela_sensor1.csv in {sample}")
+    stats = [sensor_statistics(read_xela_sensor_csv(ep / f"xela_sensor{k}.csv"))
+             for ep in episodes for k in (1, 2)]
+    return summarize(stats)
+
+
+def simulated_statistics(seed: int = 0) -> dict:
+    stats = []
+    for name in PAPER_OBJECTS:
+        for i in range(4):
+            trial = simulate_trial(name, seed=trial_seed(seed, name, i), trial_id="t",
+                                   render=False)
+            stats += [sensor_statistics(trial.tactile[:, f]) for f in (0, 1)]
+    return summarize(stats)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sample", nargs="?", type=Path, default=None)
+    ap.add_argument("--simulated", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    sample = args.sample or default_sample()
+    if not sample.is_dir():
+        print(f"error: {sample}: no such folder", file=sys.stderr)
+        return 2
+    result = {"real": real_statistics(sample)}
+    if args.simulated:
+        result["simulated"] = simulated_statistics()
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    keys = list(result["real"])
+    print(f"| statistic | real sample ({result['real']['recordings']} recordings) |"
+          + (" simulated (seed 0) |" if args.simulated else ""))
+    print("|---|---|" + ("---|" if args.simulated else ""))
+    for k in keys:
+        row = f"| {k} | {result['real'][k]:.4g} |"
+        if args.simulated:
+            row += f" {result['simulated'][k]:.4g} |"
+        print(row)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""SimRobot implements the robot protocols, in simulated time, deterministically."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graspstate.robot import Camera, Clock, Gripper, TactileSensor, WallClock
+from graspstate.sim import OBJECTS, SimRobot
+
+
+def test_protocols_are_implemented() -> None:
+    robot = SimRobot("sandwich", seed=3)
+    assert isinstance(robot, Gripper) and isinstance(robot, Clock)
+    assert isinstance(robot.gripper, Gripper) and isinstance(robot.clock, Clock)
+    assert isinstance(robot.tactile, TactileSensor)
+    assert isinstance(robot.camera, Camera)
+    assert isinstance(WallClock(), Clock)
+    assert not isinstance(robot.tactile, Gripper)
+
+
+def test_time_passes_only_in_sleep() -> None:
+    robot = SimRobot("paper_cup", seed=1)
+    assert robot.now() == 0.0
+    robot.read_force()
+    robot.tactile.read()
+    assert robot.now() == 0.0
+    robot.sleep(0.25)
+    robot.sleep(0.013)
+    assert robot.now() == pytest.approx(0.263, abs=1e-12)
+    frame, t = robot.camera.read()
+    assert t == robot.now()
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -0.1, float("inf")])
+def test_bad_force_command_is_refused(bad: float) -> None:
+    robot = SimRobot("rice_ball", seed=0)
+    with pytest.raises(ValueError, match="grip force"):
+        robot.apply_force(bad)
+
+
+def _episode(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    robot = SimRobot("rice_ball", seed=seed)
+    forces, tactile = [], []
+    for k in range(1, 15):
+        robot.apply_force(0.1 * k)
+        for _ in range(4):
+            robot.sleep(0.25)
+            forces.append(robot.read_force())
+            tactile.append(robot.tactile.read())
+    return np.array(forces), np.array(tactile)
+
+
+def test_deterministic_for_a_seed_and_different_across_seeds() -> None:
+    f1, t1 = _episode(5)
+    f2, t2 = _episode(5)
+    _, t3 = _episode(6)
+    assert np.array_equal(f1, f2) and np.array_equal(t1, t2)
+    assert not np.array_equal(t1, t3)
+
+
+def test_force_reading_lags_and_is_noisy() -> None:
+    robot = SimRobot("sandwich", seed=2)
+    robot.apply_force(0.5)
+    robot.sleep(0.02)
+    early = robot.read_force()
+    robot.sleep(1.5)
+    settled = [robot.read_force() for _ in range(50)]
+    assert early < 0.3                      # a 0.12 s drive lag: far from 0.5 N after 20 ms
+    assert abs(np.mean(settled) - 0.5) < 0.04
+    assert np.std(settled) > 0.002          # noise, not a constant
+
+
+def test_object_state_follows_the_grip() -> None:
+    robot = SimRobot("paper_cup", seed=4)
+    start = robot.object_state()
+    assert start.mass_kg == OBJECTS["paper_cup"].mass_kg
+    assert start.grip_force_N == 0.0 and not start.full_contact and not start.damaged
+    for k in range(1, 15):
+        robot.apply_force(0.1 * k)
+        robot.sleep(1.0)
+    end = robot.object_state()
+    assert end.full_contact and end.onset_passed and end.damaged
+    assert end.plastic_dent_mm > 0.0
+    assert math.isclose(end.max_holding_load_N, 2 * end.friction * end.grip_force_N)
+    gt = robot.ground_truth()
+    assert 0.0 < gt["t_grasp_s"] < gt["t_deform_s"] < 14.0
