@@ -2,7 +2,7 @@
 ReservoirPy-based objective (same protocol, same hyperparameter sets) in the same run.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_tune.py [--dataset DS]
-        [--trials 60] [--sets 12]
+        [--trials 60] [--sets 24] [--repeats 3]
 
 Without ``--dataset`` it simulates the default dataset (``graspstate.sim.simulate_dataset``,
 seed 0, no video) into a temporary folder. It prints:
@@ -12,7 +12,7 @@ seed 0, no video) into a temporary folder. It prints:
    start-up) and over the trials' own span (first start to last finish);
 2. the same ``--sets`` trials through Optuna for both objectives: a RandomSampler with seed 0
    (so both see the same hyperparameter sets), no pruning, a journal file; trials per second
-   and the ratio (target >= 10x);
+   (best of ``--repeats`` interleaved repeats) and the ratio (target >= 10x);
 3. a check that the two objectives compute the same thing: ReservoirPy given the predictor's
    own matrices (exact radius) reproduces graspstate's RMSE for the paper's set.
 
@@ -168,7 +168,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", type=Path, default=None)
     p.add_argument("--trials", type=int, default=60)
-    p.add_argument("--sets", type=int, default=12)
+    p.add_argument("--sets", type=int, default=24)
+    p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -199,11 +200,15 @@ def main() -> int:
                   f"{s.n_pruned} pruned, best RMSE {s.best_rmse:.4f}")
         print(f"  2 workers / 1 worker (span): x{rates[2] / rates[1]:.2f}")
 
-        r_ours = random_trials_rate(ours, work, "rand-ours", args.sets)
-        r_rpy = random_trials_rate(rpy, work, "rand-rpy", args.sets)
+        # Interleaved repeats, best of each: the machine is shared, so the fastest repeat is
+        # the one least disturbed by other processes.
+        r_ours = r_rpy = 0.0
+        for rep in range(args.repeats):
+            r_ours = max(r_ours, random_trials_rate(ours, work, f"rand-ours-{rep}", args.sets))
+            r_rpy = max(r_rpy, random_trials_rate(rpy, work, f"rand-rpy-{rep}", args.sets))
         units = [q["n_units"] for q in fixed_sets(args.sets)]
         print(f"\n2. the same {args.sets} random sets (n_units {min(units)}..{max(units)}), "
-              "no pruning, 1 process:")
+              f"no pruning, 1 process, best of {args.repeats} interleaved repeats:")
         print(f"  graspstate : {r_ours:7.2f} trials/s")
         print(f"  ReservoirPy: {r_rpy:7.2f} trials/s")
         print(f"  ratio: x{r_ours / r_rpy:.1f} (target >= x10)")

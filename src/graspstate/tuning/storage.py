@@ -45,7 +45,10 @@ def describe(spec: str) -> str:
         return spec
     from sqlalchemy.engine import make_url
 
-    return make_url(_sqlalchemy_url(spec)).render_as_string(hide_password=True)
+    try:
+        return make_url(spec).render_as_string(hide_password=True)
+    except Exception:  # unparsable: show the scheme only, never a password
+        return spec.split("://", 1)[0] + "://***"
 
 
 def _sqlalchemy_url(spec: str) -> str:
