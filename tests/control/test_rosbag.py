@@ -24,10 +24,12 @@ DT_NS = 20_000_000  # 50 Hz tactile
 T0_NS = 1_700_000_000_000_000_000
 
 
-def _typestore(ros1: bool):
+def _typestore(ros1: bool, int16_taxels: bool = False):
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     types = {}
     for name, text in xela_message_definitions().items():
+        if int16_taxels and name.endswith("/Taxel"):
+            text = text.replace("uint16", "int16")
         types.update(get_types_from_msg(text, name))
     ts.register(types)
     return ts
@@ -52,14 +54,15 @@ def _expected(rng: np.random.Generator):
 
 
 def write_bag(path: Path, *, kind: str, force_type: str = "float", marker: str = "int",
-              camera: str | None = None, seed: int = 0, ramps: int = 1):
+              camera: str | None = None, seed: int = 0, ramps: int = 1,
+              int16_taxels: bool = False):
     """Write a bag; returns the per-ramp expected (tactile, force, step)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
 
     ros1 = kind == "ros1"
-    ts = _typestore(ros1)
+    ts = _typestore(ros1, int16_taxels)
     T = ts.types
     pkg = "xela_server_ros" if ros1 else "xela_server_ros2"
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
@@ -106,8 +109,11 @@ def write_bag(path: Path, *, kind: str, force_type: str = "float", marker: str =
                 writer.write(c_force, t - 1_000_000, ser(fm, ftype))
                 sensors = []
                 for pos, finger in ((1, 0), (2, 1)):
+                    vals = tactile[i, finger].astype(np.int64)
+                    if int16_taxels:  # what an int16 Taxel definition stores
+                        vals = np.where(vals >= 32768, vals - 65536, vals)
                     taxels = [T[f"{pkg}/msg/Taxel"](x=int(v[0]), y=int(v[1]), z=int(v[2]))
-                              for v in tactile[i, finger]]
+                              for v in vals]
                     sensors.append(T[f"{pkg}/msg/SensorFull"](
                         message=i, time=t / 1e9, model="uSCHa16", sensor_pos=pos,
                         taxels=taxels, forces=[]))
@@ -177,6 +183,14 @@ def test_bag_to_trials(tmp_path: Path, kind: str, force_type: str, marker: str,
         assert frames[-1, 10, 10, 0] > frames[0, 10, 10, 0] + 40
     else:
         assert trial.camera_path is None
+
+
+def test_ros1_bag_with_int16_taxel_definition(tmp_path: Path) -> None:
+    bag = tmp_path / "old.bag"
+    (tactile, _, _), = write_bag(bag, kind="ros1", int16_taxels=True, seed=9)
+    assert tactile.max() >= 32768  # the case that matters: counts above int16's range
+    trial = read_rosbag(bag, TopicMap.load(_topics(tmp_path)))[0]
+    np.testing.assert_array_equal(trial.tactile, tactile)
 
 
 def test_several_ramps_in_one_bag_and_cli_import(tmp_path: Path, capsys) -> None:

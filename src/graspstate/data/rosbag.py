@@ -15,8 +15,9 @@ A topics file (JSON) says which topic carries what::
   (ROS 2), the message XELA's ROS node publishes on ``/xServTopic``: ``SensorFull[] sensors``,
   each with ``uint8 sensor_pos`` and ``Taxel[] taxels`` (``uint16 x, y, z`` raw counts, taxel
   1 top left, row by row). The definitions are registered from their ``.msg`` text below,
-  because ROS 2 ``.db3`` bags do not carry them. ``left_sensor`` / ``right_sensor`` pick the
-  fingertips by ``sensor_pos``.
+  because ROS 2 ``.db3`` bags do not carry them (a ROS 1 bag's own definitions are used; one
+  that declares ``Taxel`` as ``int16`` gets its negative counts read back as uint16).
+  ``left_sensor`` / ``right_sensor`` pick the fingertips by ``sensor_pos``.
 - ``force``: ``std_msgs/Float64`` or ``Float32`` (``field`` ``"data"``) or
   ``geometry_msgs/WrenchStamped`` (``field`` ``"norm"`` = |wrench.force|, the default, or
   ``"wrench.force.x"``/``y``/``z``); ``"scale"`` multiplies, ``"abs": true`` takes |f|.
@@ -221,6 +222,10 @@ def xela_fingertips(msg: Any, left: int, right: int, *, where: str) -> np.ndarra
             raise InputError("a uSkin 4x4 fingertip has 16 taxels", file=where,
                              field=f"sensor_pos {pos}.taxels", value=len(sensor.taxels))
         out[finger] = [(t.x, t.y, t.z) for t in sensor.taxels]
+    # Some xela_server_ros builds declare Taxel as int16 (the sensor sends 16-bit unsigned
+    # counts): a bag written with that definition stores counts >= 32768 as negatives.
+    # The bytes are the same, so read them back as the uint16 they are.
+    np.add(out, 65536.0, out=out, where=out < 0)
     return out
 
 
