@@ -50,6 +50,10 @@ def simulated_statistics(seed: int = 0) -> dict:
     return summarize(stats)
 
 
+def _fmt(v: float) -> str:
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.2f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sample", nargs="?", type=Path, default=None)
@@ -71,9 +75,9 @@ def main(argv: list[str] | None = None) -> int:
           + (" simulated (seed 0) |" if args.simulated else ""))
     print("|---|---|" + ("---|" if args.simulated else ""))
     for k in keys:
-        row = f"| {k} | {result['real'][k]:.4g} |"
+        row = f"| {k} | {_fmt(result['real'][k])} |"
         if args.simulated:
-            row += f" {result['simulated'][k]:.4g} |"
+            row += f" {_fmt(result['simulated'][k])} |"
         print(row)
     return 0
 
