@@ -70,6 +70,15 @@ def test_report_matches_sklearn_on_the_one_step_ahead_pairs(tmp_path: Path) -> N
     assert report["overall"]["in_appropriate_interval"] == 2
 
 
+def test_pairs_by_hand_with_and_without_the_replayed_next_step() -> None:
+    pred = np.array([0, 1, 1, 2])   # made at steps 0..3, for steps 1..4
+    gt = np.array([0, 0, 1, 1])     # executed steps 0..3
+    t, p = closed_loop_pairs(pred, gt)
+    assert t.tolist() == [0, 1, 1] and p.tolist() == [0, 1, 1]
+    t, p = closed_loop_pairs(pred, gt, next_state=1)  # step 4 would still be appropriate
+    assert t.tolist() == [0, 1, 1, 1] and p.tolist() == [0, 1, 1, 2]
+
+
 def test_a_run_that_is_not_closed_loop_is_refused(make_trial) -> None:
     with pytest.raises(ValueError, match="not a closed-loop"):
         stability_report([make_trial()])

@@ -9,9 +9,13 @@ trial we report the chosen force, whether it lies in the ground-truth appropriat
 and the transport outcome.
 
 Scoring follows the predictor's convention (:func:`graspstate.predictor.gsp.next_step_pairs`):
-the prediction made at step k is for step k + 1, so the online predictions ``p_0..p_{n-2}``
-are compared with the ground-truth states ``s_1..s_{n-1}`` of the executed steps (the last
-prediction, for the step that was never executed, has no ground truth). Ground truth comes
+the prediction made at step k is for step k + 1, so the online predictions ``p_0..p_{n-1}``
+are compared with the ground-truth states ``s_1..s_n``. The executed steps' states come from
+the run itself; ``s_n``, the step the loop stopped before (the one foreseen as excessive),
+comes from a counterfactual replay: the simulator is deterministic, so a fresh robot with the
+same seed, the same commands and then one more step shows what that step would have been
+(:func:`next_step_truth`). Without it (stored runs from elsewhere) the last prediction is
+left out. Ground truth comes
 from the simulator's physics (its ``t_grasp_s``, ``t_deform_s`` on the trial clock), never
 from the predictor. Accuracy, macro F1 and IoU@Appropriate are computed per object on the
 concatenated steps of its trials and overall on all steps, as in the paper's table.
@@ -60,12 +64,18 @@ def ground_truth_states(trial: Trial, t_grasp_s: float | None,
     return labels_from_times(step_times(trial), tg, td)
 
 
-def closed_loop_pairs(predicted_next: np.ndarray, gt_states: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """(truth, prediction): ``gt[1:]`` against ``predicted_next[:-1]`` (one step ahead)."""
+def closed_loop_pairs(predicted_next: np.ndarray, gt_states: np.ndarray,
+                      next_state: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(truth, prediction), one step ahead: ``gt[1:]`` against ``predicted_next[:-1]``.
+
+    With ``next_state`` (the ground truth of the step after the last executed one, from
+    the simulator's counterfactual replay) the last prediction is scored too.
+    """
     p = np.asarray(predicted_next, dtype=np.int64)
     g = np.asarray(gt_states, dtype=np.int64)
     n = min(p.size, g.size)
+    if next_state is not None and n:
+        return np.r_[g[1:n], int(next_state)], p[:n]
     return g[1:n], p[: n - 1] if n else p[:0]
 
 
@@ -77,7 +87,8 @@ def trial_entry(trial: Trial) -> dict[str, Any]:
     gt = trial.ground_truth or {}
     states = ground_truth_states(trial, gt.get("t_grasp_s"), gt.get("t_deform_s"))
     predicted = np.asarray([s["predicted_next"] for s in control["steps"]], dtype=np.int64)
-    truth, pred = closed_loop_pairs(predicted, states)
+    next_state = gt.get("next_step_state")
+    truth, pred = closed_loop_pairs(predicted, states, next_state)
     chosen = control.get("chosen_force_N")
     chosen_step = len(control["steps"]) - 1 if control["steps"] else None
     in_interval = bool(chosen is not None and chosen_step is not None and
@@ -96,6 +107,7 @@ def trial_entry(trial: Trial) -> dict[str, Any]:
         "transport": transport,
         "steps": int(states.size),
         "gt_states": [int(s) for s in states],
+        "gt_next_step_state": None if next_state is None else int(next_state),
         "predicted_next": [int(s) for s in predicted],
         "scored_steps": int(truth.size),
         "_truth": truth, "_pred": pred,
@@ -177,6 +189,10 @@ def plot_stability(trials: Sequence[Trial], entries: Sequence[dict[str, Any]],
         k = len(e["gt_states"])
         x_gt = steps[:k]
         ax.step(x_gt, e["gt_states"], where="mid", color="tab:blue", lw=2, label="GT")
+        if e.get("gt_next_step_state") is not None and k < steps.size:
+            ax.step(steps[k - 1: k + 1], [e["gt_states"][-1], e["gt_next_step_state"]],
+                    where="mid", color="tab:blue", lw=2, ls=":",
+                    label="GT of the step not taken (replay)")
         pred = e["predicted_next"]
         x_pred = steps[1: len(pred) + 1] if len(pred) + 1 <= steps.size else \
             np.r_[steps[1:], steps[-1] + 0.1][: len(pred)]
@@ -239,11 +255,21 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     t_grasp = None if gt["t_grasp_s"] is None else float(gt["t_grasp_s"]) - shift
     t_deform = None if gt["t_deform_s"] is None else float(gt["t_deform_s"]) - shift
     states = ground_truth_states(trial, t_grasp, t_deform)
+    next_state, replay_gt = next_step_truth(get_object(object_name), seed, result.commands_N,
+                                            adjuster)
     truth = {**gt, "t_grasp_s": t_grasp, "t_deform_s": t_deform,
              "grasp_step": _first(states, APPROPRIATE, above=True),
              "deform_step": _first(states, 2, above=False),
              "appropriate_force_N": appropriate_interval_N(trial, states),
-             "states": [int(v) for v in states]}
+             "states": [int(v) for v in states],
+             "next_step_state": next_state,
+             "next_step": {"method": "replay of the same seed and commands, one step further",
+                           "force_N": None if next_state is None else
+                           float(adjuster.force_steps_N[len(result.commands_N)]),
+                           "replay_t_grasp_s": None if replay_gt is None else
+                           replay_gt["t_grasp_s"],
+                           "replay_t_deform_s": None if replay_gt is None else
+                           replay_gt["t_deform_s"]}}
     transport: dict[str, Any]
     if result.faulted or result.chosen_force_N is None:
         transport = {"attempted": False, "success": False,
@@ -265,6 +291,33 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
                                 "step_duration_s": adjuster.step_duration_s,
                                 "samples_per_step": adjuster.samples_per_step}
     return trial.validate()
+
+
+def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
+                    adjuster: ForceAdjuster) -> tuple[int | None, dict[str, Any] | None]:
+    """Ground truth of the step the closed loop did not take (it stopped before it).
+
+    The simulator is deterministic for a seed and a sequence of commands and sleeps (sensor
+    reads do not move the physics), so a fresh :class:`SimRobot` with the same seed, given
+    the same commands with the same sleeps and then the next force step, shows what that
+    step would have been. Returns (state, replay ground truth), or (None, None) when the
+    ramp had reached the top of the ladder.
+    """
+    ladder = [f for f in adjuster.force_steps_N if f <= adjuster.max_force_N + 1e-9]
+    k = len(commands_N)
+    if k == 0 or k >= len(ladder):
+        return None, None
+    robot = SimRobot(obj, seed=seed)
+    dt = adjuster.step_duration_s / adjuster.samples_per_step
+    for force in [*commands_N, ladder[k]]:
+        robot.apply_force(force)
+        for _ in range(adjuster.samples_per_step):
+            robot.sleep(dt)
+    t_end = robot.now()
+    gt = robot.ground_truth()
+    tg = np.inf if gt["t_grasp_s"] is None else gt["t_grasp_s"]
+    td = np.inf if gt["t_deform_s"] is None else gt["t_deform_s"]
+    return int(labels_from_times(np.array([t_end]), tg, td)[0]), gt
 
 
 def _first(states: np.ndarray, value: int, *, above: bool) -> int | None:
