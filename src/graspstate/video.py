@@ -47,7 +47,7 @@ with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1
-RENDERER_VERSION = 1  # bump when the drawing changes, so cached composites are rebuilt
+RENDERER_VERSION = 2  # bump when the drawing changes, so cached composites are rebuilt
 HEADER_PX = 28
 NO_CAMERA_HEIGHT_PX = 240
 NO_CAMERA_FPS = 15.0
@@ -97,7 +97,7 @@ def make_layout(camera_hw: tuple[int, int] | None) -> CompositeLayout:
     right = (x, y0, grid_px, grid_px)
     x += grid_px + PAD
     bar = (x, y0, COLORBAR_W, grid_px)
-    width = x + COLORBAR_W + 44  # room for the scale labels
+    width = x + COLORBAR_W + 64  # room for the scale labels
     width += width % 2
     height = HEADER_PX + max(body_h, LABEL_PX + 2 * PAD + grid_px)
     height += height % 2

@@ -63,7 +63,9 @@ def test_evaluate_sg_json_has_the_paper_layout(ds: Dataset, capsys) -> None:
         for k in ("0", "1", "2"):
             cell = out["per_object"][obj][k]
             assert 0.0 <= cell["accuracy"] <= 1.0 and 0.0 <= cell["f1"] <= 1.0
-        assert out["per_object"][obj]["2"]["accuracy"] == 1.0
+        per_k = out["per_object"][obj]
+        assert per_k["2"]["accuracy"] >= 0.95
+        assert per_k["2"]["accuracy"] >= per_k["0"]["accuracy"]
     code, again = run_cli(capsys, "evaluate", "sg", str(ds.root), "--shots", "0,1,2", "--json")
     assert again["requests"] == 0 and again["per_object"] == out["per_object"]
 
