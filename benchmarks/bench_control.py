@@ -34,31 +34,48 @@ SAMPLES_PER_STEP = 10  # --samples-per-step; the simulator's trials have 40 (40 
 
 
 class Meter:
-    """Times calls into the rig; ``calls`` lets the wrappers' own cost be subtracted too."""
+    """Times calls into the rig; call counts let the wrappers' own cost be subtracted."""
 
     def __init__(self) -> None:
         self.inside = 0.0
-        self.calls = 0
+        self.calls = [0, 0]  # calls with no argument, with one argument
 
     def timed(self, fn):
-        def wrapper(*a, **k):
-            self.calls += 1
+        def wrapper(*a):
+            self.calls[len(a)] += 1
             t = time.perf_counter()
             try:
-                return fn(*a, **k)
+                return fn(*a)
             finally:
                 self.inside += time.perf_counter() - t
         return wrapper
 
 
-def wrapper_cost(n: int = 20000) -> float:
-    """Seconds per wrapped call spent outside the timed interval (the meter's own cost)."""
-    meter = Meter()
-    f = meter.timed(lambda: None)
-    t = time.perf_counter()
-    for _ in range(n):
-        f()
-    return max(0.0, (time.perf_counter() - t - meter.inside) / n)
+class _Dummy:
+    def zero(self) -> None:
+        return None
+
+    def one(self, x: object) -> None:
+        return None
+
+
+def wrapper_cost(n: int = 50000) -> tuple[float, float]:
+    """Seconds per wrapped call (no argument, one argument) spent outside the timed
+    interval: the meter's own cost, measured on bound methods like the rig's."""
+    out = []
+    d = _Dummy()
+    for args in ((), (1.0,)):
+        meter = Meter()
+        f = meter.timed(d.one if args else d.zero)
+        best = float("inf")
+        for _ in range(5):
+            meter.inside = 0.0
+            t = time.perf_counter()
+            for _ in range(n):
+                f(*args)
+            best = min(best, (time.perf_counter() - t - meter.inside) / n)
+        out.append(max(0.0, best))
+    return out[0], out[1]
 
 
 class InstantRig:
@@ -124,7 +141,8 @@ def controller_overhead(runs: int, seed: int, samples_per_step: int = SAMPLES_PE
         result = adjuster.run(pred, "bench", rig, rig, clock=rig)
         wall = time.perf_counter() - t
         steps = len(result.steps)
-        per_step.append((wall - meter.inside - meter.calls * cost) / steps)
+        own = wall - meter.inside - meter.calls[0] * cost[0] - meter.calls[1] * cost[1]
+        per_step.append(own / steps)
         trial = result.trial
     assert trial is not None
     return per_step, trial

@@ -48,6 +48,7 @@ from graspstate.robot import TACTILE_SHAPE, Camera, Clock, Gripper, TactileSenso
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING, STATE_NAMES
 
 CONTROL_FORMAT_VERSION = 1
+_F64 = np.dtype(np.float64)
 
 # stop reasons
 EXCESSIVE_NEXT = "excessive_next"
@@ -270,7 +271,7 @@ class _Run:
                 sleep(dt)
                 start = now()
                 tac = read()
-                if type(tac) is not np.ndarray or tac.dtype != np.float64:
+                if type(tac) is not np.ndarray or tac.dtype is not _F64:
                     tac = np.asarray(tac, dtype=np.float64)
                 if tac.shape != TACTILE_SHAPE:
                     raise SensorFault(f"tactile reading has shape {tac.shape}, expected "
