@@ -30,6 +30,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -151,6 +152,14 @@ def fixed_sets(n: int) -> list[dict[str, Any]]:
     return [suggest_params(study.ask(), base) for _ in range(n)]
 
 
+def objective_seconds(objective: Any, sets: list[dict[str, Any]]) -> float:
+    """Mean seconds of one full (4-fold) evaluation over ``sets``, outside Optuna."""
+    t0 = time.perf_counter()
+    for q in sets:
+        full_rmse(objective, q)
+    return (time.perf_counter() - t0) / len(sets)
+
+
 def same_matrices_rmse(ours_exact: PredictabilityObjective) -> tuple[float, float]:
     """Paper's set: graspstate (exact radius) and ReservoirPy run on the same W, W_in, b."""
     from reservoirpy.nodes import Reservoir
@@ -202,16 +211,23 @@ def main() -> int:
 
         # Interleaved repeats, best of each: the machine is shared, so the fastest repeat is
         # the one least disturbed by other processes.
+        sets = fixed_sets(args.sets)
         r_ours = r_rpy = 0.0
+        o_ours = o_rpy = math.inf
         for rep in range(args.repeats):
             r_ours = max(r_ours, random_trials_rate(ours, work, f"rand-ours-{rep}", args.sets))
             r_rpy = max(r_rpy, random_trials_rate(rpy, work, f"rand-rpy-{rep}", args.sets))
-        units = [q["n_units"] for q in fixed_sets(args.sets)]
+            o_ours = min(o_ours, objective_seconds(ours, sets))
+            o_rpy = min(o_rpy, objective_seconds(rpy, sets))
+        units = [q["n_units"] for q in sets]
         print(f"\n2. the same {args.sets} random sets (n_units {min(units)}..{max(units)}), "
               f"no pruning, 1 process, best of {args.repeats} interleaved repeats:")
-        print(f"  graspstate : {r_ours:7.2f} trials/s")
-        print(f"  ReservoirPy: {r_rpy:7.2f} trials/s")
-        print(f"  ratio: x{r_ours / r_rpy:.1f} (target >= x10)")
+        print(f"  through Optuna (journal file): graspstate {r_ours:7.2f} trials/s, "
+              f"ReservoirPy {r_rpy:6.2f} trials/s, ratio x{r_ours / r_rpy:.1f} (target >= x10)")
+        print(f"  objective alone: graspstate {1e3 * o_ours:6.1f} ms/set, ReservoirPy "
+              f"{1e3 * o_rpy:6.1f} ms/set, ratio x{o_rpy / o_ours:.1f}")
+        print(f"  Optuna + journal per trial (same for both): "
+              f"{1e3 * (1 / r_ours - o_ours):.1f} ms")
 
         a, b = same_matrices_rmse(build_objective(dataset, radius="arpack"))
         print(f"\n3. same matrices, paper's set: graspstate RMSE {a:.12f}, ReservoirPy "

@@ -198,3 +198,15 @@ def test_reservoirpy_on_the_same_matrices_gives_the_same_rmse(tune_dataset):
     e = np.concatenate(errors)
     want = math.sqrt(float(e @ e) / e.size)
     assert full_rmse(build_objective(tune_dataset), SMALL) == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize(("n", "c"), [(1, 1.0), (7, 0.3), (120, 0.05), (300, 0.9)])
+def test_recurrent_csr_is_the_predictors_draw(n, c):
+    from graspstate.predictor.esn import random_recurrent
+    from graspstate.tuning.objective import recurrent_csr
+
+    a = recurrent_csr(n, c, np.random.default_rng(5))
+    b = random_recurrent(n, c, np.random.default_rng(5))
+    for name in ("data", "indices", "indptr"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.toarray(), b.toarray())
