@@ -203,6 +203,14 @@ def test_fault_stuck_force_reading_stops_safely(freeze_after: int) -> None:
     assert len(obj.commanded) <= freeze_after // 4 + 1 + 3 + 1
 
 
+def test_ctrl_c_stops_safely_and_keeps_the_record() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    res = _run(obj, pred, sensor=DropoutSensor(obj, 4 * 5 + 1, KeyboardInterrupt()))
+    _assert_safe_stop(obj, res, "interrupted")
+    assert res.trial is not None and res.trial.n_samples == 21  # the sample before Ctrl-C too
+
+
 def test_fault_predictor_nan_stops_safely() -> None:
     obj = SpringObject()
 

@@ -19,7 +19,7 @@ Safety:
   maximum and every command is checked before it leaves;
 - a sensor read that raises, returns a wrong shape or a non-finite value, or takes longer
   than ``read_timeout_s`` on the robot's clock, a force reading that stays stuck while the
-  command rises, and a predictor output that is not finite all stop the ramp at once: the
+  command rises, a predictor output that is not finite, and Ctrl-C all stop the ramp at once: the
   force is not raised again, the gripper keeps the last commanded level (never more) and
   the result is marked as a fault, so nothing downstream transports the object.
 
@@ -59,7 +59,9 @@ SENSOR_TIMEOUT = "sensor_timeout"
 FORCE_STUCK = "force_stuck"
 PREDICTOR_FAULT = "predictor_fault"
 ACTUATOR_FAULT = "actuator_fault"
-FAULT_REASONS = (SENSOR_FAULT, SENSOR_TIMEOUT, FORCE_STUCK, PREDICTOR_FAULT, ACTUATOR_FAULT)
+INTERRUPTED = "interrupted"
+FAULT_REASONS = (SENSOR_FAULT, SENSOR_TIMEOUT, FORCE_STUCK, PREDICTOR_FAULT, ACTUATOR_FAULT,
+                 INTERRUPTED)
 
 
 class StatePredictor(Protocol):
@@ -198,7 +200,10 @@ class ForceAdjuster:
         predictor.reset()
         scaler = predictor.scaler(object_name)
         run = _Run(self, ladder, gripper, tactile, camera, clock)
-        reason, detail = run.ramp(predictor, scaler)
+        try:
+            reason, detail = run.ramp(predictor, scaler)
+        except KeyboardInterrupt:  # Ctrl-C on the robot: stop raising, keep the record
+            reason, detail = INTERRUPTED, "interrupted by the user; holding the last command"
         chosen = run.commands[-1] if run.commands else None
         result = ControlResult(object=object_name, chosen_force_N=chosen,
                                max_commanded_N=max(run.commands, default=0.0),
@@ -440,7 +445,7 @@ def control_record(result: ControlResult) -> dict[str, Any]:
     }
 
 
-__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_NEXT", "FAULT_REASONS", "FORCE_STUCK",
+__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_NEXT", "FAULT_REASONS", "FORCE_STUCK", "INTERRUPTED",
            "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT", "SENSOR_TIMEOUT",
            "SLIDING_AT_MAXIMUM", "ControlResult", "ForceAdjuster", "StatePredictor",
            "StepRecord", "control_record", "force_ladder", "settled_features"]
