@@ -55,7 +55,7 @@ def _expected(rng: np.random.Generator):
 
 def write_bag(path: Path, *, kind: str, force_type: str = "float", marker: str = "int",
               camera: str | None = None, seed: int = 0, ramps: int = 1,
-              int16_taxels: bool = False):
+              int16_taxels: bool = False, wrench_stamp_offset_ns: int = -1_000_000):
     """Write a bag; returns the per-ramp expected (tactile, force, step)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
@@ -103,7 +103,7 @@ def write_bag(path: Path, *, kind: str, force_type: str = "float", marker: str =
                     fm = T[ftype](data=float(force[i]))
                 else:
                     vec = T["geometry_msgs/msg/Vector3"]
-                    fm = T[ftype](header=header(t - 1_000_000), wrench=T[
+                    fm = T[ftype](header=header(t + wrench_stamp_offset_ns), wrench=T[
                         "geometry_msgs/msg/Wrench"](force=vec(x=0.0, y=float(force[i]), z=0.0),
                                                     torque=vec(x=0.0, y=0.0, z=0.0)))
                 writer.write(c_force, t - 1_000_000, ser(fm, ftype))
@@ -183,6 +183,20 @@ def test_bag_to_trials(tmp_path: Path, kind: str, force_type: str, marker: str,
         assert frames[-1, 10, 10, 0] > frames[0, 10, 10, 0] + 40
     else:
         assert trial.camera_path is None
+
+
+def test_header_time_uses_the_stamps(tmp_path: Path) -> None:
+    # force messages are logged 1 ms before each tactile sample but stamped 1 ms after it
+    bag = tmp_path / "stamped.bag"
+    (_, force, _), = write_bag(bag, kind="ros1", force_type="wrench",
+                               wrench_stamp_offset_ns=1_000_000)
+    by_bag = read_rosbag(bag, TopicMap.load(_topics(tmp_path)))[0]
+    np.testing.assert_allclose(by_bag.force_N, force, atol=1e-12)
+    by_stamp = read_rosbag(bag, TopicMap.load(_topics(tmp_path, time="header")))[0]
+    # on the stamps' clock each sample sees the previous force; the first sample has none
+    # yet (dropped), and the tactile (no header) keeps its bag time
+    np.testing.assert_allclose(by_stamp.force_N, force[:-1], atol=1e-12)
+    assert by_stamp.n_samples == by_bag.n_samples - 1
 
 
 def test_ros1_bag_with_int16_taxel_definition(tmp_path: Path) -> None:

@@ -392,39 +392,57 @@ def _norm_type(msgtype: str) -> str:
 
 
 def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> list[_Segment]:
+    """Read the three streams, then give each tactile sample the newest force and step
+    marker at or before its time (on the chosen clock), and cut ramps where the step drops."""
     wanted = [conns[topics.tactile_topic], conns[topics.force_topic], conns[topics.steps_topic]]
     force_type = _norm_type(conns[topics.force_topic].msgtype)
     step_type = _norm_type(conns[topics.steps_topic].msgtype)
-    segments: list[_Segment] = []
-    force: float | None = None
-    step: int | None = None
-    current: _Segment | None = None
+    forces: list[tuple[int, float]] = []
+    markers: list[tuple[int, int]] = []
+    samples: list[tuple[int, np.ndarray]] = []
     for conn, bag_ns, raw in reader.messages(connections=wanted):
         msg = reader.deserialize(raw, conn.msgtype)
         t_ns = _stamp_ns(msg, bag_ns, topics.time_source)
         if conn.topic == topics.force_topic:
             value = force_value(msg, force_type, topics.force_field, where=where)
             value *= topics.force_scale
-            force = abs(value) if topics.force_abs else value
+            forces.append((t_ns, abs(value) if topics.force_abs else value))
         elif conn.topic == topics.steps_topic:
-            k = step_index(msg, step_type, topics.force_steps_N, where=where)
-            if step is not None and k < step and current is not None:
-                segments.append(current)
-                current = None
-            step = k
+            markers.append((t_ns, step_index(msg, step_type, topics.force_steps_N,
+                                             where=where)))
         else:
-            if force is None or step is None:
-                continue
-            tac = xela_fingertips(msg, topics.left_sensor, topics.right_sensor, where=where)
-            if current is None:
-                current = _Segment(t_ns, t_ns, [], [], [], [])
-            if current.times_ns and t_ns <= current.times_ns[-1]:
-                continue  # a repeated or out-of-order stamp: keep time strictly increasing
-            current.times_ns.append(t_ns)
-            current.forces.append(force)
-            current.steps.append(step)
-            current.tactile.append(tac)
-            current.end_ns = t_ns
+            samples.append((t_ns, xela_fingertips(msg, topics.left_sensor, topics.right_sensor,
+                                                  where=where)))
+    if not forces or not markers or not samples:
+        return []
+    forces.sort(key=lambda e: e[0])
+    markers.sort(key=lambda e: e[0])
+    samples.sort(key=lambda e: e[0])
+    f_t = np.asarray([t for t, _ in forces], dtype=np.int64)
+    m_t = np.asarray([t for t, _ in markers], dtype=np.int64)
+    s_t = np.asarray([t for t, _ in samples], dtype=np.int64)
+    fi = np.searchsorted(f_t, s_t, side="right") - 1   # newest force at or before
+    mi = np.searchsorted(m_t, s_t, side="right") - 1   # newest marker at or before
+    segments: list[_Segment] = []
+    current: _Segment | None = None
+    prev_step: int | None = None
+    for j, (t_ns, tac) in enumerate(samples):
+        if fi[j] < 0 or mi[j] < 0:
+            continue
+        step = markers[int(mi[j])][1]
+        if prev_step is not None and step < prev_step and current is not None:
+            segments.append(current)
+            current = None
+        prev_step = step
+        if current is None:
+            current = _Segment(t_ns, t_ns, [], [], [], [])
+        if current.times_ns and t_ns <= current.times_ns[-1]:
+            continue  # a repeated stamp: keep time strictly increasing
+        current.times_ns.append(t_ns)
+        current.forces.append(forces[int(fi[j])][1])
+        current.steps.append(step)
+        current.tactile.append(tac)
+        current.end_ns = t_ns
     if current is not None:
         segments.append(current)
     return [s for s in segments if s.times_ns]
