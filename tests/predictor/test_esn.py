@@ -62,7 +62,7 @@ def test_float32_within_1e5_of_float64():
 
 def test_spectral_radius_and_input_scaling(paper_esn):
     rho = np.max(np.abs(scipy.linalg.eigvals(paper_esn.W_.toarray())))
-    assert rho == pytest.approx(0.366, rel=1e-6)
+    assert rho == pytest.approx(0.366, rel=1e-5)
     assert set(np.unique(np.abs(paper_esn.W_in_))) == {0.671}
     assert set(np.unique(np.abs(paper_esn.bias_))) == {1.0}
 
@@ -84,11 +84,31 @@ def test_seed_reproducible_and_distinct():
 
 
 @pytest.mark.parametrize("layout", ["csr", "dense"])
-def test_layouts_agree(layout):
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_layouts_agree(layout, dtype):
     U = np.random.default_rng(7).random((14, 3))
     ref = naive_states(EchoStateNetwork(n_units=150), U)
-    esn = EchoStateNetwork(n_units=150, layout=layout)
-    np.testing.assert_allclose(esn.run(U), ref, atol=1e-12)
+    esn = EchoStateNetwork(n_units=150, layout=layout, dtype=dtype)
+    np.testing.assert_allclose(esn.run(U), ref, atol=1e-12 if dtype == np.float64 else 1e-5)
+
+
+def test_perm_layout_kernel_and_spectral_radius():
+    simd = pytest.importorskip("graspstate.predictor.simd")
+    if not simd.available():
+        pytest.skip("no AVX-512 on this host")
+    esn = EchoStateNetwork(n_units=300, dtype=np.float32, layout="perm")
+    layout = simd.build_layout(esn.W_)
+    rng = np.random.default_rng(9)
+    x = np.zeros(layout.padded_x, dtype=np.float32)
+    x[:300] = rng.uniform(-1, 1, 300)
+    out = np.zeros(layout.padded_out, dtype=np.float32)
+    simd.perm_matvec(layout, x, out)
+    np.testing.assert_allclose(out[:300], esn.W_ @ x[:300].astype(np.float64), atol=1e-5)
+    U = rng.random((14, 3))
+    np.testing.assert_allclose(esn.run(U), naive_states(esn, U), atol=1e-5)
+    w = esn.W_
+    exact = np.max(np.abs(scipy.linalg.eigvals(w.toarray())))
+    assert simd.spectral_radius_perm(w) == pytest.approx(exact, rel=1e-5)
 
 
 @pytest.mark.parametrize("kwargs", [{"leak_rate": 0.0}, {"leak_rate": 1.5},

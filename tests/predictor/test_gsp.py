@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from graspstate.errors import FormatVersionError, InputError
-from graspstate.features import raw_step_features, trial_states
+from graspstate.features import FeatureScaler, raw_step_features, trial_states
 from graspstate.predictor.gsp import GraspStatePredictor, next_step_pairs
 from graspstate.predictor.ridge import RidgeReadout
 
@@ -47,14 +47,28 @@ def test_fits_training_trials_and_predicts_held_out(trials, encoding):
     assert np.mean(truth == pred) >= 0.75
 
 
-def test_partial_fit_equals_fit_with_and_without_new_bounds(trials, make_trial):
-    # a first trial spanning the widest range, so later trials keep the scaler bounds
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_partial_fit_keeps_the_scaler_and_equals_fit_with_it(trials, dtype):
+    inc = GraspStatePredictor(**SMALL, dtype=dtype)
+    for t in trials:
+        inc.partial_fit("cup", t)
+    first = FeatureScaler().fit([raw_step_features(trials[0])])
+    np.testing.assert_array_equal(inc.scaler("cup").high_, first.high_)
+    batch = GraspStatePredictor(**SMALL, dtype=dtype).fit("cup", trials, scaler=first)
+    np.testing.assert_allclose(inc.readout("cup").coef_, batch.readout("cup").coef_, atol=1e-9)
+    np.testing.assert_allclose(inc.readout("cup").intercept_, batch.readout("cup").intercept_,
+                               atol=1e-9)
+    assert inc.readout("cup").n_samples_seen_ == 4 * 13
+
+
+def test_partial_fit_refitting_the_scaler_equals_fit(trials, make_trial):
+    # a first trial spanning the widest range, so some later trials keep the scaler bounds
     wide = make_trial("cup", "wide", seed=9, grasp_step=0, deform_step=5)
     seq = [wide, *trials[:3]]
     batch = GraspStatePredictor(**SMALL).fit("cup", seq)
     inc = GraspStatePredictor(**SMALL)
     for t in seq:
-        inc.partial_fit("cup", t)
+        inc.partial_fit("cup", t, refit_scaler=True)
     np.testing.assert_allclose(inc.readout("cup").coef_, batch.readout("cup").coef_, atol=1e-9)
     np.testing.assert_allclose(inc.readout("cup").intercept_, batch.readout("cup").intercept_,
                                atol=1e-9)
@@ -117,7 +131,8 @@ def test_save_load_round_trip_without_pickle(tmp_path, trials, dtype):
                                atol=1e-12)
     # training continues after loading and equals a fresh batch fit
     back.partial_fit("cup", trials[3])
-    ref = GraspStatePredictor(**SMALL, encoding="onehot", dtype=dtype).fit("cup", trials)
+    ref = GraspStatePredictor(**SMALL, encoding="onehot", dtype=dtype).fit(
+        "cup", trials, scaler=gsp.scaler("cup"))
     np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)
 
 

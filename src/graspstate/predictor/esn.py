@@ -32,6 +32,7 @@ always float64) and runs in single precision (states within 1e-5 of float64).
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -40,11 +41,11 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
 from graspstate.features import N_FEATURES
-from graspstate.predictor import kernels
+from graspstate.predictor import kernels, simd
 
 SparsityMeaning = Literal["fraction_zero", "connectivity"]
 SPARSITY_MEANINGS: tuple[str, str] = ("fraction_zero", "connectivity")
-LAYOUTS = ("auto", "csr", "dense")
+LAYOUTS = ("auto", "csr", "dense", "perm")
 SR_TOL = 1e-9
 
 
@@ -58,16 +59,36 @@ def connectivity_from_sparsity(sparsity: float, meaning: str) -> float:
 
 
 def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TOL) -> float:
-    """ρ(W) = max_i |λ_i(W)|: ARPACK's largest-magnitude eigenvalue, dense LAPACK fallback."""
+    """ρ(W) = max_i |λ_i(W)|.
+
+    On AVX-512 hosts: the largest |Ritz value| of 150 Arnoldi steps with the float32 perm
+    mat-vec (:func:`graspstate.predictor.simd.spectral_radius_perm`, relative error ≲ 2e-6
+    for n ≈ 600, ~3× cheaper than ARPACK). Elsewhere: ARPACK's largest-magnitude eigenvalue
+    to relative tolerance ``tol``, with dense LAPACK as the fallback.
+    """
     n = w.shape[0]
-    if n <= 16:
+    if n <= 64:
         return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
+    if n >= 200 and simd.available():
+        return simd.spectral_radius_perm(sp.csr_array(w))
     try:
         vals = eigs(sp.csr_array(w), k=1, which="LM", tol=tol, maxiter=20 * n,
                     v0=np.ones(n), return_eigenvectors=False)
         return float(np.max(np.abs(vals)))
     except ArpackNoConvergence:
         return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
+
+
+@lru_cache(maxsize=8)
+def unit_reservoir(n: int, connectivity: float, seed_entropy: int) -> tuple[sp.csr_array, float]:
+    """W before rescaling and its spectral radius, memoised per (n, c, seed).
+
+    A search that varies only the spectral radius, input scaling, leak or ridge (as Optuna
+    does) therefore draws and analyses W once. Treat the returned matrix as read-only.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed_entropy).spawn(3)[0])
+    w = random_recurrent(n, connectivity, rng)
+    return w, spectral_radius(w)
 
 
 def _dense(w: Any) -> np.ndarray:
@@ -131,12 +152,10 @@ class EchoStateNetwork:
         c = connectivity_from_sparsity(self.sparsity, self.sparsity_meaning)
         if not 0.0 < c <= 1.0:
             raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
-        rng_w, rng_in, rng_b = (np.random.default_rng(s) for s in
-                                np.random.SeedSequence(self.seed).spawn(3))
-        w = random_recurrent(self.n_units, c, rng_w)
-        rho = spectral_radius(w)
-        if rho > 0:
-            w = w * (self.spectral_radius / rho)
+        _, rng_in, rng_b = (np.random.default_rng(s) for s in
+                            np.random.SeedSequence(self.seed).spawn(3))
+        w0, rho = unit_reservoir(int(self.n_units), float(c), int(self.seed))
+        w = w0 * (self.spectral_radius / rho) if rho > 0 else w0.copy()
         w_in = self.input_scaling * bernoulli((self.n_units, self.n_inputs),
                                               self.input_connectivity, rng_in)
         bias = self.bias_scaling * bernoulli((self.n_units,), 1.0, rng_b)
@@ -183,8 +202,9 @@ class EchoStateNetwork:
         self.bias_ = np.ascontiguousarray(bias, dtype=np.float64)
         self.layout_ = self._choose_layout(dt)
         self._dt = dt
+        self._fast = dt == np.dtype(np.float32)
         self._leak_c = dt.type(self.leak_rate)
-        self._w_in_c = kernels.as_compute(self.W_in_, dt)
+        self._w_in_t = kernels.as_compute(self.W_in_.T, dt)
         self._bias_c = kernels.as_compute(self.bias_, dt)
         w_c = sp.csr_array(self.W_, dtype=dt)
         self._w_sparse_c = w_c
@@ -193,12 +213,21 @@ class EchoStateNetwork:
                      np.ascontiguousarray(w_c.indptr, dtype=np.int32))
         self._w_dense_c = (kernels.as_compute(self.W_.toarray(), dt)
                            if self.layout_ == "dense" else None)
+        self._perm = simd.build_layout(self.W_) if self.layout_ == "perm" else None
+        if self._perm is not None:
+            self._xpad = np.zeros(self._perm.padded_x, dtype=np.float32)
+            self._rec_pad = np.zeros(self._perm.padded_out, dtype=np.float32)
         return self
 
     def _choose_layout(self, dt: np.dtype) -> str:
+        is32 = dt == np.dtype(np.float32)
+        if self.layout == "perm" and not (is32 and simd.available()):
+            raise ValueError("layout 'perm' needs dtype float32 and a CPU with AVX-512F")
         if self.layout != "auto":
             return self.layout
-        return "dense" if dt == np.dtype(np.float32) else "csr"
+        if is32:
+            return "perm" if simd.available() else "dense"
+        return "csr"
 
     # ----------------------------------------------------------------- running
     @property
@@ -215,15 +244,29 @@ class EchoStateNetwork:
 
     def step(self, u: np.ndarray, x: np.ndarray, scratch: np.ndarray | None = None
              ) -> np.ndarray:
-        """One update of ``x`` **in place** (compute dtype, C-contiguous); returns ``x``."""
-        u_c = np.ascontiguousarray(u, dtype=self._dt).reshape(self.n_inputs)
-        pre = scratch if scratch is not None else np.empty_like(x)
+        """One update of ``x`` **in place** (compute dtype, C-contiguous); returns ``x``.
+
+        ``scratch`` (an n-vector) avoids an allocation; the ``perm`` layout uses buffers of
+        its own (so one ESN must not be stepped from two threads at once).
+        """
+        u_c = u if (u.dtype == self._dt and u.flags.c_contiguous) else \
+            np.ascontiguousarray(u, dtype=self._dt)
+        if u_c.shape != (self.n_inputs,):
+            u_c = u_c.reshape(self.n_inputs)
+        if self._perm is not None:
+            p = self._perm
+            step, _ = simd.perm_kernels()
+            step(p.vals, p.idx, p.tile_ptr, p.n_slices, p.n_blocks, self._w_in_t,
+                 self._bias_c, self._leak_c, u_c, x, self._xpad, self._rec_pad)
+            return x
+        rec = scratch if scratch is not None else np.empty_like(x)
         if self.layout_ == "dense":
-            kernels.step_dense(self._w_dense_c, self._w_in_c, self._bias_c, self._leak_c,
-                               u_c, x, pre)
+            kernels.step_dense(self._w_dense_c, self._w_in_t, self._bias_c, self._leak_c,
+                               u_c, x, rec, self._fast)
         else:
-            d, i, p = self._csr
-            kernels.step_csr(d, i, p, self._w_in_c, self._bias_c, self._leak_c, u_c, x, pre)
+            d, i, p_ = self._csr
+            kernels.step_csr(d, i, p_, self._w_in_t, self._bias_c, self._leak_c, u_c, x, rec,
+                             self._fast)
         return x
 
     def run(self, U: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
@@ -231,14 +274,20 @@ class EchoStateNetwork:
         U_c = self._inputs(U)
         x = self.zero_state() if x0 is None else np.array(x0, dtype=self._dt)
         out = np.empty((U_c.shape[0], self.n_units_), dtype=self._dt)
-        pre = np.empty_like(x)
+        if self._perm is not None:
+            p = self._perm
+            _, run = simd.perm_kernels()
+            run(p.vals, p.idx, p.tile_ptr, p.n_slices, p.n_blocks, self._w_in_t, self._bias_c,
+                self._leak_c, U_c, x, self._xpad, self._rec_pad, out)
+            return out
+        rec = np.empty_like(x)
         if self.layout_ == "dense":
-            kernels.run_dense(self._w_dense_c, self._w_in_c, self._bias_c, self._leak_c,
-                              U_c, x, pre, out)
+            kernels.run_dense(self._w_dense_c, self._w_in_t, self._bias_c, self._leak_c,
+                              U_c, x, rec, out, self._fast)
         else:
-            d, i, p = self._csr
-            kernels.run_csr(d, i, p, self._w_in_c, self._bias_c, self._leak_c, U_c, x, pre,
-                            out)
+            d, i, p_ = self._csr
+            kernels.run_csr(d, i, p_, self._w_in_t, self._bias_c, self._leak_c, U_c, x, rec,
+                            out, self._fast)
         return out
 
     def run_batch(self, U: np.ndarray) -> np.ndarray:
@@ -254,7 +303,7 @@ class EchoStateNetwork:
         out = np.empty((b, t_len, self.n_units_), dtype=self._dt)
         x = np.zeros((b, self.n_units_), dtype=self._dt)
         a = self._leak_c
-        drive = U_c @ self._w_in_c.T + self._bias_c  # (B, T, n)
+        drive = U_c @ self._w_in_t + self._bias_c  # (B, T, n)
         wt_dense = self._w_dense_c.T if self._w_dense_c is not None else None
         for t in range(t_len):
             rec = x @ wt_dense if wt_dense is not None else (self._w_sparse_c @ x.T).T

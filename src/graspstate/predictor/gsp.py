@@ -11,12 +11,12 @@ labels therefore compares ``predict(trial)[:-1]`` with ``states[1:]``
 (:func:`next_step_pairs`).
 
 Scaling: each object has its own :class:`~graspstate.features.FeatureScaler` fitted on the
-raw features of all of that object's training trials (min–max to [0, 1], clipped at
-prediction time). :meth:`~GraspStatePredictor.partial_fit` refits the scaler on the grown
-set; when the bounds do not move only the new trial's states are added to the readout's
-sufficient statistics, otherwise every stored trial is re-run (a few hundred steps at
-most). Either way the result equals a batch :meth:`~GraspStatePredictor.fit` on all the
-trials.
+raw features of that object's training trials (min–max to [0, 1], clipped at prediction
+time). :meth:`~GraspStatePredictor.partial_fit` keeps the scaler by default, so only the new
+trial runs through the reservoir and its states join the readout's sufficient statistics
+(equal to a batch fit on all trials with that scaler); with ``refit_scaler=True`` the scaler
+is refitted and, if its bounds move, every stored trial is re-run (equal to a plain batch
+:meth:`~GraspStatePredictor.fit`).
 """
 
 from __future__ import annotations
@@ -150,17 +150,22 @@ class GraspStatePredictor:
         return self.reset()
 
     # ----------------------------------------------------------- training
-    def fit(self, obj: str, trials: Sequence[Trial]) -> GraspStatePredictor:
-        """Fit ``obj``'s scaler and readout on ``trials`` (replacing any earlier fit)."""
+    def fit(self, obj: str, trials: Sequence[Trial], scaler: FeatureScaler | None = None
+            ) -> GraspStatePredictor:
+        """Fit ``obj``'s scaler and readout on ``trials`` (replacing any earlier fit).
+
+        ``scaler``: use these bounds instead of fitting them on ``trials``.
+        """
         check_name(obj, None, "object")
         if len(trials) == 0:
             raise InputError("needs at least one trial", field="object", value=obj)
         pairs = [labelled_steps(t) for t in trials]
         return self.fit_features(obj, [r for r, _ in pairs], [s for _, s in pairs],
-                                 [t.trial_id for t in trials])
+                                 [t.trial_id for t in trials], scaler=scaler)
 
     def fit_features(self, obj: str, raws: Sequence[np.ndarray], states: Sequence[np.ndarray],
-                     trial_ids: Sequence[str] | None = None) -> GraspStatePredictor:
+                     trial_ids: Sequence[str] | None = None,
+                     scaler: FeatureScaler | None = None) -> GraspStatePredictor:
         """:meth:`fit` from precomputed raw step features (K, 3) and states (K,) per trial."""
         if len(raws) == 0 or len(raws) != len(states):
             raise ValueError("needs as many state sequences as feature sequences, at least 1")
@@ -169,32 +174,46 @@ class GraspStatePredictor:
                 raise ValueError(f"features (K, 3) with K >= 2 and K states, got {r.shape} "
                                  f"and {s.shape}")
         ids = list(trial_ids) if trial_ids is not None else [f"#{i}" for i in range(len(raws))]
-        entry = ObjectReadout(FeatureScaler(), RidgeReadout(self.ridge, self.encoding),
+        entry = ObjectReadout(scaler if scaler is not None else FeatureScaler(),
+                              RidgeReadout(self.ridge, self.encoding),
                               [np.asarray(r, dtype=np.float64) for r in raws],
                               [np.asarray(s, dtype=np.int64) for s in states], ids)
-        self._refit(entry)
+        self._refit(entry, refit_scaler=scaler is None)
         self._install(obj, entry)
         return self
 
-    def partial_fit(self, obj: str, trial: Trial) -> GraspStatePredictor:
-        """Add one trial to ``obj`` (creating it) and re-solve; equals a batch fit."""
+    def partial_fit(self, obj: str, trial: Trial, refit_scaler: bool = False
+                    ) -> GraspStatePredictor:
+        """Add one trial to ``obj`` (creating it) and re-solve the readout.
+
+        ``refit_scaler=False`` (default, the online path): the object's scaler keeps the bounds
+        it was fitted with (a new object's come from this first trial; later trials are
+        clipped into them); only the new trial runs through the reservoir and its states are
+        added to the readout's sufficient statistics. The result equals
+        ``fit(obj, all_trials, scaler=self.scaler(obj))``.
+
+        ``refit_scaler=True``: the scaler is refitted on all the object's trials; if its
+        bounds move every stored trial is re-run. The result equals ``fit(obj, all_trials)``.
+        """
         check_name(obj, None, "object")
         raw, states = labelled_steps(trial)
         entry = self._objects.get(obj)
         if entry is None:
-            entry = ObjectReadout(FeatureScaler(), RidgeReadout(self.ridge, self.encoding))
+            entry = ObjectReadout(FeatureScaler().fit([raw]),
+                                  RidgeReadout(self.ridge, self.encoding))
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
         entry.raw.append(raw)
         entry.states.append(states)
         entry.trial_ids.append(trial.trial_id)
-        entry.scaler = FeatureScaler().fit(entry.raw)
+        if refit_scaler:
+            entry.scaler = FeatureScaler().fit(entry.raw)
         same_bounds = (old_low is not None and np.array_equal(old_low, entry.scaler.low_)
                        and np.array_equal(old_high, entry.scaler.high_))
         if same_bounds and getattr(entry.readout, "solver_", None) in ("dual", "primal"):
             x = self._states_for(entry.scaler, raw)
             entry.readout.partial_fit(x[:-1], states[1:])
         else:
-            self._refit(entry)
+            self._refit(entry, refit_scaler=refit_scaler)
         self._install(obj, entry)
         return self
 
@@ -203,8 +222,9 @@ class GraspStatePredictor:
         if self.active_object_ == obj:
             self._active = entry
 
-    def _refit(self, entry: ObjectReadout) -> None:
-        entry.scaler = FeatureScaler().fit(entry.raw)
+    def _refit(self, entry: ObjectReadout, refit_scaler: bool = True) -> None:
+        if refit_scaler or entry.scaler.low_ is None:
+            entry.scaler = FeatureScaler().fit(entry.raw)
         xs = self._states_many(entry.scaler, entry.raw)
         X = np.vstack([x[:-1] for x in xs])
         y = np.concatenate([s[1:] for s in entry.states])
@@ -214,10 +234,7 @@ class GraspStatePredictor:
         return self.esn_.run(scaler.transform(raw)).astype(np.float64, copy=False)
 
     def _states_many(self, scaler: FeatureScaler, raws: list[np.ndarray]) -> list[np.ndarray]:
-        lengths = {r.shape[0] for r in raws}
-        if len(lengths) == 1 and len(raws) > 1:
-            batch = self.esn_.run_batch(np.stack([scaler.transform(r) for r in raws]))
-            return [b.astype(np.float64, copy=False) for b in batch]
+        # one run per trial (not run_batch) so that training and prediction share the kernel
         return [self._states_for(scaler, r) for r in raws]
 
     # --------------------------------------------------------- prediction

@@ -1,0 +1,314 @@
+"""A gather-free AVX-512 sparse mat-vec for the float32 reservoir (``layout="perm"``).
+
+Why: a row-compressed (CSR) product needs x[col[k]] for every non-zero, i.e. a gather;
+scalar gathers cap it at about one non-zero per cycle and the vector gather instruction
+is slow on this class of CPU, while a dense float32 product streams all n² weights. This
+layout keeps only (about twice) the non-zeros and fetches x from registers instead:
+
+- x is cut into blocks of 32 (two 16-lane registers xa, xb);
+- W is cut into tiles of 16 rows × 32 columns; a tile's non-zeros are dealt into "slots",
+  one slot holding at most one non-zero per row: 16 float32 values (0 where a row has run
+  out) and 16 column offsets 0..31 (uint8);
+- per slot, ``vpermi2ps`` picks the 16 needed x values out of (xa, xb) in one
+  register-to-register instruction, and one FMA adds value × x into the 16 row sums.
+
+A tile needs as many slots as its fullest row, so the slots hold ~1.7–2× the non-zeros.
+The kernel is written in LLVM IR, compiled on first use for the host CPU (llvmlite, which
+numba already depends on) and called from numba through a C function pointer. Hosts without
+AVX-512 use the dense kernel instead (:func:`available`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+LANES = 16
+BLOCK = 32
+
+_IR = """
+declare <16 x float> @llvm.x86.avx512.vpermi2var.ps.512(<16 x float>, <16 x i32>, <16 x float>)
+declare <16 x float> @llvm.fma.v16f32(<16 x float>, <16 x float>, <16 x float>)
+
+define void @perm_matvec(ptr noalias %vals, ptr noalias %idx, ptr noalias %tptr,
+                         ptr noalias %x, ptr noalias %out, i64 %nslices, i64 %nblocks) {
+entry:
+  br label %slice
+slice:
+  %s = phi i64 [0, %entry], [%s1, %slice_end]
+  br label %block
+block:
+  %b = phi i64 [0, %slice], [%b1, %block_end]
+  %ba0 = phi <16 x float> [zeroinitializer, %slice], [%ea0, %block_end]
+  %ba1 = phi <16 x float> [zeroinitializer, %slice], [%ea1, %block_end]
+  %ba2 = phi <16 x float> [zeroinitializer, %slice], [%ea2, %block_end]
+  %ba3 = phi <16 x float> [zeroinitializer, %slice], [%ea3, %block_end]
+  %xo = mul i64 %b, 32
+  %xpa = getelementptr float, ptr %x, i64 %xo
+  %xa = load <16 x float>, ptr %xpa, align 4
+  %xo2 = add i64 %xo, 16
+  %xpb = getelementptr float, ptr %x, i64 %xo2
+  %xb = load <16 x float>, ptr %xpb, align 4
+  %t0 = mul i64 %s, %nblocks
+  %t = add i64 %t0, %b
+  %tp0 = getelementptr i64, ptr %tptr, i64 %t
+  %q0 = load i64, ptr %tp0, align 8
+  %t1 = add i64 %t, 1
+  %tp1 = getelementptr i64, ptr %tptr, i64 %t1
+  %qe = load i64, ptr %tp1, align 8
+  %empty = icmp sge i64 %q0, %qe
+  br i1 %empty, label %block_end, label %slot
+slot:
+  %q = phi i64 [%q0, %block], [%q1, %slot]
+  %a0 = phi <16 x float> [%ba0, %block], [%new, %slot]
+  %a1 = phi <16 x float> [%ba1, %block], [%a0, %slot]
+  %a2 = phi <16 x float> [%ba2, %block], [%a1, %slot]
+  %a3 = phi <16 x float> [%ba3, %block], [%a2, %slot]
+  %vo = mul i64 %q, 16
+  %vp = getelementptr float, ptr %vals, i64 %vo
+  %v = load <16 x float>, ptr %vp, align 4
+  %ip = getelementptr i8, ptr %idx, i64 %vo
+  %ib = load <16 x i8>, ptr %ip, align 1
+  %ii = zext <16 x i8> %ib to <16 x i32>
+  %g = call <16 x float> @llvm.x86.avx512.vpermi2var.ps.512(<16 x float> %xa, <16 x i32> %ii,
+                                                              <16 x float> %xb)
+  %new = call <16 x float> @llvm.fma.v16f32(<16 x float> %v, <16 x float> %g,
+                                            <16 x float> %a3)
+  %q1 = add i64 %q, 1
+  %more = icmp slt i64 %q1, %qe
+  br i1 %more, label %slot, label %block_end
+block_end:
+  %ea0 = phi <16 x float> [%ba0, %block], [%new, %slot]
+  %ea1 = phi <16 x float> [%ba1, %block], [%a0, %slot]
+  %ea2 = phi <16 x float> [%ba2, %block], [%a1, %slot]
+  %ea3 = phi <16 x float> [%ba3, %block], [%a2, %slot]
+  %b1 = add i64 %b, 1
+  %bmore = icmp slt i64 %b1, %nblocks
+  br i1 %bmore, label %block, label %slice_end
+slice_end:
+  %s01 = fadd <16 x float> %ea0, %ea1
+  %s23 = fadd <16 x float> %ea2, %ea3
+  %sum = fadd <16 x float> %s01, %s23
+  %oo = mul i64 %s, 16
+  %op = getelementptr float, ptr %out, i64 %oo
+  store <16 x float> %sum, ptr %op, align 4
+  %s1 = add i64 %s, 1
+  %smore = icmp slt i64 %s1, %nslices
+  br i1 %smore, label %slice, label %done
+done:
+  ret void
+}
+"""
+
+
+class PermLayout(NamedTuple):
+    """W in slots: ``vals`` (S·16,) float32, ``idx`` (S·16,) uint8, ``tile_ptr``
+    (n_slices·n_blocks + 1,) int64 slot offsets; x and the output are padded."""
+
+    vals: np.ndarray
+    idx: np.ndarray
+    tile_ptr: np.ndarray
+    n_slices: int
+    n_blocks: int
+    n: int
+
+    @property
+    def padded_x(self) -> int:
+        return self.n_blocks * BLOCK
+
+    @property
+    def padded_out(self) -> int:
+        return self.n_slices * LANES
+
+    @property
+    def bytes_per_step(self) -> int:
+        return int(self.vals.nbytes + self.idx.nbytes + self.tile_ptr.nbytes)
+
+
+def available() -> bool:
+    """True if the host CPU has AVX-512F and the kernel compiles."""
+    try:
+        return _compiled() is not None
+    except Exception:  # pragma: no cover - depends on the host
+        return False
+
+
+def build_layout(w: sp.csr_array) -> PermLayout:
+    """Deal W's non-zeros into 16×32 tiles and one-non-zero-per-row slots.
+
+    In CSR order (rows ascending, columns ascending within a row) the non-zeros of one
+    (row, column block) pair are contiguous, so a non-zero's slot in its tile is its rank in
+    that run; a tile needs as many slots as its longest run. No sorting is needed.
+    """
+    w = sp.csr_array(w)
+    w.sort_indices()
+    n = w.shape[0]
+    n_slices = -(-n // LANES)
+    n_blocks = -(-n // BLOCK)
+    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(w.indptr))
+    cols = w.indices.astype(np.int64)
+    blk, off = np.divmod(cols, BLOCK)
+    key = rows * n_blocks + blk                       # non-decreasing in CSR order
+    counts = np.bincount(key, minlength=n_slices * LANES * n_blocks)
+    run_start = np.cumsum(counts) - counts            # first position of each run
+    rank = np.arange(key.size) - run_start[key]
+    slots_per_tile = counts.reshape(n_slices, LANES, n_blocks).max(axis=1).ravel()
+    tile_ptr = np.r_[0, np.cumsum(slots_per_tile)].astype(np.int64)
+    n_slots = int(tile_ptr[-1])
+    slc, lane = np.divmod(rows, LANES)
+    pos = (tile_ptr[slc * n_blocks + blk] + rank) * LANES + lane
+    out_vals = np.zeros(n_slots * LANES, dtype=np.float32)
+    out_idx = np.zeros(n_slots * LANES, dtype=np.uint8)
+    out_vals[pos] = w.data
+    out_idx[pos] = off
+    return PermLayout(out_vals, out_idx, tile_ptr, n_slices, n_blocks, n)
+
+
+@cache
+def _compiled() -> tuple[object, int] | None:
+    import llvmlite.binding as llvm
+
+    features = llvm.get_host_cpu_features()
+    if not features.get("avx512f", False):
+        return None
+    llvm.initialize_native_target()
+    llvm.initialize_native_asmprinter()
+    target = llvm.Target.from_default_triple()
+    tm = target.create_target_machine(cpu=llvm.get_host_cpu_name(),
+                                      features=features.flatten(), opt=3)
+    mod = llvm.parse_assembly(_IR)
+    mod.verify()
+    engine = llvm.create_mcjit_compiler(mod, tm)
+    engine.finalize_object()
+    return engine, engine.get_function_address("perm_matvec")
+
+
+PERM_CFUNC = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                              ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
+                              ctypes.c_int64)
+
+
+@cache
+def perm_matvec_cfunc() -> ctypes._CFuncPtr:
+    """The compiled kernel as a ctypes function (callable from Python and from numba)."""
+    compiled = _compiled()
+    if compiled is None:
+        raise RuntimeError("the perm layout needs a CPU with AVX-512F")
+    return PERM_CFUNC(compiled[1])
+
+
+def perm_matvec(layout: PermLayout, x_padded: np.ndarray, out_padded: np.ndarray) -> None:
+    """``out[:n] = W · x[:n]`` (Python entry point; the step kernels call the C pointer)."""
+    f = perm_matvec_cfunc()
+    f(layout.vals.ctypes.data, layout.idx.ctypes.data, layout.tile_ptr.ctypes.data,
+      x_padded.ctypes.data, out_padded.ctypes.data, layout.n_slices, layout.n_blocks)
+
+
+@cache
+def perm_kernels() -> tuple[object, object]:
+    """(step, run) numba kernels over the perm layout, compiled on first use.
+
+    Not cached to disk: they call the JIT-compiled C kernel through its address, which
+    changes from process to process.
+    """
+    from numba import njit
+
+    from graspstate.predictor.kernels import drive_leak_fast32
+
+    cf = perm_matvec_cfunc()
+
+    @njit(boundscheck=False, nogil=True)
+    def step(vals, idx, tptr, ns, nb, w_in_t, bias, leak_rate, u, x, xpad, rec):
+        # pragma: no cover - compiled
+        n = x.shape[0]
+        for i in range(n):
+            xpad[i] = x[i]
+        cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+           rec.ctypes.data, ns, nb)
+        drive_leak_fast32(w_in_t, bias, leak_rate, u, x, rec)
+
+    @njit(boundscheck=False, nogil=True)
+    def run(vals, idx, tptr, ns, nb, w_in_t, bias, leak_rate, U, x, xpad, rec, out):
+        # pragma: no cover - compiled
+        n = x.shape[0]
+        for t in range(U.shape[0]):
+            for i in range(n):
+                xpad[i] = x[i]
+            cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+               rec.ctypes.data, ns, nb)
+            drive_leak_fast32(w_in_t, bias, leak_rate, U[t], x, rec)
+            out[t, :] = x
+
+    return step, run
+
+
+@cache
+def perm_arnoldi() -> object:
+    """numba Arnoldi (classical Gram–Schmidt, twice) over the perm mat-vec; compiled lazily.
+
+    ``arnoldi(vals, idx, tptr, ns, nb, V, H, xpad, rec) -> m_done`` fills the Krylov basis
+    V (m+1, n) (row 0 must hold the unit start vector) and the Hessenberg matrix H (m+1, m),
+    in float64 apart from the float32 product W·v.
+    """
+    from numba import njit
+
+    cf = perm_matvec_cfunc()
+
+    @njit(boundscheck=False, nogil=True, fastmath=True)
+    def arnoldi(vals, idx, tptr, ns, nb, V, H, xpad, rec):  # pragma: no cover - compiled
+        m = H.shape[1]
+        n = V.shape[1]
+        w = np.empty(n)
+        for j in range(m):
+            for i in range(n):
+                xpad[i] = V[j, i]
+            cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+               rec.ctypes.data, ns, nb)
+            for i in range(n):
+                w[i] = rec[i]
+            for _ in range(2):
+                for k in range(j + 1):
+                    h = 0.0
+                    for i in range(n):
+                        h += V[k, i] * w[i]
+                    H[k, j] += h
+                    for i in range(n):
+                        w[i] -= h * V[k, i]
+            norm = 0.0
+            for i in range(n):
+                norm += w[i] * w[i]
+            norm = np.sqrt(norm)
+            H[j + 1, j] = norm
+            if norm < 1e-12:
+                return j + 1
+            for i in range(n):
+                V[j + 1, i] = w[i] / norm
+        return m
+
+    return arnoldi
+
+
+def spectral_radius_perm(w: sp.csr_array, m: int = 150) -> float:
+    """ρ(W) ≈ the largest |Ritz value| after ``m`` Arnoldi steps (float32 products).
+
+    For the reservoir sizes used here (n ≈ 600, ~20 % dense) m = 150 gives a relative error
+    below 1e-6 (checked against LAPACK in the tests); a cheap alternative to ARPACK, whose
+    restarts cost ~200 Python-level mat-vecs.
+    """
+    import scipy.linalg
+
+    layout = build_layout(w)
+    n = w.shape[0]
+    m = min(m, n)
+    V = np.zeros((m + 1, n))
+    V[0] = 1.0 / np.sqrt(n)
+    H = np.zeros((m + 1, m))
+    xpad = np.zeros(layout.padded_x, dtype=np.float32)
+    rec = np.zeros(layout.padded_out, dtype=np.float32)
+    done = perm_arnoldi()(layout.vals, layout.idx, layout.tile_ptr, layout.n_slices,
+                          layout.n_blocks, V, H, xpad, rec)
+    return float(np.max(np.abs(scipy.linalg.eigvals(H[:done, :done], check_finite=False))))
