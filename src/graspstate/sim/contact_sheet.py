@@ -22,7 +22,8 @@ COLUMNS = ("before grasp", "at grasp", "at deformation", "end of ramp")
 
 def key_frame_times(trial: Trial) -> list[float]:
     """Times (s) of the four sheet columns from ``extra["ground_truth"]`` (or the human
-    annotation): mid-approach, first frame at t_grasp, first at t_deform, the last frame."""
+    annotation): 0.5 s (fingers still closing), first frame at t_grasp, first at t_deform,
+    the last frame."""
     gt = trial.ground_truth or {}
     ann = trial.human_annotation
     t_grasp = gt.get("t_grasp_s", ann.t_grasp_s if ann else None)
@@ -30,7 +31,7 @@ def key_frame_times(trial: Trial) -> list[float]:
     if t_grasp is None or t_deform is None:
         raise InputError("trial has no grasp/deformation times to pick frames by",
                          file=f"{trial.object}/{trial.trial_id}", field="ground_truth")
-    before = max(0.0, min(1.5, float(t_grasp) - 0.5))
+    before = max(0.0, min(0.5, float(t_grasp) - 0.5))
     return [before, float(t_grasp), float(t_deform), trial.duration_s]
 
 

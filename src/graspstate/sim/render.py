@@ -204,7 +204,7 @@ class Renderer:
             deformed = True
             on_side = (X - x_obj) * side > 0.0
             face = mech.face_x(side)
-            near = np.exp(-(outside / 4.0) ** 2) * on_side
+            near = np.exp(-(outside / 6.0) ** 2) * on_side
             sd_eff = sd_eff - BULGE * dent * near * (dy > PAD_SIZE_MM / 2.0 - 1.0)
             level = min(1.0, dent / self.obj.visual_threshold_mm)
             depth = (face - X) * side            # mm inside the object from the face
@@ -265,7 +265,7 @@ class Renderer:
         cover = np.clip(depth * PX_PER_MM + 0.5, 0.0, 1.0)
         dyy = np.abs(Y - self.pad_y)
         vertical = np.clip((FINGER_HALF_MM - dyy) * PX_PER_MM + 0.5, 0.0, 1.0)
-        body_v = np.clip((FINGER_HALF_MM + 3.0 - dyy) * PX_PER_MM + 0.5, 0.0, 1.0)
+        body_v = np.clip((FINGER_HALF_MM + 0.6 - dyy) * PX_PER_MM + 0.5, 0.0, 1.0)
         skin = depth < SKIN_MM
         bumps = np.zeros(X.shape, np.float32)
         for k in range(4):

@@ -1,0 +1,58 @@
+"""``graspstate simulate`` and ``graspstate contact-sheet`` end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from graspstate.cli import main
+from graspstate.data.store import Dataset
+
+
+def test_simulate_writes_a_dataset_that_loads(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "DS"
+    code = main(["simulate", "--out", str(out), "--objects", "sandwich,tofu_pack",
+                 "--trials", "2", "--seed", "3", "--no-video", "--json", "-q"])
+    assert code == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["objects"] == ["sandwich", "tofu_pack"] and len(payload["trials"]) == 4
+    ds = Dataset(out)
+    assert ds.objects() == ["sandwich", "tofu_pack"]
+    assert ds.trial_ids("sandwich") == ["trial_01", "trial_02"]
+    for trial in ds.trials():
+        trial.validate()
+        assert trial.n_steps == 14 and trial.camera_path is None
+        assert trial.human_annotation is not None
+        assert trial.human_annotation.author == "simulator"
+        row = next(r for r in payload["trials"]
+                   if (r["object"], r["trial_id"]) == (trial.object, trial.trial_id))
+        assert row["grasp_step"] == trial.ground_truth["grasp_step"]
+    # the same trials again are refused (append-only store), with exit code 2
+    assert main(["simulate", "--out", str(out), "--objects", "sandwich", "--trials", "1",
+                 "--no-video", "-q"]) == 2
+    assert "already exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--objects", "rice_ball,banana"], "--objects"),
+    (["--objects", "sandwich,sandwich"], "--objects"),
+    (["--trials", "0"], "--trials"),
+])
+def test_simulate_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                       argv: list[str], field: str) -> None:
+    assert main(["simulate", "--out", str(tmp_path / "DS"), "--no-video", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and field in err and err.count("\n") == 1
+    assert not (tmp_path / "DS").exists()
+
+
+def test_contact_sheet_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "sheet.png"
+    assert main(["contact-sheet", "--out", str(png), "--objects", "sponge_cake", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["png"] == str(png)
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
