@@ -16,8 +16,9 @@ from graspstate.errors import InputError
 
 
 def register(app: App) -> None:
-    app.command("control", "closed-loop grip-force adjustment with the GSP and simulated "
-                           "transport on fresh simulated trials (paper §IV-C-3)",
+    app.command("control", "closed-loop grip-force adjustment with the GSP (paper §IV-C-3): "
+                           "fresh simulated trials plus simulated transport (--sim), or one "
+                           "grasp on a Toyota HSR with XELA fingertips (--robot hsr)",
                 _configure_control, _run_control)
     app.command("stability", "the paper's stability protocol: train the GSP on DS, run the "
                              "closed loop on 3 objects x 3 fresh simulated trials, table + PNG",
