@@ -1,10 +1,10 @@
 """Where a study lives: a journal file (one machine, many processes) or PostgreSQL (many).
 
 ``--storage`` is either a file path, opened as Optuna's :class:`JournalStorage` on a
-:class:`JournalFileBackend` (append-only log, safe for several processes of one machine;
-Optuna advises against SQLite for parallel workers), or a ``postgresql://`` URL, opened as
-:class:`RDBStorage` with heartbeats so a trial of a killed worker is failed after a grace
-period instead of blocking the study forever.
+journal file (append-only log, safe for several processes of one machine; Optuna advises
+against SQLite for parallel workers; see :class:`FlushedJournalFileBackend`), or a
+``postgresql://`` URL, opened as :class:`RDBStorage` with heartbeats so a trial of a killed
+worker is failed after a grace period instead of blocking the study forever.
 
 Workers agree on the trial count through a *claim lock* held while counting the study's
 trials and asking for the next one: an ``fcntl`` lock on ``<journal>.claim.lock`` for a
@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
+import os
 import threading
 import warnings
 from collections.abc import Iterator
@@ -33,6 +35,31 @@ from graspstate.errors import InputError
 POSTGRES_SCHEMES = ("postgresql://", "postgresql+psycopg2://", "postgres://")
 HEARTBEAT_INTERVAL_S = 20
 HEARTBEAT_GRACE_S = 120
+
+
+class FlushedJournalFileBackend(JournalFileBackend):
+    """Optuna's journal file, each append flushed to the OS but not ``fsync``-ed.
+
+    Same file format, same lock (a symlink lock next to the file, valid on NFS too), same
+    reader; other processes see every append at once, since they read through the OS page
+    cache. What changes is durability against a power cut or kernel crash: Optuna's backend
+    fsyncs every operation (3.6 ms each on this project's VM disk, and a trial is about 12
+    operations), which made the storage slower than the trial itself. :meth:`sync` fsyncs the
+    file; every worker calls it when it stops.
+    """
+
+    def append_logs(self, logs: list[dict[str, Any]]) -> None:
+        text = "\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n"
+        self._lock.acquire()
+        try:
+            with open(self._file_path, "ab") as fh:
+                fh.write(text.encode("utf-8"))
+        finally:
+            self._lock.release()
+
+    def sync(self) -> None:
+        with open(self._file_path, "ab") as fh:
+            os.fsync(fh.fileno())
 
 
 def is_postgres_url(spec: str) -> bool:
@@ -69,6 +96,7 @@ class StudyStorage:
     spec: str
     storage: BaseStorage
     _engine: Any = field(default=None, repr=False)
+    _journal: FlushedJournalFileBackend | None = field(default=None, repr=False)
 
     @property
     def is_postgres(self) -> bool:
@@ -115,6 +143,8 @@ class StudyStorage:
             thread.join()
 
     def close(self) -> None:
+        if self._journal is not None:
+            self._journal.sync()
         if self._engine is not None:
             self._engine.dispose()
             self._engine = None
@@ -144,8 +174,8 @@ def open_storage(spec: str | Path) -> StudyStorage:
         raise InputError("storage is a folder; give a journal file path inside it",
                          field="--storage", value=spec)
     path.parent.mkdir(parents=True, exist_ok=True)
-    storage = JournalStorage(JournalFileBackend(str(path)))
-    return StudyStorage(spec=str(path), storage=storage)
+    backend = FlushedJournalFileBackend(str(path))
+    return StudyStorage(spec=str(path), storage=JournalStorage(backend), _journal=backend)
 
 
 def _open_postgres(spec: str) -> StudyStorage:
