@@ -165,7 +165,7 @@ def test_objective_equals_the_evaluation_modules_predictability_rmse(tune_datase
     objective = build_objective(tune_dataset, radius="arpack")
     for params in (SMALL, load_params(None), {**SMALL, "encoding": "onehot"}):
         assert full_rmse(objective, params) == pytest.approx(
-            predictability_rmse(by_object, params), rel=1e-9)
+            predictability_rmse(by_object, params, dtype=np.float64), rel=1e-9)
 
 
 def test_reservoirpy_on_the_same_matrices_gives_the_same_rmse(tune_dataset):
