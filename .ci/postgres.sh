@@ -4,7 +4,8 @@
 #   GRASPSTATE_TEST_POSTGRES_URL=postgresql://graspstate:<password>@127.0.0.1:<port>/graspstate_test
 # and stops the server when the sourcing shell exits. On failure it prints why and returns
 # without failing CI itself; the test then fails (CI=true) and names this script.
-# Needs: Debian's postgresql package (installed here with apt-get when missing and we are root).
+# Needs: Debian's postgresql package (installed here with apt-get when missing and we are root,
+# unless GRASPSTATE_PG_NO_INSTALL is set, as the tests do outside CI).
 
 _gs_pg_log() { echo "postgres.sh: $*" >&2; }
 
@@ -29,6 +30,10 @@ _gs_pg_as() {  # run a command as the server's owner (initdb and postgres refuse
 _gs_pg_setup() {
   local bindir port password tmp
   if ! bindir=$(_gs_pg_bindir); then
+    if [ -n "${GRASPSTATE_PG_NO_INSTALL:-}" ]; then
+      _gs_pg_log "PostgreSQL is not installed (apt-get install postgresql; CI installs it itself)"
+      return 1
+    fi
     if [ "$(id -u)" -ne 0 ]; then
       _gs_pg_log "PostgreSQL is not installed and we are not root: cannot apt-get install it"
       return 1

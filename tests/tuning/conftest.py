@@ -35,13 +35,14 @@ def postgres_url() -> Iterator[str]:
     if in_ci:
         pytest.fail("CI: GRASPSTATE_TEST_POSTGRES_URL is not set; .ci/postgres.sh could not "
                     "start a PostgreSQL server (see its messages above the test output)")
-    # Outside CI: let the same script start a private server, kept alive while its shell waits
-    # on stdin; closing stdin ends the shell, whose EXIT trap stops the server.
+    # Outside CI: let the same script start a private server (never installing packages),
+    # kept alive while its shell waits on stdin; closing stdin ends the shell, whose EXIT trap
+    # stops the server.
     proc = subprocess.Popen(
         ["bash", "-c", "source .ci/postgres.sh >&2 && [ -n \"${GRASPSTATE_TEST_POSTGRES_URL:-}\" ]"
                        " && echo \"$GRASPSTATE_TEST_POSTGRES_URL\" && read -r _"],
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+        text=True, env={**os.environ, "GRASPSTATE_PG_NO_INSTALL": "1"})
     assert proc.stdout is not None and proc.stdin is not None
     line = proc.stdout.readline().strip()
     if not line:
