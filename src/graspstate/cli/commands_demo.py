@@ -1,0 +1,223 @@
+"""``graspstate demo``: the whole framework end to end on the simulated rig.
+
+1. simulate the paper's dataset (3 objects x 4 trials, video, physics ground truth);
+2. Supervisor Generator evaluation with 0/1/2 references (paper Table I protocol);
+3. the field workflow: keep the human labels of two trials per object, let the supervisor
+   label the other two (2-shot), and score those labels against the physics;
+4. GSP predictability on the human labels (4-fold CV, paper Table III);
+5. train the GSP on the field labels (2 human + 2 supervisor per object);
+6. closed-loop grasping and transport on fresh simulated trials (paper Table IV).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.table import Table
+
+from graspstate.cli.app import App, Output, fmt
+
+ANCHORS_PER_OBJECT = 2
+
+
+def register(app: App) -> None:
+    app.command("demo", "the whole pipeline on the simulated rig: simulate, label, train, "
+                "grasp, and the paper's tables", _configure, _run)
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("demo_out"),
+                   help="output folder (default: demo_out; replaced if it holds a demo)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trials", type=int, default=4, help="simulated trials per object")
+    p.add_argument("--control-trials", type=int, default=3,
+                   help="closed-loop trials per object")
+    p.add_argument("--backend", default="heuristic",
+                   help="supervisor backend (default: heuristic, offline)")
+    p.add_argument("--params", type=Path, help="GSP hyperparameter file (default: the paper's)")
+
+
+def _prepare_out(out: Path) -> None:
+    if out.exists():
+        if not (out / "demo.json").exists() and any(out.iterdir()):
+            from graspstate.errors import InputError
+
+            raise InputError("exists and is not an earlier demo output; choose another --out",
+                             file=out)
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+
+
+def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int = 3,
+             backend_name: str = "heuristic", params_path: Path | None = None,
+             output: Output | None = None) -> dict[str, Any]:
+    from graspstate.data.atomic import atomic_write_json
+    from graspstate.data.store import Dataset
+    from graspstate.evaluation.gsp import predictability, prepare
+    from graspstate.evaluation.sg import evaluate_sg
+    from graspstate.evaluation.stability import fit_predictor, run_stability, used_seeds
+    from graspstate.features import step_times, trial_states
+    from graspstate.metrics import score
+    from graspstate.predictor.params import load_params
+    from graspstate.sim import PAPER_OBJECTS, simulate_dataset
+    from graspstate.supervisor.backends import make_backend
+    from graspstate.supervisor.runner import label_dataset
+
+    info = output.info if output is not None else (lambda m: None)
+    _prepare_out(out)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    info(f"1/6 simulating {len(PAPER_OBJECTS)} objects x {n_trials} trials ...")
+    ds = simulate_dataset(out / "dataset", objects=PAPER_OBJECTS, n_trials=n_trials, seed=seed)
+    timings["simulate_s"] = time.perf_counter() - t0
+
+    backend = make_backend(backend_name)
+    t0 = time.perf_counter()
+    info(f"2/6 supervisor evaluation ({backend.name}, 0/1/2 references) ...")
+    sg = evaluate_sg(ds, backend, shots=(0, 1, 2))
+    timings["sg_evaluation_s"] = time.perf_counter() - t0
+
+    # 3. Field workflow: two human anchors per object, the supervisor labels the rest.
+    t0 = time.perf_counter()
+    info("3/6 supervisor labels the unannotated trials (2 references each) ...")
+    field = Dataset.create(out / "field")
+    staged = []
+    for obj in ds.objects():
+        for i, trial in enumerate(ds.trials(obj)):
+            keep = i < ANCHORS_PER_OBJECT
+            staged.append(replace(trial, annotations=trial.annotations if keep else []))
+    field.add_trials(staged)
+    summary = label_dataset(field, backend, shots=ANCHORS_PER_OBJECT)
+    label_scores: dict[str, Any] = {}
+    for obj in field.objects():
+        y, p = [], []
+        for trial in field.trials(obj):
+            if trial.human_annotation is not None:
+                continue
+            gt = trial.ground_truth
+            assert gt is not None
+            from graspstate.features import labels_from_times
+
+            y.append(labels_from_times(step_times(trial), gt["t_grasp_s"], gt["t_deform_s"]))
+            states = trial_states(trial)
+            p.append(states if states is not None else np.full(trial.n_steps, -1))
+        label_scores[obj] = score(np.concatenate(y), np.concatenate(p)) if y else None
+    timings["label_s"] = time.perf_counter() - t0
+
+    params = load_params(params_path)
+    t0 = time.perf_counter()
+    info("4/6 GSP predictability (4-fold CV on the human labels) ...")
+    gsp = predictability(prepare({o: list(ds.trials(o)) for o in ds.objects()}), params)
+    timings["gsp_predictability_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    info("5/6 training the GSP on 2 human + 2 supervisor labels per object ...")
+    model = fit_predictor(field, field.objects(), params)
+    model_path = out / "gsp_model"
+    model.save(model_path)
+    timings["train_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    info(f"6/6 closed-loop grasping on {control_trials} fresh trials per object ...")
+    runs = Dataset.create(out / "runs")
+    stability = run_stability(model, field.objects(), n_trials=control_trials, seed=seed,
+                              runs=runs, exclude_seeds=used_seeds(ds),
+                              figure=out / "stability.png")
+    timings["control_s"] = time.perf_counter() - t0
+
+    report = {
+        "out": str(out), "seed": seed, "backend": backend.name, "model": backend.model,
+        "dataset": str(ds.root), "field_dataset": str(field.root), "runs": str(runs.root),
+        "gsp_model": str(model_path), "stability_figure": str(out / "stability.png"),
+        "sg_evaluation": {"per_object": sg["per_object"], "mean": sg["mean"],
+                          "paper": sg["paper"]},
+        "field_labels": {"summary": summary.to_json(), "vs_ground_truth": label_scores},
+        "gsp_predictability": {o: {m: r[m] for m in ("accuracy", "f1", "iou_appropriate")}
+                               | {"paper": r.get("paper")}
+                               for o, r in gsp["per_object"].items()},
+        "stability": {"trials": stability["trials"], "per_object": stability["per_object"],
+                      "overall": stability["overall"]},
+        "timings_s": timings,
+    }
+    atomic_write_json(out / "demo.json", report)
+    return report
+
+
+def _run(args: argparse.Namespace, out: Output) -> int:
+    report = run_demo(args.out, seed=args.seed, n_trials=args.trials,
+                      control_trials=args.control_trials, backend_name=args.backend,
+                      params_path=args.params, output=out)
+    out.emit(report, lambda c: _render(c, report))
+    return 0
+
+
+def _render(console: Any, r: dict[str, Any]) -> None:
+    sg = r["sg_evaluation"]
+    t = Table(title=f"Supervisor Generator ({r['backend']}): accuracy / F1 per number of "
+              "references (paper in brackets)")
+    t.add_column("object")
+    for k in ("0", "1", "2"):
+        t.add_column(f"{k} refs", justify="right")
+    for obj, row in sg["per_object"].items():
+        paper = sg["paper"].get(obj, {})
+        cells = []
+        for k in ("0", "1", "2"):
+            pk = paper.get(k)
+            ours = f"{fmt(row[k]['accuracy'])} / {fmt(row[k]['f1'])}"
+            cells.append(ours + (f" [{fmt(pk['accuracy'])} / {fmt(pk['f1'])}]" if pk else ""))
+        t.add_row(obj, *cells)
+    console.print(t)
+
+    t = Table(title="Field labels: 2 human anchors, supervisor labels the rest "
+              "(scored against the physics)")
+    for col in ("object", "labelled", "accuracy", "F1", "IoU@A"):
+        t.add_column(col, justify="right")
+    per = r["field_labels"]["summary"].get("per_object", {})
+    for obj, s in r["field_labels"]["vs_ground_truth"].items():
+        n = per.get(obj, {}).get("targets", "")
+        if s is None:
+            t.add_row(obj, str(n), "—", "—", "—")
+        else:
+            t.add_row(obj, str(n), fmt(s["accuracy"]), fmt(s["f1"]), fmt(s["iou_appropriate"]))
+    console.print(t)
+
+    t = Table(title="GSP predictability, 4-fold CV on human labels (paper in brackets)")
+    for col in ("object", "accuracy", "F1", "IoU@Appropriate"):
+        t.add_column(col, justify="right")
+    for obj, s in r["gsp_predictability"].items():
+        p = s.get("paper") or {}
+        t.add_row(obj, *(f"{fmt(s[m])} [{fmt(p.get(m))}]"
+                         for m in ("accuracy", "f1", "iou_appropriate")))
+    console.print(t)
+
+    st = r["stability"]
+    t = Table(title="Closed-loop stability on fresh simulated trials (paper in brackets)")
+    for col in ("object", "accuracy", "F1", "IoU@Appropriate", "held in interval",
+                "transport ok"):
+        t.add_column(col, justify="right")
+    rows = [*st["per_object"].items(), ("all objects", st["overall"])]
+    for obj, s in rows:
+        p = s.get("paper") or {}
+        trials = [x for x in st["trials"] if obj == "all objects" or x["object"] == obj]
+        held = sum(bool(x["in_appropriate_interval"]) for x in trials)
+        ok = sum(bool(x["transport_success"]) for x in trials)
+        t.add_row(obj, *(f"{fmt(s[m])} [{fmt(p.get(m))}]"
+                         for m in ("accuracy", "f1", "iou_appropriate")),
+                  f"{held}/{len(trials)}", f"{ok}/{len(trials)}")
+    console.print(t)
+    t = Table(title="Chosen grip force per closed-loop trial")
+    for col in ("object", "trial", "chosen (N)", "in interval", "transport"):
+        t.add_column(col, justify="right")
+    for x in st["trials"]:
+        t.add_row(x["object"], x.get("trial_id", ""), fmt(x["chosen_force_N"], 1),
+                  "yes" if x["in_appropriate_interval"] else "no",
+                  "ok" if x["transport_success"] else "failed")
+    console.print(t)
+    console.print(f"outputs in {r['out']}: dataset/, field/, runs/, gsp_model, "
+                  f"stability.png, demo.json")
