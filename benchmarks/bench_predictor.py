@@ -2,10 +2,11 @@
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_predictor.py [--quick]
 
-Prints: the largest state difference to ReservoirPy (float64, must be <= 1e-9) and of
-float32 to float64; medians and ratios for reservoir build, fit on 3x14 steps, one online
-step (reservoir + readout), a 14-step run, predict 14 steps, partial_fit of one trial; the
-ratio targets of issue 4 with PASS/FAIL; which readout encoding predicts better on the
+Prints: the largest state difference to ReservoirPy (float64, must be <= 1e-9) and
+of float32 to float64; best-of-rounds times and ratios for reservoir build, fit on 3x14
+steps, one online step (reservoir + readout), a 14-step run, predict 14 steps, partial_fit
+of one trial; what bounds the step (bytes of W per step against a measured streaming
+rate); the ratio targets of issue 4 with PASS/FAIL; which readout encoding predicts better on the
 simulated default dataset; and whether float32 gives the same predicted classes as float64
 on every evaluation split (which decides the default precision).
 
@@ -30,8 +31,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def median_s(fn: Callable[[], object], reps: int, warmup: int = 3,
-             setup: Callable[[], object] | None = None) -> float:
+def best_s(fn: Callable[[], object], reps: int, warmup: int = 3,
+           setup: Callable[[], object] | None = None) -> float:
+    """Fastest of ``reps`` timed calls (the machine is shared: the minimum is the figure
+    least disturbed by other processes; both libraries are measured the same way)."""
     for _ in range(warmup):
         if setup:
             setup()
@@ -43,11 +46,11 @@ def median_s(fn: Callable[[], object], reps: int, warmup: int = 3,
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return float(np.median(times))
+    return float(np.min(times))
 
 
 def per_call_s(fn: Callable[[], object], calls: int, rounds: int) -> float:
-    """Median over rounds of the mean time of ``calls`` back-to-back calls."""
+    """Fastest over rounds of the mean time of ``calls`` back-to-back calls."""
     for _ in range(min(calls, 200)):
         fn()
     out = []
@@ -56,7 +59,7 @@ def per_call_s(fn: Callable[[], object], calls: int, rounds: int) -> float:
         for _ in range(calls):
             fn()
         out.append((time.perf_counter() - t) / calls)
-    return float(np.median(out))
+    return float(np.min(out))
 
 
 def fmt_t(seconds: float) -> str:
@@ -142,8 +145,8 @@ def main() -> int:
         r.initialize(U[:1])
 
     reps = max(5, int(20 * q))
-    rows.append(("reservoir build (cold, new seed)", median_s(ours_build, reps),
-                 median_s(rpy_build, reps)))
+    rows.append(("reservoir build (cold, new seed)", best_s(ours_build, reps),
+                 best_s(rpy_build, reps)))
 
     g32 = gsp[np.float32]
     raws = [labelled_steps(t)[0] for t in trials[:3]]
@@ -153,9 +156,9 @@ def main() -> int:
         model = rpy_reservoir(esn64) >> Ridge(ridge=params["ridge"])
         model.fit(U_list, Y_list)
 
-    rows.append(("fit on 3 x 14 steps", median_s(lambda: g32.fit_features(obj, raws, sts),
+    rows.append(("fit on 3 x 14 steps", best_s(lambda: g32.fit_features(obj, raws, sts),
                                                    max(10, int(50 * q))),
-                 median_s(rpy_fit, max(5, int(20 * q)))))
+                 best_s(rpy_fit, max(5, int(20 * q)))))
 
     u_t = U[5].astype(np.float32)
     rp_model = rpy_reservoir(esn64) >> Ridge(ridge=params["ridge"])
@@ -181,10 +184,13 @@ def main() -> int:
     def refit() -> None:
         g32.fit(obj, trials[:3])
 
-    pf = median_s(lambda: g32.partial_fit(obj, trials[3]), max(10, int(40 * q)), setup=refit)
+    pf = best_s(lambda: g32.partial_fit(obj, trials[3]), max(10, int(40 * q)), setup=refit)
     rows.append(("partial_fit of one trial", pf, None))
+    pf_refit = best_s(lambda: g32.partial_fit(obj, trials[3], refit_scaler=True),
+                      max(10, int(40 * q)), setup=refit)
+    rows.append(("  partial_fit, refit_scaler=True", pf_refit, None))
     g64 = gsp[np.float64]
-    pf64 = median_s(lambda: g64.partial_fit(obj, trials[3]), max(10, int(40 * q)),
+    pf64 = best_s(lambda: g64.partial_fit(obj, trials[3]), max(10, int(40 * q)),
                     setup=lambda: g64.fit(obj, trials[:3]))
     rows.append(("  partial_fit, float64", pf64, None))
     t64_step = per_call_s(lambda: g64.step(U[5]), calls, rounds)
@@ -203,10 +209,27 @@ def main() -> int:
           f"{fmt_t(per_step_rpy).strip()})")
     layout = esn32._perm
     if layout is not None:
+        from graspstate.predictor import simd
+
         print(f"  perm layout: {layout.vals.size // 16} slots for {esn32.W_.nnz} non-zeros "
               f"({layout.vals.size / esn32.W_.nnz:.2f}x), {layout.bytes_per_step / 1024:.0f} "
               f"KiB of W per step (dense float32 {esn32.n_units_ ** 2 * 4 / 1024:.0f} KiB, "
               f"CSR float64 {esn32.W_.nnz * 12 / 1024:.0f} KiB)")
+        # the bound: streaming rate of a cache-resident matrix, measured with BLAS sgemv
+        xs = np.zeros(layout.padded_x, dtype=np.float32)
+        xs[: esn32.n_units_] = 0.1
+        rs = np.zeros(layout.padded_out, dtype=np.float32)
+        t_mv = per_call_s(lambda: simd.perm_matvec(layout, xs, rs), calls, rounds)
+        side = int(np.sqrt(layout.bytes_per_step / 4))
+        a = np.random.default_rng(1).random((side, side), dtype=np.float32)
+        v = np.ones(side, dtype=np.float32)
+        t_gemv = per_call_s(lambda: a @ v, calls, rounds)
+        rate = a.nbytes / t_gemv
+        print(f"  W·x alone (perm, via ctypes): {fmt_t(t_mv).strip()}; BLAS sgemv streams a "
+              f"{a.nbytes / 1024:.0f} KiB float32 matrix at {rate / 1e9:.0f} GB/s, so "
+              f"{layout.bytes_per_step / 1024:.0f} KiB cost >= "
+              f"{fmt_t(layout.bytes_per_step / rate).strip()} -> kernel at "
+              f"{layout.bytes_per_step / rate / t_mv:.0%} of that bound")
 
     # ------------------------------------------------------------ targets
     targets = [

@@ -80,6 +80,12 @@ def test_predictability_shape_and_fold_means(dataset):
             assert 0.0 <= r[m] <= 1.0
         assert set(r["baselines"]) == {"force_threshold", "logistic_regression"}
         assert [s["test"] for s in r["splits"]] == [["t0"], ["t1"], ["t2"], ["t3"]]
+        assert len(r["transitions"]) == 4
+    # rice_ball trials: grasp_step 2 + i % 2, deform_step 8 - i % 2 (see the fixture)
+    tr = res["per_object"]["rice_ball"]["transitions"]
+    assert [t["grasp_step"] for t in tr] == [2, 3, 2, 3]
+    assert [t["deform_step"] for t in tr] == [8, 7, 8, 7]
+    assert [t["appropriate_steps"] for t in tr] == [6, 4, 6, 4]
     # one fold by hand: train on t1..t3, test t0, score the next-step pairs
     gsp = GraspStatePredictor.from_params(SMALL).fit("rice_ball", dataset["rice_ball"][1:])
     pred = gsp.predict(dataset["rice_ball"][0])

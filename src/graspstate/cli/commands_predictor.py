@@ -12,7 +12,7 @@ from rich.table import Table
 from graspstate.cli.app import App, Output, fmt
 from graspstate.errors import InputError
 
-DTYPE_CHOICES = ("float64", "float32")
+DTYPE_CHOICES = ("float32", "float64")
 
 
 def register(app: App) -> None:
@@ -29,8 +29,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--objects", nargs="+", help="only these objects (default: all)")
     p.add_argument("--params", type=Path, default=None,
                    help="hyperparameter file (default: the paper's Table II)")
-    p.add_argument("--dtype", choices=DTYPE_CHOICES, default="float64",
-                   help="reservoir precision (float32 is faster, states within 1e-5)")
+    p.add_argument("--dtype", choices=DTYPE_CHOICES, default="float32",
+                   help="reservoir precision (default float32: same classes as float64 on "
+                        "the benchmark's evaluation splits, states within 1e-5; float64 "
+                        "equals ReservoirPy to 1e-9)")
 
 
 def _load_trials(args: argparse.Namespace, out: Output, *, require_all: bool

@@ -70,6 +70,25 @@ def _as_prepared(data: Mapping[str, Sequence[Any]]) -> dict[str, list[LabelledTr
     return out
 
 
+def label_transitions(trials: Sequence[LabelledTrial]) -> list[dict[str, Any]]:
+    """Per trial: first appropriate step, first excessive step, number of appropriate steps.
+
+    A one-step-ahead predictor must announce each transition one step early from u_t alone;
+    when these steps differ between an object's trials at similar u_t, a few errors per
+    trial are unavoidable, and short appropriate intervals turn one error into a large IoU
+    loss (one wrong step of a 3-step interval: IoU 0.5–0.75).
+    """
+    out = []
+    for t in trials:
+        grasp = np.flatnonzero(t.states >= 1)
+        deform = np.flatnonzero(t.states == 2)
+        out.append({"trial_id": t.trial_id,
+                    "grasp_step": int(grasp[0]) if grasp.size else None,
+                    "deform_step": int(deform[0]) if deform.size else None,
+                    "appropriate_steps": int(np.count_nonzero(t.states == 1))})
+    return out
+
+
 def _predictor(params: Mapping[str, Any], dtype: Any) -> GraspStatePredictor:
     return GraspStatePredictor.from_params(dict(params), dtype=dtype)
 
@@ -140,13 +159,14 @@ def _run_splits(gsp: GraspStatePredictor, obj: str, trials: list[LabelledTrial],
 
 
 def predictability(trials_by_object: Mapping[str, Sequence[Any]], params: Mapping[str, Any],
-                   *, n_folds: int = 4, dtype: Any = np.float64, baselines: bool = True
+                   *, n_folds: int = 4, dtype: Any = np.float32, baselines: bool = True
                    ) -> dict[str, Any]:
     """Per object, k-fold CV: mean (and spread) of the three metrics over folds.
 
     Returns ``{"protocol", "n_folds", "params", "per_object": {obj: {"accuracy", "f1",
     "iou_appropriate", "std", "min", "n_splits", "n_trials", "paper", "baselines",
-    "splits"}}, "all_objects": {...}}``.
+    "splits", "transitions"}}, "all_objects": {...}}`` (``transitions``: see
+    :func:`label_transitions`).
     """
     checked = check_params(dict(params))
     data = _as_prepared(trials_by_object)
@@ -156,6 +176,7 @@ def predictability(trials_by_object: Mapping[str, Sequence[Any]], params: Mappin
         res = _run_splits(gsp, obj, trials, kfold_splits(len(trials), n_folds), baselines)
         res["n_trials"] = len(trials)
         res["paper"] = PAPER_PREDICTABILITY.get(obj)
+        res["transitions"] = label_transitions(trials)
         per_object[obj] = res
     return {"protocol": "predictability", "n_folds": n_folds, "params": checked,
             "dtype": np.dtype(dtype).name, "per_object": per_object,
@@ -176,7 +197,7 @@ def _across_objects(per_object: Mapping[str, Mapping[str, Any]], baselines: bool
 
 
 def adaptability(trials_by_object: Mapping[str, Sequence[Any]], params: Mapping[str, Any],
-                 *, n_train: Sequence[int] = (1, 2, 3), dtype: Any = np.float64,
+                 *, n_train: Sequence[int] = (1, 2, 3), dtype: Any = np.float32,
                  baselines: bool = True, max_splits: int | None = None
                  ) -> dict[str, Any]:
     """Per object and training-set size n: every n-subset trains, the rest test.
@@ -208,7 +229,7 @@ def adaptability(trials_by_object: Mapping[str, Sequence[Any]], params: Mapping[
 
 def predictability_rmse(trials_by_object: Mapping[str, Sequence[Any]],
                         params: Mapping[str, Any], *, n_folds: int = 4,
-                        dtype: Any = np.float64) -> float:
+                        dtype: Any = np.float32) -> float:
     """The tuning objective: RMSE of the *ordinal* readout output ŷ_t against s_{t+1}
     over every test pair of the predictability protocol, all objects pooled.
 
@@ -237,7 +258,7 @@ def predictability_rmse(trials_by_object: Mapping[str, Sequence[Any]],
 # ---------------------------------------------------------------- figure
 def adaptability_curves(trials_by_object: Mapping[str, Sequence[Any]],
                         params: Mapping[str, Any], *, n_small: int = 1, n_large: int = 3,
-                        dtype: Any = np.float64) -> dict[str, dict[str, Any]]:
+                        dtype: Any = np.float32) -> dict[str, dict[str, Any]]:
     """For the figure: per object, the last trial's truth and the predictions after training
     on its first ``n_small`` and first ``n_large`` trials (fewer if the object has fewer)."""
     checked = check_params(dict(params))

@@ -11,9 +11,8 @@ W, one for W_in, one for b, so changing one never moves the others):
 
 - ``W`` (n×n, sparse): exactly ``round(c·n²)`` non-zeros at uniformly random positions,
   values N(0, 1), then rescaled so that its spectral radius ρ(W) = max |λ_i(W)| equals
-  ``spectral_radius``. ρ is computed by implicitly restarted Arnoldi (ARPACK, largest
-  magnitude eigenvalue) to a relative tolerance of ``SR_TOL``; the dense LAPACK eigenvalue
-  solver is the fallback if Arnoldi does not converge.
+  ``spectral_radius`` (see :func:`spectral_radius` for how ρ is computed; the unscaled W
+  and its ρ are memoised per (n, c, seed)).
 - ``W_in`` (n×3): Bernoulli ±1 entries times ``input_scaling`` (ReservoirPy's default
   input initialiser), with ``input_connectivity`` the fraction of non-zero entries.
 - ``b`` (n,): Bernoulli ±1 times ``bias_scaling`` (ReservoirPy 0.3's default input bias).
@@ -26,8 +25,10 @@ read, chosen explicitly with ``sparsity_meaning``:
   ``c = 0.816``.
 
 Precision: ``dtype=np.float64`` computes states equal to ReservoirPy's to 1e-9 given the same
-matrices; ``dtype=np.float32`` keeps the float64 matrices as the reference (``W_`` etc. are
-always float64) and runs in single precision (states within 1e-5 of float64).
+matrices (CSR kernel, libm tanh); ``dtype=np.float32`` keeps the float64 matrices as the
+reference (``W_`` etc. are always float64) and runs in single precision (states within 1e-5
+of float64) on the AVX-512 ``perm`` layout of :mod:`graspstate.predictor.simd` where the CPU
+has it, else on a dense layout. ``docs/performance.md`` has the figures.
 """
 
 from __future__ import annotations

@@ -73,7 +73,9 @@ class GraspStatePredictor:
     """ESN + per-object ridge readouts; the paper's hyperparameters are the defaults.
 
     Hyperparameters: those of :class:`EchoStateNetwork` and :class:`RidgeReadout`, plus
-    ``dtype`` (compute precision). Learned state: ``esn_``, ``active_object_`` and one
+    ``dtype`` (compute precision; float32 by default: ``benchmarks/bench_predictor.py``
+    checks that it predicts the same classes as float64 on every evaluation split, with
+    states within 1e-5). Learned state: ``esn_``, ``active_object_`` and one
     :class:`ObjectReadout` per object (``objects()``, ``readout(obj)``, ``scaler(obj)``).
     """
 
@@ -81,7 +83,7 @@ class GraspStatePredictor:
                  spectral_radius: float = 0.366, sparsity: float = 0.816,
                  sparsity_meaning: str = "fraction_zero", leak_rate: float = 0.808,
                  ridge: float = 0.0045, encoding: str = "ordinal", seed: int = 0,
-                 dtype: Any = np.float64, esn: EchoStateNetwork | None = None) -> None:
+                 dtype: Any = np.float32, esn: EchoStateNetwork | None = None) -> None:
         self.n_units = n_units
         self.input_scaling = input_scaling
         self.spectral_radius = spectral_radius
@@ -107,7 +109,7 @@ class GraspStatePredictor:
         self._scores = np.empty(self._n_out)
 
     @classmethod
-    def from_params(cls, params: dict[str, Any], dtype: Any = np.float64
+    def from_params(cls, params: dict[str, Any], dtype: Any = np.float32
                     ) -> GraspStatePredictor:
         """A predictor from a hyperparameter dict (:func:`~graspstate.predictor.params.
         load_params`)."""
