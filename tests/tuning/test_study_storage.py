@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 
 import optuna
 import pytest
@@ -100,3 +102,33 @@ def test_same_seed_one_worker_repeats_itself(tmp_path):
 def test_unsupported_storage_is_an_input_error(spec):
     with pytest.raises(InputError, match="--storage"):
         open_storage(spec)
+
+
+def test_trials_of_dead_workers_do_not_block_the_budget(tmp_path):
+    journal = tmp_path / "j.journal"
+    request = _request(tmp_path, journal, n_trials=5, workers=1)
+    prepare_study(request, {"objects": ["a"]})
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a pid that no longer exists
+    store = open_storage(str(journal))
+    study = optuna.load_study(study_name="s", storage=store.storage)
+    labels = {"dead": f"{os.uname().nodename}:{gone.pid}", "unlabelled": None,
+              "other host": "some-other-host:1"}
+    numbers = {}
+    for name, label in labels.items():
+        trial = study.ask()
+        if label is not None:
+            trial.set_user_attr("worker", label)
+        numbers[name] = trial.number
+    store.close()
+
+    run_workers(request)
+    store = open_storage(str(journal))
+    trials = {t.number: t for t in
+              optuna.load_study(study_name="s", storage=store.storage).get_trials()}
+    store.close()
+    assert trials[numbers["dead"]].state == TrialState.FAIL
+    assert trials[numbers["unlabelled"]].state == TrialState.FAIL
+    assert trials[numbers["other host"]].state == TrialState.RUNNING  # may still be alive
+    finished = [t for t in trials.values() if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    assert len(finished) == 4  # 5 counted = 4 finished + the other host's running trial

@@ -15,7 +15,8 @@ workers, TPE's *constant liar* treats running trials as bad so workers do not cr
 The trial budget ``N`` is for the study, not per worker: each worker, under the storage's
 claim lock, counts the study's complete, pruned and running trials and asks for a new trial
 only while there are fewer than N. A failed trial (an exception) is recorded as FAIL, is not
-counted, and stops the worker with the error.
+counted, and stops the worker with the error. A trial whose worker died is failed too: on
+PostgreSQL by heartbeat, on a journal by :func:`fail_orphaned_trials`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import optuna
+from optuna.storages import BaseStorage
 from optuna.trial import TrialState
 
 from graspstate.errors import InputError
@@ -150,7 +152,6 @@ def run_worker(config: WorkerConfig) -> int:
             trial = _claim_trial(store, study, config.n_trials)
             if trial is None:
                 return ran
-            trial.set_user_attr("worker", f"{os.uname().nodename}:{os.getpid()}")
             with store.heartbeat(trial):
                 try:
                     value = evaluate_trial(trial, objective, config.base_params)
@@ -166,15 +167,60 @@ def run_worker(config: WorkerConfig) -> int:
         store.close()
 
 
+def worker_label() -> str:
+    """``host:pid`` of this process, stored on each trial it runs (user attr ``worker``)."""
+    return f"{os.uname().nodename}:{os.getpid()}"
+
+
 def _claim_trial(store: StudyStorage, study: optuna.Study,
                  n_trials: int) -> optuna.trial.Trial | None:
     with store.claim_lock(study.study_name):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            optuna.storages.fail_stale_trials(study)
+        if store.is_postgres:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                optuna.storages.fail_stale_trials(study)
+        else:
+            fail_orphaned_trials(study, store.storage)
         if count_trials(study) >= n_trials:
             return None
-        return study.ask()
+        trial = study.ask()
+        trial.set_user_attr("worker", worker_label())
+        return trial
+
+
+def fail_orphaned_trials(study: optuna.Study, storage: BaseStorage) -> list[int]:
+    """Mark FAIL the RUNNING trials of a journal study whose worker process is gone.
+
+    A journal has no heartbeats. But every worker asks for a trial and labels it ``host:pid``
+    under the claim lock, so, seen under that lock, a RUNNING trial with no label lost its
+    worker between the two, and one labelled with this host and a pid that no longer exists
+    lost it later (killed, crashed, machine rebooted). Trials of other hosts are left alone.
+    Returns the numbers of the trials failed, so a killed worker never blocks the budget.
+    """
+    host = os.uname().nodename
+    failed = []
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        label = t.user_attrs.get("worker")
+        if label is not None:
+            worker_host, _, pid = str(label).rpartition(":")
+            if worker_host != host or not pid.isdigit() or _pid_alive(int(pid)):
+                continue
+        try:
+            storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+        failed.append(t.number)
+    return failed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
 
 
 def _worker_main(config: WorkerConfig) -> None:
