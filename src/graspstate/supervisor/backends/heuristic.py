@@ -1,43 +1,41 @@
 """An offline, deterministic supervisor read from the composite video's pixels (no model).
 
-It is what it says: a two-threshold rule on two signals measured in every composite frame,
-not a vision-language model. It needs no network, so it makes the whole pipeline run
-offline, and it only reads pixels and frame times, so it runs the same on a real robot's
-composite videos (it never sees a trial's samples, annotations or simulator ground truth).
+It is what it says: threshold rules on three signals measured in every composite frame,
+calibrated on the references, not a vision-language model. It needs no network, so it makes
+the whole pipeline run offline, and it only reads pixels and frame times, so it runs the
+same on a real robot's composite videos (it never sees a trial's samples, annotations or
+simulator ground truth).
 
-Signals per frame ``i`` (frame times from the MP4's timestamps), from the heatmap half:
-``z[i, f, j]`` is the intensity of taxel ``j`` of finger ``f`` decoded from its cell colour
-(fraction of the object's colour scale, :func:`graspstate.video.decode_heatmap`), and
+Signals per frame ``i`` (frame times from the MP4's timestamps). From the heatmap half, with
+``z[i, f, j]`` the intensity of taxel ``j`` of finger ``f`` decoded from its cell colour
+(fraction of the object's colour scale, :func:`graspstate.video.decode_heatmap`):
 
 - ``contact[i] = min_f mean_j [z[i, f, j] > CONTACT_LEVEL]``: the share of the pad in
   contact on the less-covered finger. The paper's ``t_grasp`` is when no gap is left between
   gripper and object: both pads lie on the object, not just touch it at one point;
 - ``pressure[i] = max_f mean_j z[i, f, j]``: the mean pressure of the harder-pressed pad, a
-  proxy of how far the fingers have pushed into the object (``t_deform``: dents appear);
+  proxy of how far the fingers have pushed into the object;
 
 and from the camera half, ``change[i, g]``: the mean absolute grey-level difference (0..1)
-between frames ``i`` and ``g`` after 4x4 box averaging: how much the scene (the object's
-outline under the fingers) has changed since the grasp frame ``g``.
+between frames ``i`` and ``g`` after 4x4 box averaging: how much the object's outline under
+the fingers has changed since the grasp frame ``g`` (``t_deform``: dents appear). The
+tactile signals are smoothed by a running median of 3 frames (compression noise).
 
-The tactile signals are smoothed by a running median of 3 frames (compression noise). Rule:
-``t_grasp`` = first frame with ``contact >= theta_grasp``; ``t_deform`` = first frame at or
-after the grasp frame with ``deform_signal >= theta_deform``, where the deformation signal is
-the pressure or the camera change since the grasp.
+Calibration, one threshold per reference and signal: for an event at the human time
+``tau`` searched from frame ``s``, ``lo`` is the signal's maximum over the frames from ``s``
+to just before ``tau`` and ``hi`` its maximum over the frames from ``tau`` to
+``tau + TOLERANCE_S``; the threshold ``(lo + hi) / 2`` (``hi`` when no frame precedes ``tau``)
+puts the first crossing at ``tau`` or at most ``TOLERANCE_S`` later on that reference.
 
-Calibration on the k human-annotated references: a reference's level for an event at time
-``tau`` is the mid-point of the signal between the last frame before ``tau`` and the first at
-or after it. The threshold is the candidate among the references' levels (and their median)
-that minimises the summed absolute time error over the references, ties going to the one
-nearest the median; with one reference it is that reference's level. The deformation signal
-is the pressure unless, with k >= 2, the camera change has the smaller leave-one-out time
-error over the references (each reference predicted with the threshold fitted on the
-others). With k = 0 the documented defaults apply: ``DEFAULT_GRASP_CONTACT`` (three quarters
-of both pads in contact) and ``DEFAULT_DEFORM_PRESSURE`` (half of the object's colour scale).
+Prediction: ``t_grasp`` is the mean, over the references, of the first time ``contact``
+reaches each reference's threshold; from the grasp frame ``g`` on, ``t_deform`` is the mean
+over the references and over the two deformation cues (pressure, camera change since ``g``)
+of the first time the cue reaches that reference's threshold: the tactile and the visual
+evidence are averaged. A signal that never reaches a threshold gives the last frame's time.
+With k = 0 the documented defaults apply: ``DEFAULT_GRASP_CONTACT`` (three quarters of both
+pads in contact) and ``DEFAULT_DEFORM_PRESSURE`` (half of the object's colour scale).
 
-Why these signals: on simulated trials the share of the pad in contact marks the grasp far
-better than the mean heatmap intensity or the camera change against the first frame (one
-finger often touches first and pushes the object before the other lies flat); see
-``docs/supervisor.md`` for the measurements.
+How the signals and the averaging were chosen is measured in ``docs/supervisor.md``.
 """
 
 from __future__ import annotations
@@ -54,12 +52,13 @@ from graspstate.supervisor.backends.base import Backend, BackendReply
 from graspstate.supervisor.prompt import LabelRequest, VideoRef
 from graspstate.video import Composite, camera_region, decode_heatmap, format_mmss
 
-MODEL = "frames-v2"
+MODEL = "frames-v3"
 CONTACT_LEVEL = 0.01
-BOX = 4
-DEFORM_SIGNALS = ("pressure", "camera")
+TOLERANCE_S = 0.4
 DEFAULT_GRASP_CONTACT = 0.75
 DEFAULT_DEFORM_PRESSURE = 0.5
+BOX = 4
+DEFORM_CUES = ("pressure", "camera")
 
 
 @dataclass(frozen=True)
@@ -69,19 +68,22 @@ class FrameSignals:
     pressure: np.ndarray       # (F,) in [0, 1]
     gray: np.ndarray | None = None  # (F, h, w) box-averaged camera grey levels in [0, 1]
 
+    def frame_at(self, t_s: float) -> int:
+        """Index of the first frame at or after ``t_s`` (the last frame if none)."""
+        return int(min(np.searchsorted(self.times, t_s - 1e-6, side="left"),
+                       self.times.size - 1))
+
     def change_since(self, g: int) -> np.ndarray:
         """Camera change (F,) against frame ``g``; zeros without a camera."""
         if self.gray is None:
             return np.zeros_like(self.times)
         return np.abs(self.gray - self.gray[g]).mean(axis=(1, 2))
 
-    def deform_series(self, kind: str, g: int) -> np.ndarray:
+    def cue(self, kind: str, g: int) -> np.ndarray:
         return self.pressure if kind == "pressure" else self.change_since(g)
 
-    def frame_at(self, t_s: float) -> int:
-        """Index of the first frame at or after ``t_s`` (the last frame if none)."""
-        return int(min(np.searchsorted(self.times, t_s - 1e-6, side="left"),
-                       self.times.size - 1))
+    def cues(self) -> tuple[str, ...]:
+        return DEFORM_CUES if self.gray is not None else ("pressure",)
 
 
 def signals_from_taxels(times: np.ndarray, z: np.ndarray,
@@ -120,91 +122,67 @@ def _smooth(x: np.ndarray) -> np.ndarray:
     return np.median(np.stack([padded[:-2], padded[1:-1], padded[2:]]), axis=0)
 
 
-def crossing_level(signal: np.ndarray, idx: int) -> float:
-    """Mid-point between the signal just before frame ``idx`` and at it."""
-    before = signal[idx - 1] if idx > 0 else signal[idx]
-    return float((before + signal[idx]) / 2.0)
-
-
 def first_crossing(signal: np.ndarray, threshold: float, start: int = 0) -> int | None:
     hits = np.flatnonzero(signal[start:] >= threshold)
     return int(start + hits[0]) if hits.size else None
 
 
+def reference_threshold(signal: np.ndarray, times: np.ndarray, tau: float,
+                        start: int = 0) -> float:
+    """One reference's threshold for an event at ``tau`` searched from frame ``start``."""
+    i = max(int(min(np.searchsorted(times, tau - 1e-6, side="left"), times.size - 1)), start)
+    j = int(np.searchsorted(times, tau + TOLERANCE_S, side="right"))
+    hi = float(signal[i:max(j, i + 1)].max())
+    if i <= start:
+        return hi
+    return (float(signal[start:i].max()) + hi) / 2.0
+
+
+def crossing_time(signal: np.ndarray, times: np.ndarray, threshold: float,
+                  start: int = 0) -> float:
+    hit = first_crossing(signal, threshold, start)
+    return float(times[hit] if hit is not None else times[-1])
+
+
 @dataclass(frozen=True)
 class Calibration:
-    grasp_contact: float
-    deform_signal: str    # "pressure" or "camera"
-    deform_level: float
-    source: str           # "defaults" or "k references"
+    """Per-reference thresholds: ``grasp[r]`` on contact, ``deform[r][cue]``."""
 
-
-def _time_error(series: np.ndarray, times: np.ndarray, theta: float, start: int,
-                tau: float) -> float:
-    hit = first_crossing(series, theta, start)
-    return abs(float(times[hit] if hit is not None else times[-1]) - tau)
-
-
-def fit_threshold(refs: list[tuple[np.ndarray, np.ndarray, float, int]]) -> float:
-    """Threshold for one event from references (series, frame times, human time, start)."""
-    levels = [crossing_level(x, _frame_at(t, tau)) for x, t, tau, _ in refs]
-    median = float(np.median(levels))
-    best: tuple[float, float, float] | None = None
-    for theta in sorted({*levels, median}):
-        err = sum(_time_error(x, t, theta, start, tau) for x, t, tau, start in refs)
-        key = (round(err, 9), abs(theta - median), theta)
-        if best is None or key < best:
-            best = key
-    assert best is not None
-    return best[2]
-
-
-def _frame_at(times: np.ndarray, t_s: float) -> int:
-    return int(min(np.searchsorted(times, t_s - 1e-6, side="left"), times.size - 1))
+    grasp: tuple[float, ...]
+    deform: tuple[dict[str, float], ...]
+    source: str  # "defaults" or "k references"
 
 
 def calibrate(refs: list[tuple[FrameSignals, float, float]]) -> Calibration:
     """Thresholds from references (signals, human t_grasp, human t_deform); see module doc."""
     if not refs:
-        return Calibration(DEFAULT_GRASP_CONTACT, "pressure", DEFAULT_DEFORM_PRESSURE,
+        return Calibration((DEFAULT_GRASP_CONTACT,), ({"pressure": DEFAULT_DEFORM_PRESSURE},),
                            "defaults")
-    grasp = fit_threshold([(s.contact, s.times, tg, 0) for s, tg, _ in refs])
-    starts = [s.frame_at(tg) for s, tg, _ in refs]
-
-    def items(kind: str) -> list[tuple[np.ndarray, np.ndarray, float, int]]:
-        return [(s.deform_series(kind, g), s.times, td, g)
-                for (s, _, td), g in zip(refs, starts, strict=True)]
-
-    kinds = [k for k in DEFORM_SIGNALS
-             if k == "pressure" or all(s.gray is not None for s, _, _ in refs)]
-    choice = "pressure"
-    if len(refs) >= 2 and len(kinds) > 1:
-        loo = {}
-        for kind in kinds:
-            its = items(kind)
-            loo[kind] = sum(_time_error(x, t, fit_threshold(its[:i] + its[i + 1:]), g, td)
-                            for i, (x, t, td, g) in enumerate(its))
-        choice = min(kinds, key=lambda k: (round(loo[k], 9), kinds.index(k)))
-    return Calibration(grasp, choice, fit_threshold(items(choice)), f"{len(refs)} references")
+    grasp, deform = [], []
+    for s, tg, td in refs:
+        grasp.append(reference_threshold(s.contact, s.times, tg))
+        g = s.frame_at(tg)
+        deform.append({cue: reference_threshold(s.cue(cue, g), s.times, td, g)
+                       for cue in s.cues()})
+    return Calibration(tuple(grasp), tuple(deform), f"{len(refs)} references")
 
 
 def predict(sig: FrameSignals, cal: Calibration, duration_s: float) -> tuple[float, float, str]:
     """(t_grasp_s, t_deform_s, reasoning) for one target."""
-    g = first_crossing(sig.contact, cal.grasp_contact)
-    if g is None:
-        t = min(float(sig.times[-1]), duration_s)
-        return t, t, (f"pad contact never reached {cal.grasp_contact:.3f} on both fingers: no "
-                      "grasp seen; both times set to the end")
-    series = sig.deform_series(cal.deform_signal, g)
-    d = first_crossing(series, cal.deform_level, g)
-    t_g = min(float(sig.times[g]), duration_s)
-    t_d = min(float(sig.times[d]), duration_s) if d is not None else duration_s
-    what = "pad pressure" if cal.deform_signal == "pressure" else "camera change since grasp"
-    reason = (f"heuristic ({cal.source}): pad contact {sig.contact[g]:.3f} >= "
-              f"{cal.grasp_contact:.3f} on both fingers first at frame {g}; {what} "
-              + (f"{series[d]:.3f} >= {cal.deform_level:.3f} first at frame {d}"
-                 if d is not None else f"never reached {cal.deform_level:.3f}"))
-    return t_g, max(t_d, t_g), reason
+    grasp_times = [crossing_time(sig.contact, sig.times, th) for th in cal.grasp]
+    t_g = min(float(np.mean(grasp_times)), duration_s)
+    g = sig.frame_at(t_g)
+    deform_times = [crossing_time(sig.cue(cue, g), sig.times, th, g)
+                    for per_ref in cal.deform for cue, th in per_ref.items()
+                    if cue in sig.cues()]
+    t_d = min(max(float(np.mean(deform_times)), t_g), duration_s)
+    reason = (f"heuristic ({cal.source}): both pads in contact at "
+              + ", ".join(format_mmss(t, 2) for t in grasp_times)
+              + f" (thresholds {', '.join(f'{th:.3f}' for th in cal.grasp)}), mean "
+              f"{format_mmss(t_g, 2)}; deformation cues at "
+              + ", ".join(format_mmss(t, 2) for t in deform_times)
+              + f", mean {format_mmss(t_d, 2)}")
+    return t_g, t_d, reason
 
 
 class HeuristicBackend(Backend):
