@@ -13,7 +13,8 @@ image's vertical ``y``, columns across the pad ``w``. Load path, per finger and 
 2. Skin spreading: each grid cell's load reaches the taxels through a Gaussian of width
    ``SKIN_SPREAD_MM``; loads past the pad edge are lost. ``f_j`` is taxel ``j``'s load (N).
 3. Saturating Hall response with per-taxel gain ``g_j`` (lognormal, sigma ``GAIN_SPREAD``):
-   ``r_j = g_j * A_SAT * (1 - exp(-f_j / F_SAT))`` counts of z.
+   ``r_j = g_j * A_SAT * (1 - exp(-f_j / F_SAT))`` counts of z (strongly saturating, so mean
+   z follows the contact area more than the force).
 4. Skin creep: ``z_j = r_j + CREEP_GAIN * y_j`` with ``dy_j/dt = (r_j - y_j) / CREEP_TAU_S``.
 5. Shear: x and y follow the outward spreading of the skin, ``SHEAR_GAIN * z_j * (u_j -
    u_c) / 9.4 mm`` plus a fixed per-taxel crosstalk ``c_j * z_j``.
@@ -43,8 +44,8 @@ X_BASELINE, Y_BASELINE = 48_900.0, 16_390.0
 XY_BASELINE_SPREAD = 20.0
 TRIAL_OFFSET_SD = 15.0         # per-trial baseline shift (temperature), counts
 GAIN_SPREAD = 0.10
-A_SAT = 5_000.0                # counts of z at saturation (gain 1)
-F_SAT = 0.10                   # N per taxel at which the response reaches 63 %
+A_SAT = 3_700.0                # counts of z at saturation (gain 1)
+F_SAT = 0.05                   # N per taxel at which the response reaches 63 %
 CREEP_GAIN = 0.06
 CREEP_TAU_S = 2.5
 SHEAR_GAIN = 0.08
@@ -56,7 +57,7 @@ WANDER_SD = (1.0, 1.0, 2.0)    # stationary sd of the OU wander, counts
 WANDER_TAU_S = 3.0
 SKIN_SPREAD_MM = 1.6
 GRID = 16
-YIELD_PLATEAU = 0.4            # yielded material: pressure capped at this share of the peak
+YIELD_PLATEAU = 0.3            # yielded material: pressure capped at this share of the peak
 RAW_MAX = 65_535.0
 
 
