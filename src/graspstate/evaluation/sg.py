@@ -1,7 +1,8 @@
 """The paper's Supervisor Generator evaluation (§IV-B, Table I).
 
-Per object, its human-annotated trials (natural id order) are split into ``n_folds`` folds
-(``numpy.array_split``; 4 in the paper, fewer if the object has fewer trials). For each fold
+Per object, its human-annotated trials (natural id order) are split into ``n_folds``
+contiguous folds (:func:`graspstate.evaluation.folds.kfold_splits`, the GSP evaluation's
+split; 4 in the paper, fewer if the object has fewer trials). For each fold
 ``f`` and each ``k`` in ``shots``, the k references are the first trial of each of the folds
 ``f+1, f+2, ...`` (cyclically, so they always come from other folds), and the targets are all
 the object's trials that are not references (``n - k`` of them, as in the paper's 12 / 9 / 6
@@ -25,6 +26,7 @@ import numpy as np
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
+from graspstate.evaluation.folds import kfold_splits
 from graspstate.features import labels_from_times, step_times, trial_states
 from graspstate.metrics import accuracy, macro_f1
 from graspstate.supervisor.backends.base import Backend
@@ -52,8 +54,11 @@ def fold_plan(trial_ids: Sequence[str], k: int, n_folds: int = DEFAULT_FOLDS
     if k >= n:
         raise InputError(f"needs more than {k} annotated trials per object, has {n}",
                          field="shots", value=k)
-    folds = [list(f) for f in np.array_split(np.asarray(trial_ids, dtype=object),
-                                             min(n_folds, n))]
+    n_used = min(n_folds, n)
+    if n_used >= 2:
+        folds = [[trial_ids[i] for i in test] for _, test in kfold_splits(n, n_used)]
+    else:
+        folds = [list(trial_ids)]
     if k > len(folds) - 1:
         raise InputError(f"{k} references need {k + 1} folds, the object gives {len(folds)}",
                          field="shots", value=k)
