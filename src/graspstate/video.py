@@ -47,8 +47,9 @@ with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1
-RENDERER_VERSION = 2  # bump when the drawing changes, so cached composites are rebuilt
+RENDERER_VERSION = 3  # bump when the drawing changes, so cached composites are rebuilt
 HEADER_PX = 28
+MAX_CAMERA_HEIGHT_PX = 360  # taller cameras are scaled down (keeps requests small)
 NO_CAMERA_HEIGHT_PX = 240
 NO_CAMERA_FPS = 15.0
 GRID = 4
@@ -281,6 +282,21 @@ def trial_content_hash(trial: Trial) -> str:
     return h.hexdigest()
 
 
+def camera_panel_size(camera_hw: tuple[int, int]) -> tuple[int, int]:
+    """(height, width) of the camera panel: the camera's, scaled down to at most
+    ``MAX_CAMERA_HEIGHT_PX`` high (aspect kept, even sizes)."""
+    h, w = camera_hw
+    scale = min(1.0, MAX_CAMERA_HEIGHT_PX / h)
+    return (max(2, round(h * scale / 2) * 2), max(2, round(w * scale / 2) * 2))
+
+
+def fit_camera(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A camera frame at the panel size (bilinear resize only when the size differs)."""
+    if frame.shape[:2] == size:
+        return frame
+    return np.asarray(Image.fromarray(frame).resize((size[1], size[0]), Image.BILINEAR))
+
+
 def _estimate_fps(times: np.ndarray) -> float:
     if times.size < 2:
         return NO_CAMERA_FPS
@@ -297,9 +313,11 @@ def composite_frames(trial: Trial, vmax: float) -> tuple[CompositeLayout, np.nda
         if times.size == 0:
             raise InputError("camera video has no frames", file=trial.camera_path)
         first = next(iter_frames(trial.camera_path))[1]
-        layout = make_layout(first.shape[:2])
+        size = camera_panel_size(first.shape[:2])
+        layout = make_layout(size)
         fps = _estimate_fps(times)
-        source: Iterator[tuple[float, np.ndarray | None]] = iter_frames(trial.camera_path)
+        source: Iterator[tuple[float, np.ndarray | None]] = (
+            (t, fit_camera(f, size)) for t, f in iter_frames(trial.camera_path))
     else:
         layout = make_layout(None)
         fps = NO_CAMERA_FPS

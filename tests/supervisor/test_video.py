@@ -119,3 +119,23 @@ def test_one_colour_scale_per_object(template_ds: Path) -> None:
     assert scales == {object_color_scale(list(ds.trials("rice_ball")))}
     assert all(c.meta_path.parent == composite_dir(ds, "rice_ball") for c in comps.values())
     assert Composite.load(next(iter(comps.values())).meta_path).layout.cell_px > 0
+
+
+def test_large_camera_is_scaled_down_keeping_its_aspect(tmp_path: Path) -> None:
+    from graspstate.data.camera import write_mp4
+    from graspstate.video import MAX_CAMERA_HEIGHT_PX, camera_panel_size
+
+    trial = make_trial(tmp_path, "cup", "big", contact_step=3, deform_step=8, seed=3,
+                       camera=False)
+    times = np.arange(0.0, trial.duration_s, 0.5)
+    yy, xx = np.mgrid[0:720, 0:1280]
+    frames = [np.stack([(xx // 5) % 256, (yy // 3) % 256, np.full_like(xx, 40 * i % 256)],
+                       axis=-1).astype(np.uint8) for i in range(times.size)]
+    trial.camera_path = write_mp4(tmp_path / "big.mp4", frames, times, fps=2)
+    comp = write_composite(trial, tmp_path / "out", 500.0)
+    assert camera_panel_size((720, 1280)) == (MAX_CAMERA_HEIGHT_PX, 640)
+    x0, y0, w, h = comp.layout.camera
+    assert (h, w) == (360, 640)
+    out, _ = read_mp4(comp.video_path)
+    small = np.asarray(frames[0][1::2, 1::2], dtype=float)
+    assert np.abs(out[0, y0:y0 + h, x0:x0 + w].astype(float) - small).mean() < 8.0
