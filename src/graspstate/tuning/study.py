@@ -21,9 +21,12 @@ PostgreSQL by heartbeat, on a journal by :func:`fail_orphaned_trials`.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import os
+import signal
+import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -43,6 +46,7 @@ COUNTED_STATES = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
 FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
 TPE_STARTUP_TRIALS = 10
 PRUNER_STARTUP_TRIALS = 5
+STOP_GRACE_S = 10.0
 STUDY_FORMAT = "graspstate-tune/1"
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "NUMBA_NUM_THREADS")
@@ -152,16 +156,19 @@ def run_worker(config: WorkerConfig) -> int:
             trial = _claim_trial(store, study, config.n_trials)
             if trial is None:
                 return ran
-            with store.heartbeat(trial):
-                try:
-                    value = evaluate_trial(trial, objective, config.base_params)
-                except optuna.TrialPruned:
-                    study.tell(trial, state=TrialState.PRUNED)
-                except BaseException:
-                    study.tell(trial, state=TrialState.FAIL)
-                    raise
-                else:
+            state, value = TrialState.FAIL, None  # unless it ends normally (e.g. Ctrl-C)
+            try:
+                with store.heartbeat(trial):
+                    try:
+                        value = evaluate_trial(trial, objective, config.base_params)
+                        state = TrialState.COMPLETE
+                    except optuna.TrialPruned:
+                        state = TrialState.PRUNED
+            finally:
+                if state == TrialState.COMPLETE:
                     study.tell(trial, value)
+                else:
+                    study.tell(trial, state=state)
             ran += 1
     finally:
         store.close()
@@ -184,7 +191,11 @@ def _claim_trial(store: StudyStorage, study: optuna.Study,
         if count_trials(study) >= n_trials:
             return None
         trial = study.ask()
-        trial.set_user_attr("worker", worker_label())
+        try:
+            trial.set_user_attr("worker", worker_label())
+        except BaseException:
+            study.tell(trial, state=TrialState.FAIL)
+            raise
         return trial
 
 
@@ -311,10 +322,18 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
                 study = optuna.load_study(study_name=request.study_name, storage=store.storage)
                 on_poll(count_trials(study, FINISHED_STATES))
     except BaseException:
+        # Ctrl-C: let each worker record its running trial as FAIL (it sees the same SIGINT;
+        # send it for the case only this process got one), then stop whoever still runs.
+        for p in procs:
+            if p.is_alive() and p.pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for p in procs:
+            p.join(timeout=max(0.0, deadline - time.monotonic()))
         for p in procs:
             if p.is_alive():
                 p.terminate()
-        for p in procs:
             p.join()
         raise
     finally:
