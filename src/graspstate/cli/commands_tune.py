@@ -23,7 +23,8 @@ def register(app: App) -> None:
 
 
 def _configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", type=Path, help="dataset folder (every trial annotated)")
+    p.add_argument("dataset", type=Path,
+                   help="dataset folder; its annotated trials are used (objects need at least 2)")
     p.add_argument("--trials", type=int, default=60,
                    help="trial budget of the study, counted over all workers and earlier runs "
                         "(complete + pruned; default 60)")
