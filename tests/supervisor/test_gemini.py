@@ -166,3 +166,13 @@ def test_missing_key_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("GEMINI_API_KEY", raising=False)
     with pytest.raises(BackendError, match="GEMINI_API_KEY"):
         GeminiBackend()
+
+
+def test_files_api_uploads_each_video_once_across_concurrent_requests(
+        ds: Dataset, server: GeminiServer) -> None:
+    summary = label_dataset(ds, backend(server, upload="files"), shots=2, concurrency=3)
+    assert summary.labelled == 3
+    starts = [c for c in server.calls("/upload/v1beta/files")
+              if c.headers.get("x-goog-upload-command") == "start"]
+    # 2 references per object (2 objects) + 3 targets, each uploaded once
+    assert len(starts) == 2 * 2 + 3

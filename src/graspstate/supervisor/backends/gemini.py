@@ -74,23 +74,26 @@ class GeminiBackend(Backend):
         return sum(v.path.stat().st_size for v in videos) > INLINE_LIMIT_BYTES
 
     def _uploaded(self, video: VideoRef) -> types.File:
+        """Upload once per content hash and wait until ACTIVE (one upload at a time, so
+        concurrent requests sharing a reference do not upload it twice)."""
         with self._lock:
             done = self._files.get(video.sha256)
-        if done is not None:
-            return done
-        f = self.client.files.upload(file=video.path,
-                                     config=types.UploadFileConfig(mime_type="video/mp4"))
-        deadline = time.monotonic() + self.file_wait_s
-        while f.state != types.FileState.ACTIVE:
-            if f.state == types.FileState.FAILED:
-                raise BackendError(f"Files API could not process {video.path.name}: {f.error}")
-            if time.monotonic() > deadline:
-                raise BackendError(f"{video.path.name} not ACTIVE after {self.file_wait_s} s")
-            time.sleep(self.file_poll_s)
-            f = self.client.files.get(name=f.name or "")
-        with self._lock:
+            if done is not None:
+                return done
+            f = self.client.files.upload(file=video.path,
+                                         config=types.UploadFileConfig(mime_type="video/mp4"))
+            deadline = time.monotonic() + self.file_wait_s
+            while f.state != types.FileState.ACTIVE:
+                if f.state == types.FileState.FAILED:
+                    raise BackendError(f"Files API could not process {video.path.name}: "
+                                       f"{f.error}")
+                if time.monotonic() > deadline:
+                    raise BackendError(f"{video.path.name} not ACTIVE after "
+                                       f"{self.file_wait_s} s")
+                time.sleep(self.file_poll_s)
+                f = self.client.files.get(name=f.name or "")
             self._files[video.sha256] = f
-        return f
+            return f
 
     def _video_part(self, video: VideoRef, files: bool) -> types.Part:
         meta = types.VideoMetadata(fps=min(video.fps, MAX_FPS))
