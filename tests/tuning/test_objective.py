@@ -210,3 +210,21 @@ def test_recurrent_csr_is_the_predictors_draw(n, c):
     for name in ("data", "indices", "indptr"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     np.testing.assert_array_equal(a.toarray(), b.toarray())
+
+
+class DivergingObjective:
+    n_folds = 4
+
+    def __init__(self):
+        self.calls = 0
+
+    def fold_errors(self, params, fold):
+        self.calls += 1
+        return math.nan, 13
+
+
+def test_a_diverging_set_scores_inf_and_stops_at_once():
+    objective = DivergingObjective()
+    trial = optuna.create_study().ask()
+    assert evaluate_trial(trial, objective, SMALL) == math.inf
+    assert objective.calls == 1
