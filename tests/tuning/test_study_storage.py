@@ -132,3 +132,15 @@ def test_trials_of_dead_workers_do_not_block_the_budget(tmp_path):
     assert trials[numbers["other host"]].state == TrialState.RUNNING  # may still be alive
     finished = [t for t in trials.values() if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
     assert len(finished) == 4  # 5 counted = 4 finished + the other host's running trial
+
+
+def test_a_result_for_a_trial_failed_by_another_worker_is_dropped():
+    from graspstate.tuning.study import _tell
+
+    study = optuna.create_study()
+    trial = study.ask()
+    study.tell(study.ask(), 1.0)
+    study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+    _tell(study, trial, TrialState.COMPLETE, 0.5)  # no error: the worker goes on
+    assert study.trials[0].state == TrialState.FAIL
+    assert study.trials[1].value == 1.0

@@ -165,13 +165,25 @@ def run_worker(config: WorkerConfig) -> int:
                     except optuna.TrialPruned:
                         state = TrialState.PRUNED
             finally:
-                if state == TrialState.COMPLETE:
-                    study.tell(trial, value)
-                else:
-                    study.tell(trial, state=state)
+                _tell(study, trial, state, value)
             ran += 1
     finally:
         store.close()
+
+
+def _tell(study: optuna.Study, trial: optuna.trial.Trial, state: TrialState,
+          value: float | None) -> None:
+    try:
+        if state == TrialState.COMPLETE:
+            study.tell(trial, value)
+        else:
+            study.tell(trial, state=state)
+    except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
+        # Another worker took this trial for orphaned (see fail_orphaned_trials) or stale and
+        # failed it; its slot has been given away, so the result is dropped, not the worker.
+        frozen = study.get_trials(deepcopy=False)[trial.number]
+        if not frozen.state.is_finished():
+            raise
 
 
 def worker_label() -> str:
