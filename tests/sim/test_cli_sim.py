@@ -9,6 +9,7 @@ import pytest
 
 from graspstate.cli import main
 from graspstate.data.store import Dataset
+from graspstate.data.trial import trials_equal
 
 
 def test_simulate_writes_a_dataset_that_loads(tmp_path: Path,
@@ -30,6 +31,15 @@ def test_simulate_writes_a_dataset_that_loads(tmp_path: Path,
         row = next(r for r in payload["trials"]
                    if (r["object"], r["trial_id"]) == (trial.object, trial.trial_id))
         assert row["grasp_step"] == trial.ground_truth["grasp_step"]
+    # extending the dataset gives the trial a larger dataset would have had
+    assert main(["simulate", "--out", str(out), "--objects", "sandwich", "--trials", "1",
+                 "--first-trial", "3", "--seed", "3", "--no-video", "-q"]) == 0
+    bigger = tmp_path / "DS3"
+    assert main(["simulate", "--out", str(bigger), "--objects", "sandwich", "--trials", "3",
+                 "--seed", "3", "--no-video", "-q"]) == 0
+    assert trials_equal(Dataset(out).load("sandwich", "trial_03"),
+                        Dataset(bigger).load("sandwich", "trial_03"), compare_created_at=False)
+    capsys.readouterr()
     # the same trials again are refused (append-only store), with exit code 2
     assert main(["simulate", "--out", str(out), "--objects", "sandwich", "--trials", "1",
                  "--no-video", "-q"]) == 2
@@ -40,6 +50,7 @@ def test_simulate_writes_a_dataset_that_loads(tmp_path: Path,
     (["--objects", "rice_ball,banana"], "--objects"),
     (["--objects", "sandwich,sandwich"], "--objects"),
     (["--trials", "0"], "--trials"),
+    (["--first-trial", "0"], "--first-trial"),
 ])
 def test_simulate_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        argv: list[str], field: str) -> None:

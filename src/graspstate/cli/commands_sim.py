@@ -50,6 +50,10 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--objects", help=f"comma-separated objects (default: "
                    f"{','.join(PAPER_OBJECTS)}; known: {', '.join(OBJECTS)})")
     p.add_argument("--trials", type=int, default=4, help="trials per object (default 4)")
+    p.add_argument("--first-trial", type=int, default=1,
+                   help="number of the first trial (default 1): trial_05 is the same trial "
+                        "whether made by --trials 8 or by --first-trial 5, so a dataset can be "
+                        "extended")
     p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     p.add_argument("--no-video", action="store_true", help="no camera videos (faster)")
 
@@ -68,13 +72,17 @@ def _run_simulate(args: argparse.Namespace, out: Output) -> int:
     objects = _objects(args.objects, PAPER_OBJECTS)
     if args.trials < 1:
         raise InputError("must be at least 1", field="--trials", value=args.trials)
+    if not 1 <= args.first_trial <= 99 - args.trials + 1:
+        raise InputError("trial numbers must stay within 1..99", field="--first-trial",
+                         value=args.first_trial)
     start = time.perf_counter()
     with out.progress("simulating", len(objects) * args.trials) as advance:
         ds = simulate_dataset(args.out, objects=objects, n_trials=args.trials, seed=args.seed,
-                              render=not args.no_video, on_trial=lambda _t: advance(1))
+                              render=not args.no_video, on_trial=lambda _t: advance(1),
+                              first_index=args.first_trial - 1)
     elapsed = time.perf_counter() - start
     rows = [_trial_row(ds.load(o, tid)) for o in objects
-            for tid in [f"trial_{i + 1:02d}" for i in range(args.trials)]]
+            for tid in [f"trial_{args.first_trial + i:02d}" for i in range(args.trials)]]
     payload = {"dataset": str(args.out), "seed": args.seed, "objects": list(objects),
                "trials_per_object": args.trials, "video": not args.no_video,
                "elapsed_s": round(elapsed, 2), "trials": rows}
@@ -127,8 +135,7 @@ def _run_sheet(args: argparse.Namespace, out: Output) -> int:
                       for o in objects]
         path = write_contact_sheet(trials, args.out)
     payload = {"png": str(path), "objects": list(objects), "trial_id": tid,
-               "frames": [[c for c in ("before grasp", "at grasp", "at deformation",
-                                       "end of ramp")]],
+               "frames": ["before grasp", "at grasp", "at deformation", "end of ramp"],
                "ground_truth": {t.object: {k: (t.ground_truth or {}).get(k) for k in
                                            ("t_grasp_s", "t_deform_s", "grasp_step",
                                             "deform_step")} for t in trials}}

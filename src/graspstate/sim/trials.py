@@ -151,21 +151,25 @@ def _ground_truth(trial: Trial, gt: dict[str, Any], steps: tuple[float, ...]) ->
 
 def simulate_dataset(out: Path, objects: Sequence[str] = PAPER_OBJECTS, n_trials: int = 4,
                      seed: int = 0, render: bool = True,
-                     on_trial: Callable[[Trial], None] | None = None) -> Dataset:
+                     on_trial: Callable[[Trial], None] | None = None,
+                     first_index: int = 0) -> Dataset:
     """Simulate ``n_trials`` per object into the dataset at ``out`` (``trial_01``...).
+
+    Trial ``i`` is ``trial_{first_index + i + 1:02d}`` with seed ``trial_seed(seed, object,
+    first_index + i)``, so a dataset can be extended with the trials a larger one would have.
 
     All trials land in one :meth:`Dataset.add_trials` (all or nothing; videos moved in).
     ``on_trial`` is called after each trial is simulated (progress).
     """
     for name in objects:
         get_object(name)
-    if n_trials < 1:
-        raise ValueError("n_trials must be >= 1")
+    if n_trials < 1 or first_index < 0:
+        raise ValueError("n_trials must be >= 1 and first_index >= 0")
     ds = Dataset.create(out)
     with tempfile.TemporaryDirectory(prefix="graspstate-sim-") as tmp:
         trials = []
         for name in objects:
-            for i in range(n_trials):
+            for i in range(first_index, first_index + n_trials):
                 trial = simulate_trial(name, seed=trial_seed(seed, name, i),
                                        trial_id=f"trial_{i + 1:02d}", render=render,
                                        video_dir=Path(tmp))
