@@ -15,11 +15,14 @@ The error of a test step is ``ŷ_t - s_{t+1}`` with ``ŷ`` the raw readout outpu
 "waveform" the paper tracks, before rounding); the objective pools every test step of every
 object and fold: ``RMSE = sqrt(Σ e² / N_test)``.
 
-Speed: the trial's reservoir is built once and reused by all folds; in a fold every sequence
-of every object runs through it together, ``run_batch`` on a (B, K, 3) tensor (one
-matrix–matrix product per step), and each object's readout is one N x N dual solve.
-Sequences shorter than the longest (a closed-loop trial that stopped early) are padded at the
-end; the padding never reaches the real steps because the reservoir is causal.
+Speed: the trial's reservoir is built once and reused by all folds, with W scaled by the
+circular-law estimate of its spectral radius (:func:`circular_law_radius`; ``radius="arpack"``
+gives the predictor's exact reservoir); in a fold every sequence of every object runs through
+it together, ``run_batch`` on a (B, K, 3) tensor (one matrix–matrix product per step), and the
+readouts of all the fold's objects are one batched N x N dual solve
+(:func:`dual_ridge_predict`). Sequences shorter than the longest (a closed-loop trial that
+stopped early) are padded at the end; the padding never reaches the real steps because the
+reservoir is causal.
 """
 
 from __future__ import annotations
