@@ -59,19 +59,20 @@ def connectivity_from_sparsity(sparsity: float, meaning: str) -> float:
     raise ValueError(f"sparsity_meaning must be one of {SPARSITY_MEANINGS}, got {meaning!r}")
 
 
-def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TOL) -> float:
+def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TOL,
+                    layout: simd.PermLayout | None = None) -> float:
     """ρ(W) = max_i |λ_i(W)|.
 
-    On AVX-512 hosts: the largest |Ritz value| of 150 Arnoldi steps with the float32 perm
+    On AVX-512 hosts: ρ(W⁴)^(1/4) from 80 Arnoldi steps on W⁴ with the float32 perm
     mat-vec (:func:`graspstate.predictor.simd.spectral_radius_perm`, relative error ≲ 2e-6
-    for n ≈ 600, ~3× cheaper than ARPACK). Elsewhere: ARPACK's largest-magnitude eigenvalue
-    to relative tolerance ``tol``, with dense LAPACK as the fallback.
+    for n ≈ 600, a few times cheaper than ARPACK). Elsewhere: ARPACK's largest-magnitude
+    eigenvalue to relative tolerance ``tol``, with dense LAPACK as the fallback.
     """
     n = w.shape[0]
     if n <= 64:
         return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
     if n >= 200 and simd.available():
-        return simd.spectral_radius_perm(sp.csr_array(w))
+        return simd.spectral_radius_perm(sp.csr_array(w), layout=layout)
     try:
         vals = eigs(sp.csr_array(w), k=1, which="LM", tol=tol, maxiter=20 * n,
                     v0=np.ones(n), return_eigenvectors=False)
@@ -80,16 +81,27 @@ def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TO
         return float(np.max(np.abs(scipy.linalg.eigvals(_dense(w)))))
 
 
-@lru_cache(maxsize=8)
 def unit_reservoir(n: int, connectivity: float, seed_entropy: int) -> tuple[sp.csr_array, float]:
     """W before rescaling and its spectral radius, memoised per (n, c, seed).
 
     A search that varies only the spectral radius, input scaling, leak or ridge (as Optuna
     does) therefore draws and analyses W once. Treat the returned matrix as read-only.
     """
+    w, rho, _ = _unit_reservoir(n, connectivity, seed_entropy)
+    return w, rho
+
+
+@lru_cache(maxsize=8)
+def _unit_reservoir(n: int, connectivity: float, seed_entropy: int
+                    ) -> tuple[sp.csr_array, float, simd.PermPattern | None]:
     rng = np.random.default_rng(np.random.SeedSequence(seed_entropy).spawn(3)[0])
     w = random_recurrent(n, connectivity, rng)
-    return w, spectral_radius(w)
+    pattern = simd.layout_pattern(w) if n >= 200 and simd.available() else None
+    layout = simd.build_layout(w, pattern) if pattern is not None else None
+    return w, spectral_radius(w, layout=layout), pattern
+
+
+unit_reservoir.cache_clear = _unit_reservoir.cache_clear  # type: ignore[attr-defined]
 
 
 def _dense(w: Any) -> np.ndarray:
@@ -97,13 +109,19 @@ def _dense(w: Any) -> np.ndarray:
 
 
 def random_recurrent(n: int, connectivity: float, rng: np.random.Generator) -> sp.csr_array:
-    """W before rescaling: ``round(c·n²)`` N(0,1) values at distinct uniform positions."""
+    """W before rescaling: ``round(c·n²)`` N(0,1) values at distinct uniform positions.
+
+    Draws: the sorted flat positions (``rng.choice`` without replacement), then the values.
+    Sorted flat positions are already in CSR order, so the row pointer is a cumulative count.
+    """
     nnz = round(connectivity * n * n)
     flat = np.sort(rng.choice(n * n, size=nnz, replace=False))
     values = rng.standard_normal(nnz)
     rows, cols = np.divmod(flat, n)
-    w = sp.csr_array((values, (rows, cols)), shape=(n, n))
-    w.sort_indices()
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    w = sp.csr_array((values, cols.astype(np.int32), indptr), shape=(n, n))
+    w.has_sorted_indices = True
     return w
 
 
@@ -155,8 +173,9 @@ class EchoStateNetwork:
             raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
         _, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(self.seed).spawn(3))
-        w0, rho = unit_reservoir(int(self.n_units), float(c), int(self.seed))
+        w0, rho, pattern = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
         w = w0 * (self.spectral_radius / rho) if rho > 0 else w0.copy()
+        self._pattern = pattern
         w_in = self.input_scaling * bernoulli((self.n_units, self.n_inputs),
                                               self.input_connectivity, rng_in)
         bias = self.bias_scaling * bernoulli((self.n_units,), 1.0, rng_b)
@@ -214,7 +233,10 @@ class EchoStateNetwork:
                      np.ascontiguousarray(w_c.indptr, dtype=np.int32))
         self._w_dense_c = (kernels.as_compute(self.W_.toarray(), dt)
                            if self.layout_ == "dense" else None)
-        self._perm = simd.build_layout(self.W_) if self.layout_ == "perm" else None
+        pattern = getattr(self, "_pattern", None)
+        self._perm = (simd.build_layout(self.W_, pattern if pattern is not None
+                                        and pattern.nnz == self.W_.nnz else None)
+                      if self.layout_ == "perm" else None)
         if self._perm is not None:
             self._xpad = np.zeros(self._perm.padded_x, dtype=np.float32)
             self._rec_pad = np.zeros(self._perm.padded_out, dtype=np.float32)
