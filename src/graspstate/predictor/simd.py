@@ -161,17 +161,17 @@ def layout_pattern(w: sp.csr_array) -> PermPattern:
     n = w.shape[0]
     n_slices = -(-n // LANES)
     n_blocks = -(-n // BLOCK)
-    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(w.indptr))
-    cols = w.indices.astype(np.int64)
-    blk, off = np.divmod(cols, BLOCK)
+    rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(w.indptr))
+    cols = w.indices.astype(np.int32, copy=False)
+    blk = cols >> 5                                   # BLOCK = 32
     key = rows * n_blocks + blk                       # non-decreasing in CSR order
     counts = np.bincount(key, minlength=n_slices * LANES * n_blocks)
     run_start = np.cumsum(counts) - counts            # first position of each run
-    rank = np.arange(key.size) - run_start[key]
+    rank = np.arange(key.size, dtype=np.int64) - run_start[key]
     slots_per_tile = counts.reshape(n_slices, LANES, n_blocks).max(axis=1).ravel()
     tile_ptr = np.r_[0, np.cumsum(slots_per_tile)].astype(np.int64)
-    slc, lane = np.divmod(rows, LANES)
-    pos = (tile_ptr[slc * n_blocks + blk] + rank) * LANES + lane
+    pos = (tile_ptr[(rows >> 4) * n_blocks + blk] + rank) * LANES + (rows & 15)  # LANES = 16
+    off = cols & 31
     return PermPattern(pos, off.astype(np.uint8), tile_ptr, n_slices, n_blocks, n, key.size)
 
 
