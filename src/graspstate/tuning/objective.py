@@ -256,9 +256,10 @@ def recurrent_csr(n: int, connectivity: float, rng: np.random.Generator) -> sp.c
     nnz = round(connectivity * n * n)
     flat = np.sort(rng.choice(n * n, size=nnz, replace=False))
     values = rng.standard_normal(nnz)
-    rows, cols = np.divmod(flat, n)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    # Row i holds the flat positions in [i n, (i + 1) n): binary search, no integer division.
+    index = np.int32 if nnz < 2**31 else np.int64
+    indptr = np.searchsorted(flat, np.arange(n + 1, dtype=np.int64) * n).astype(index)
+    cols = (flat - np.repeat(np.arange(n, dtype=np.int64) * n, np.diff(indptr))).astype(index)
     w = sp.csr_array((values, cols, indptr), shape=(n, n))
     w.has_sorted_indices = True
     return w
