@@ -59,6 +59,7 @@ DEFAULT_GRASP_CONTACT = 0.75
 DEFAULT_DEFORM_PRESSURE = 0.5
 BOX = 4
 DEFORM_CUES = ("pressure", "camera")
+SIGNAL_CACHE_VIDEOS = 64  # decoded signals kept in memory (a few MB per video)
 
 
 @dataclass(frozen=True)
@@ -198,8 +199,11 @@ class HeuristicBackend(Backend):
         self._lock = threading.Lock()
 
     def signals(self, video: VideoRef) -> FrameSignals:
+        """The video's signals, decoded once (the most recently used videos are kept)."""
         with self._lock:
-            hit = self._signals.get(video.sha256)
+            hit = self._signals.pop(video.sha256, None)
+            if hit is not None:
+                self._signals[video.sha256] = hit  # now the most recent
         if hit is not None:
             return hit
         if video.meta_path is None:
@@ -207,6 +211,8 @@ class HeuristicBackend(Backend):
         sig = frame_signals(video.path, Composite.load(video.meta_path))
         with self._lock:
             self._signals[video.sha256] = sig
+            while len(self._signals) > SIGNAL_CACHE_VIDEOS:
+                self._signals.pop(next(iter(self._signals)))
         return sig
 
     def generate(self, request: LabelRequest) -> BackendReply:
