@@ -176,3 +176,16 @@ def test_files_api_uploads_each_video_once_across_concurrent_requests(
               if c.headers.get("x-goog-upload-command") == "start"]
     # 2 references per object (2 objects) + 3 targets, each uploaded once
     assert len(starts) == 2 * 2 + 3
+
+
+def test_evaluate_sg_through_gemini_sends_each_distinct_request_once(
+        ds: Dataset, server: GeminiServer) -> None:
+    from graspstate.evaluation.sg import evaluate_sg
+
+    result = evaluate_sg(ds, backend(server), shots=(0, 2), objects=["paper_cup"])
+    # k=0: the 4 targets are the same request in every fold; k=2: 4 folds x 2 targets
+    assert result["requests"] == 4 + 8 == len(server.calls(":generateContent"))
+    cell = result["per_object"]["paper_cup"]["2"]
+    assert cell["targets_per_fold"] == 2 and cell["failed"] == 0
+    again = evaluate_sg(ds, backend(server), shots=(0, 2), objects=["paper_cup"])
+    assert again["requests"] == 0 and again["per_object"] == result["per_object"]
