@@ -2,7 +2,7 @@
 ReservoirPy-based objective (same protocol, same hyperparameter sets) in the same run.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_tune.py [--dataset DS]
-        [--trials 60] [--sets 24] [--repeats 3]
+        [--trials 60] [--sets 24] [--repeats 5]
 
 Without ``--dataset`` it simulates the default dataset (``graspstate.sim.simulate_dataset``,
 seed 0, no video) into a temporary folder. It prints:
@@ -12,7 +12,8 @@ seed 0, no video) into a temporary folder. It prints:
    start-up) and over the trials' own span (first start to last finish);
 2. the same ``--sets`` trials through Optuna for both objectives: a RandomSampler with seed 0
    (so both see the same hyperparameter sets), no pruning, a journal file; trials per second
-   (best of ``--repeats`` interleaved repeats) and the ratio (target >= 10x);
+   (best of ``--repeats`` interleaved repeats) and the ratio (target >= 10x), and the two
+   objectives alone, set by set in turn, fastest of ``--repeats`` per set;
 3. a check that the two objectives compute the same thing: ReservoirPy given the predictor's
    own matrices (exact radius) reproduces graspstate's RMSE for the paper's set.
 
@@ -152,12 +153,21 @@ def fixed_sets(n: int) -> list[dict[str, Any]]:
     return [suggest_params(study.ask(), base) for _ in range(n)]
 
 
-def objective_seconds(objective: Any, sets: list[dict[str, Any]]) -> float:
-    """Mean seconds of one full (4-fold) evaluation over ``sets``, outside Optuna."""
-    t0 = time.perf_counter()
-    for q in sets:
-        full_rmse(objective, q)
-    return (time.perf_counter() - t0) / len(sets)
+def per_set_min_seconds(objectives: list[Any], sets: list[dict[str, Any]],
+                        repeats: int) -> list[float]:
+    """Per objective, the mean over ``sets`` of the fastest of ``repeats`` full evaluations.
+
+    The objectives take turns set by set, so a burst of load on the shared machine hits both;
+    the minimum per set keeps the least disturbed run of each.
+    """
+    best = np.full((len(objectives), len(sets)), math.inf)
+    for _ in range(repeats):
+        for j, q in enumerate(sets):
+            for i, objective in enumerate(objectives):
+                t0 = time.perf_counter()
+                full_rmse(objective, q)
+                best[i, j] = min(best[i, j], time.perf_counter() - t0)
+    return [float(v) for v in best.mean(axis=1)]
 
 
 def same_matrices_rmse(ours_exact: PredictabilityObjective) -> tuple[float, float]:
@@ -178,7 +188,7 @@ def main() -> int:
     p.add_argument("--dataset", type=Path, default=None)
     p.add_argument("--trials", type=int, default=60)
     p.add_argument("--sets", type=int, default=24)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=5)
     args = p.parse_args()
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -213,21 +223,18 @@ def main() -> int:
         # the one least disturbed by other processes.
         sets = fixed_sets(args.sets)
         r_ours = r_rpy = 0.0
-        o_ours = o_rpy = math.inf
         for rep in range(args.repeats):
             r_ours = max(r_ours, random_trials_rate(ours, work, f"rand-ours-{rep}", args.sets))
             r_rpy = max(r_rpy, random_trials_rate(rpy, work, f"rand-rpy-{rep}", args.sets))
-            o_ours = min(o_ours, objective_seconds(ours, sets))
-            o_rpy = min(o_rpy, objective_seconds(rpy, sets))
+        o_ours, o_rpy = per_set_min_seconds([ours, rpy], sets, args.repeats)
         units = [q["n_units"] for q in sets]
         print(f"\n2. the same {args.sets} random sets (n_units {min(units)}..{max(units)}), "
               f"no pruning, 1 process, best of {args.repeats} interleaved repeats:")
         print(f"  through Optuna (journal file): graspstate {r_ours:7.2f} trials/s, "
               f"ReservoirPy {r_rpy:6.2f} trials/s, ratio x{r_ours / r_rpy:.1f} (target >= x10)")
-        print(f"  objective alone: graspstate {1e3 * o_ours:6.1f} ms/set, ReservoirPy "
-              f"{1e3 * o_rpy:6.1f} ms/set, ratio x{o_rpy / o_ours:.1f}")
-        print(f"  Optuna + journal per trial (same for both): "
-              f"{1e3 * (1 / r_ours - o_ours):.1f} ms")
+        print(f"  objective alone (per set, fastest of {args.repeats}): graspstate "
+              f"{1e3 * o_ours:6.1f} ms/set, ReservoirPy {1e3 * o_rpy:6.1f} ms/set, "
+              f"ratio x{o_rpy / o_ours:.1f}")
 
         a, b = same_matrices_rmse(build_objective(dataset, radius="arpack"))
         print(f"\n3. same matrices, paper's set: graspstate RMSE {a:.12f}, ReservoirPy "
