@@ -64,7 +64,10 @@ def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float],
                 stream.pix_fmt = "yuv420p"
                 stream.time_base = TIME_BASE
                 stream.codec_context.time_base = TIME_BASE
-                stream.options = {"crf": str(crf), "preset": "veryfast", "tune": "stillimage"}
+                # One encoder thread: identical frames give identical bytes (content-hash caches).
+                stream.options = {"crf": str(crf), "preset": "veryfast", "tune": "stillimage",
+                                  "threads": "1"}
+                stream.codec_context.thread_count = 1
             pts = round(float(t) * 1000)
             if pts <= last_pts:
                 raise ValueError(f"frame times must increase by at least 1 ms (frame {count})")

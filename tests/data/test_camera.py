@@ -1,0 +1,46 @@
+import hashlib
+
+import numpy as np
+import pytest
+
+from graspstate.data.camera import read_frame_times, read_mp4, write_mp4
+from graspstate.errors import InputError
+
+
+def _frames(n=12, seed=0):
+    """A smooth scene (what a camera sees) drifting sideways, with a little sensor noise."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:48, 0:64]
+    base = np.stack([xx * 4, yy * 5, (xx + yy) * 2], axis=-1).astype(float)
+    return [np.clip(np.roll(base, k, axis=1) + rng.normal(0, 2, base.shape), 0, 255)
+            .astype(np.uint8) for k in range(n)]
+
+
+def test_frame_times_survive_at_millisecond_resolution(tmp_path):
+    times = 0.0123 + np.arange(12) / 15.0
+    path = write_mp4(tmp_path / "a.mp4", _frames(), times)
+    frames, got = read_mp4(path)
+    assert frames.shape == (12, 48, 64, 3)
+    np.testing.assert_allclose(got, np.round(times, 3), atol=1e-12)
+    np.testing.assert_allclose(read_frame_times(path), np.round(times, 3), atol=1e-12)
+    # lossy codec, but close to the input
+    assert np.abs(frames.astype(int) - np.stack(_frames()).astype(int)).mean() < 20
+
+
+def test_identical_frames_encode_to_identical_bytes(tmp_path):
+    digests = set()
+    for i in range(3):
+        p = write_mp4(tmp_path / f"{i}.mp4", _frames(seed=1), np.arange(12) / 10)
+        digests.add(hashlib.sha256(p.read_bytes()).hexdigest())
+    assert len(digests) == 1
+
+
+def test_bad_frames_and_times_are_refused_without_a_file(tmp_path):
+    with pytest.raises(ValueError, match="increase"):
+        write_mp4(tmp_path / "t.mp4", _frames(3), [0.0, 0.0005, 0.1])
+    with pytest.raises(ValueError, match="RGB"):
+        write_mp4(tmp_path / "t.mp4", [np.zeros((8, 8))], [0.0])
+    assert not list(tmp_path.iterdir())
+    (tmp_path / "junk.mp4").write_bytes(b"not a video")
+    with pytest.raises(InputError, match=r"junk\.mp4"):
+        read_mp4(tmp_path / "junk.mp4")
