@@ -219,17 +219,37 @@ def main() -> int:
         xs = np.zeros(layout.padded_x, dtype=np.float32)
         xs[: esn32.n_units_] = 0.1
         rs = np.zeros(layout.padded_out, dtype=np.float32)
-        t_mv = per_call_s(lambda: simd.perm_matvec(layout, xs, rs), calls, rounds)
-        side = int(np.sqrt(layout.bytes_per_step / 4))
-        a = np.random.default_rng(1).random((side, side), dtype=np.float32)
-        v = np.ones(side, dtype=np.float32)
-        t_gemv = per_call_s(lambda: a @ v, calls, rounds)
-        rate = a.nbytes / t_gemv
-        print(f"  W·x alone (perm, via ctypes): {fmt_t(t_mv).strip()}; BLAS sgemv streams a "
-              f"{a.nbytes / 1024:.0f} KiB float32 matrix at {rate / 1e9:.0f} GB/s, so "
-              f"{layout.bytes_per_step / 1024:.0f} KiB cost >= "
-              f"{fmt_t(layout.bytes_per_step / rate).strip()} -> kernel at "
-              f"{layout.bytes_per_step / rate / t_mv:.0%} of that bound")
+        from numba import njit
+
+        cf = simd.perm_matvec_cfunc()
+
+        @njit
+        def repeat_matvec(vals, idx, tptr, ns, nb, x, out, reps):  # pragma: no cover
+            for _ in range(reps):
+                cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, x.ctypes.data,
+                   out.ctypes.data, ns, nb)
+
+        reps_mv = 20
+        t_mv = per_call_s(lambda: repeat_matvec(layout.vals, layout.idx, layout.tile_ptr,
+                                                layout.n_slices, layout.n_blocks, xs, rs,
+                                                reps_mv), 5, 4 * rounds) / reps_mv
+        @njit(fastmath=True)
+        def stream_sum(a, reps):  # pragma: no cover - a pure L2 read of the same bytes
+            total = np.float32(0)
+            for _ in range(reps):
+                acc = np.float32(0)
+                for i in range(a.shape[0]):
+                    acc += a[i]
+                total += acc
+            return total
+
+        a = np.full(layout.bytes_per_step // 4, 1e-3, dtype=np.float32)
+        t_read = per_call_s(lambda: stream_sum(a, reps_mv), 5, 4 * rounds) / reps_mv
+        rate = a.nbytes / t_read
+        print(f"  W·x alone (perm kernel, called from numba): {fmt_t(t_mv).strip()}; "
+              f"a plain vectorised read of the same {a.nbytes / 1024:.0f} KiB (L2-resident) "
+              f"takes {fmt_t(t_read).strip()} ({rate / 1e9:.0f} GB/s) -> kernel at "
+              f"{t_read / t_mv:.0%} of the read bound")
 
     # ------------------------------------------------------------ targets
     targets = [
