@@ -202,7 +202,9 @@ def _claim_trial(store: StudyStorage, study: optuna.Study,
             fail_orphaned_trials(study, store.storage)
         if count_trials(study) >= n_trials:
             return None
-        trial = study.ask()
+        with warnings.catch_warnings():  # we beat the heart ourselves (StudyStorage.heartbeat)
+            warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
+            trial = study.ask()
         try:
             trial.set_user_attr("worker", worker_label())
         except BaseException:
