@@ -153,3 +153,13 @@ def test_from_params_uses_the_file_values():
                                            "sparsity_meaning": "connectivity"})
     assert gsp.esn_.W_.shape == (50, 50)
     assert gsp.esn_.W_.nnz == round(0.816 * 2500)
+
+
+def test_use_warms_up_so_the_first_step_matches(trials):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    gsp.use("cup")
+    u = gsp.scaler("cup").transform(raw_step_features(trials[2]))
+    first = gsp.step(u[0])
+    gsp.reset()
+    assert gsp.step(u[0])[0] == first[0]
+    np.testing.assert_array_equal(gsp.state_, gsp.esn_.run(u[:1])[0])

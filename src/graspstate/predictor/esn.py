@@ -313,6 +313,14 @@ class EchoStateNetwork:
                             out, self._fast)
         return out
 
+    def warmup(self) -> EchoStateNetwork:
+        """Compile the step and run kernels now (the perm kernels are compiled on first use,
+        ~0.5 s, and cannot be cached to disk), so a control loop's first step is not slow."""
+        x = self.zero_state()
+        self.step(np.zeros(self.n_inputs, dtype=self._dt), x, np.empty_like(x))
+        self.run(np.zeros((1, self.n_inputs)))
+        return self
+
     def run_batch(self, U: np.ndarray) -> np.ndarray:
         """States (B, T, n) for B equal-length sequences U (B, T, 3), each from x = 0.
 

@@ -107,6 +107,7 @@ class GraspStatePredictor:
         self._pre = np.empty_like(self._x)
         self._n_out = 1 if encoding == "ordinal" else 3
         self._scores = np.empty(self._n_out)
+        self._warm = False
 
     @classmethod
     def from_params(cls, params: dict[str, Any], dtype: Any = np.float32
@@ -146,9 +147,18 @@ class GraspStatePredictor:
         return list(self._entry(obj).trial_ids)
 
     def use(self, obj: str) -> GraspStatePredictor:
-        """Switch the streaming readout to ``obj`` (a dictionary look-up) and reset."""
+        """Switch the streaming readout to ``obj`` (a dictionary look-up) and reset.
+
+        The first call also compiles the streaming kernels (see
+        :meth:`EchoStateNetwork.warmup`), so that :meth:`step` is fast from the first step.
+        """
         self._active = self._entry(obj)
         self.active_object_ = obj
+        if not self._warm:
+            self.esn_.warmup()
+            kernels.readout(self._active.readout.coef_, self._active.readout.intercept_,
+                            self._x, self._scores)
+            self._warm = True
         return self.reset()
 
     # ----------------------------------------------------------- training
