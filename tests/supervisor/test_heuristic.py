@@ -39,8 +39,7 @@ def _request(ds: Dataset, obj: str, target: str, refs: list[str]) -> LabelReques
 
 @pytest.mark.parametrize("obj", ["rice_ball", "paper_cup"])
 def test_two_references_get_the_human_steps_nearly_right(template_ds: Path, obj: str) -> None:
-    """In these hand-made trials the deformation is visual only (the pressure knows nothing
-    of it), so averaging the pressure cue in may cost a step; the grasp must be exact."""
+    """In these hand-made trials the deformation is visual only; the camera cue finds it."""
     ds = Dataset(template_ds)
     backend = HeuristicBackend()
     for target in ("trial_2", "trial_3"):
@@ -49,8 +48,7 @@ def test_two_references_get_the_human_steps_nearly_right(template_ds: Path, obj:
                           trial.duration_s)
         pred = labels_from_times(step_times(trial), lab.t_grasp_s, lab.t_deform_s)
         truth = trial_states(trial, trial.human_annotation)
-        assert np.array_equal(pred >= 1, truth >= 1)          # grasp step exact
-        assert np.count_nonzero(pred != truth) <= 1
+        assert np.array_equal(pred, truth)
 
 
 def test_zero_shot_finds_contact_with_default_thresholds(template_ds: Path) -> None:
@@ -130,25 +128,30 @@ def test_calibration_without_references_uses_the_documented_defaults() -> None:
     assert cal.deform == ({"pressure": DEFAULT_DEFORM_PRESSURE},)
 
 
-def test_prediction_averages_references_and_both_cues() -> None:
+def test_prediction_averages_references_and_uses_the_camera_cue() -> None:
     contact = [0, 0, 0.5, 1, 1, 1, 1, 1, 1, 1]
     pressure = [0, 0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
     camera = [0, 0, 0, 0, 0, 0, 0, 0.5, 0.6, 0.7]          # the outline changes at 0.7 s
     ref = _signals(contact, pressure, camera)
     cal = calibrate([(ref, 0.3, 0.7)])
-    assert set(cal.deform[0]) == {"pressure", "camera"}
-    # pressure threshold (max 0.5 before 0.7 s, max 0.8 up to 1.1 s) = 0.65, crossed at 0.8 s;
-    # camera threshold (0 before, 0.7 after) = 0.35, crossed at 0.7 s
+    # pressure threshold (max 0.5 before 0.7 s, max 0.8 up to 1.1 s) = 0.65; camera
+    # threshold (0 before, 0.7 after) = 0.35; the 95th percentile of a uniform change is it
     assert cal.deform[0] == {"pressure": pytest.approx(0.65), "camera": pytest.approx(0.35)}
-    t_g, t_d, _ = predict(ref, cal, 1.0)
-    assert t_g == pytest.approx(0.3)
-    assert t_d == pytest.approx((0.8 + 0.7) / 2)          # within the tolerance of 0.7 s
-    # a target whose pressure rises early (crossing 0.65 at 0.5 s) while its outline
-    # changes at 0.7 s: the two cues are averaged
-    target = _signals(contact, [0, 0, 0.1, 0.2, 0.3, 0.7, 0.8, 0.9, 0.9, 0.9], camera)
-    t_g, t_d, reason = predict(target, cal, 1.0)
-    assert t_g == pytest.approx(0.3) and t_d == pytest.approx((0.5 + 0.7) / 2)
-    assert "1 references" in reason
+    t_g, t_d, reason = predict(ref, cal, 1.0)
+    assert (t_g, t_d) == (pytest.approx(0.3), pytest.approx(0.7))   # reproduces itself
+    assert "camera cue" in reason and "1 references" in reason
+    # a target whose pressure rises early but whose outline changes at 0.8 s: the camera
+    # decides; a second reference with its change at 0.6 s moves the estimate to the mean
+    target = _signals(contact, [0, 0, 0.1, 0.2, 0.3, 0.7, 0.8, 0.9, 0.9, 0.9],
+                      [0, 0, 0, 0, 0, 0, 0, 0, 0.5, 0.6])
+    assert predict(target, cal, 1.0)[1] == pytest.approx(0.8)
+    ref2 = _signals(contact, pressure, [0, 0, 0, 0, 0, 0, 0.2, 0.3, 0.3, 0.3])
+    cal2 = calibrate([(ref, 0.3, 0.7), (ref2, 0.3, 0.6)])
+    assert cal2.deform[1]["camera"] == pytest.approx(0.15)
+    assert predict(target, cal2, 1.0)[1] == pytest.approx(0.8)     # both cross at 0.8 s
+    # without a camera on the target, the pressure thresholds stand in
+    blind = _signals(contact, [0, 0, 0.1, 0.2, 0.3, 0.7, 0.8, 0.9, 0.9, 0.9])
+    assert predict(blind, cal, 1.0)[1] == pytest.approx(0.5)
     # the deformation search starts at the grasp frame, not before
     late = _signals([0, 0, 0, 0, 1, 1, 1, 1], [0.9, 0.1, 0.2, 0.3, 0.5, 0.6, 0.7, 0.8])
     assert predict(late, calibrate([]), 1.0)[:2] == (pytest.approx(0.4), pytest.approx(0.4))
@@ -159,4 +162,4 @@ def test_reply_is_the_vlm_json_format(template_ds: Path) -> None:
     reply = HeuristicBackend().generate(_request(ds, "rice_ball", "trial_2", ["trial_0"]))
     obj = json.loads(reply.text)
     assert set(obj) == {"reasoning", "t_grasp", "t_deform"}
-    assert reply.model == "frames-v3" and reply.finish_reason == "STOP"
+    assert reply.model == "frames-v4" and reply.finish_reason == "STOP"

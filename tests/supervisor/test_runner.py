@@ -18,7 +18,7 @@ from graspstate.supervisor.runner import (
     run_lock,
 )
 
-SOURCE = "supervisor:heuristic:frames-v3"
+SOURCE = "supervisor:heuristic:frames-v4"
 
 
 def _sources(ds: Dataset) -> dict[tuple[str, str], list[str]]:

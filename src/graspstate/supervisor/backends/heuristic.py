@@ -16,10 +16,11 @@ Signals per frame ``i`` (frame times from the MP4's timestamps). From the heatma
 - ``pressure[i] = max_f mean_j z[i, f, j]``: the mean pressure of the harder-pressed pad, a
   proxy of how far the fingers have pushed into the object;
 
-and from the camera half, ``change[i, g]``: the mean absolute grey-level difference (0..1)
-between frames ``i`` and ``g`` after 4x4 box averaging: how much the object's outline under
-the fingers has changed since the grasp frame ``g`` (``t_deform``: dents appear). The
-tactile signals are smoothed by a running median of 3 frames (compression noise).
+and from the camera half, ``change[i, g]``: the 95th percentile over the camera panel's
+pixels (after 4x4 box averaging) of the absolute grey-level difference (0..1) between frames
+``i`` and ``g``: how much the most-changed part of the image (the object's outline under the
+fingers: dents, bulges, creases) has changed since the grasp frame ``g``. The tactile
+signals are smoothed by a running median of 3 frames (compression noise).
 
 Calibration, one threshold per reference and signal: for an event at the human time
 ``tau`` searched from frame ``s``, ``lo`` is the signal's maximum over the frames from ``s``
@@ -29,11 +30,11 @@ puts the first crossing at ``tau`` or at most ``TOLERANCE_S`` later on that refe
 
 Prediction: ``t_grasp`` is the mean, over the references, of the first time ``contact``
 reaches each reference's threshold; from the grasp frame ``g`` on, ``t_deform`` is the mean
-over the references and over the two deformation cues (pressure, camera change since ``g``)
-of the first time the cue reaches that reference's threshold: the tactile and the visual
-evidence are averaged. A signal that never reaches a threshold gives the last frame's time.
-With k = 0 the documented defaults apply: ``DEFAULT_GRASP_CONTACT`` (three quarters of both
-pads in contact) and ``DEFAULT_DEFORM_PRESSURE`` (half of the object's colour scale).
+over the references of the first time the camera change since ``g`` reaches that
+reference's threshold (the pressure stands in when a composite has no camera). A signal that
+never reaches a threshold gives the last frame's time. With k = 0 the documented defaults
+apply: ``DEFAULT_GRASP_CONTACT`` (three quarters of both pads in contact) and
+``DEFAULT_DEFORM_PRESSURE`` (half of the object's colour scale) on the pressure.
 
 How the signals and the averaging were chosen is measured in ``docs/supervisor.md``.
 """
@@ -52,13 +53,13 @@ from graspstate.supervisor.backends.base import Backend, BackendReply
 from graspstate.supervisor.prompt import LabelRequest, VideoRef
 from graspstate.video import Composite, camera_region, decode_heatmap, format_mmss
 
-MODEL = "frames-v3"
+MODEL = "frames-v4"
 CONTACT_LEVEL = 0.01
 TOLERANCE_S = 0.4
 DEFAULT_GRASP_CONTACT = 0.75
 DEFAULT_DEFORM_PRESSURE = 0.5
 BOX = 4
-DEFORM_CUES = ("pressure", "camera")
+CHANGE_PERCENTILE = 95.0
 SIGNAL_CACHE_VIDEOS = 64  # decoded signals kept in memory (a few MB per video)
 
 
@@ -78,13 +79,15 @@ class FrameSignals:
         """Camera change (F,) against frame ``g``; zeros without a camera."""
         if self.gray is None:
             return np.zeros_like(self.times)
-        return np.abs(self.gray - self.gray[g]).mean(axis=(1, 2))
+        diff = np.abs(self.gray.astype(np.float64) - self.gray[g]).reshape(self.times.size, -1)
+        return np.percentile(diff, CHANGE_PERCENTILE, axis=1)
 
     def cue(self, kind: str, g: int) -> np.ndarray:
         return self.pressure if kind == "pressure" else self.change_since(g)
 
     def cues(self) -> tuple[str, ...]:
-        return DEFORM_CUES if self.gray is not None else ("pressure",)
+        """Deformation cues this video has: pressure always, camera change with a camera."""
+        return ("pressure", "camera") if self.gray is not None else ("pressure",)
 
 
 def signals_from_taxels(times: np.ndarray, z: np.ndarray,
@@ -173,14 +176,15 @@ def predict(sig: FrameSignals, cal: Calibration, duration_s: float) -> tuple[flo
     grasp_times = [crossing_time(sig.contact, sig.times, th) for th in cal.grasp]
     t_g = min(float(np.mean(grasp_times)), duration_s)
     g = sig.frame_at(t_g)
-    deform_times = [crossing_time(sig.cue(cue, g), sig.times, th, g)
-                    for per_ref in cal.deform for cue, th in per_ref.items()
-                    if cue in sig.cues()]
+    cue = "camera" if all("camera" in r for r in cal.deform) and "camera" in sig.cues() \
+        else "pressure"
+    deform_times = [crossing_time(sig.cue(cue, g), sig.times, per_ref[cue], g)
+                    for per_ref in cal.deform]
     t_d = min(max(float(np.mean(deform_times)), t_g), duration_s)
     reason = (f"heuristic ({cal.source}): both pads in contact at "
               + ", ".join(format_mmss(t, 2) for t in grasp_times)
               + f" (thresholds {', '.join(f'{th:.3f}' for th in cal.grasp)}), mean "
-              f"{format_mmss(t_g, 2)}; deformation cues at "
+              f"{format_mmss(t_g, 2)}; {cue} cue crossed at "
               + ", ".join(format_mmss(t, 2) for t in deform_times)
               + f", mean {format_mmss(t_d, 2)}")
     return t_g, t_d, reason
