@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from synthetic import make_trial
-
 from graspstate.data.store import Dataset
 from graspstate.video import ensure_composites
+
+from .synthetic import make_trial
 
 # (object, [(contact_step, deform_step), ...]); the first four per object are annotated
 LAYOUT = {

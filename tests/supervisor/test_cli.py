@@ -11,10 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
-from servers import GeminiServer, OpenAIServer
 
 from graspstate.cli import main
 from graspstate.data.store import Dataset
+
+from .servers import GeminiServer, OpenAIServer
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:

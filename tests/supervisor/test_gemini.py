@@ -7,7 +7,6 @@ import json
 from collections.abc import Iterator
 
 import pytest
-from servers import GeminiServer, Reply
 
 from graspstate.data.store import Dataset
 from graspstate.supervisor.backends.base import BackendError
@@ -16,6 +15,8 @@ from graspstate.supervisor.prompt import LabelRequest, Reference
 from graspstate.supervisor.runner import label_dataset, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites
+
+from .servers import GeminiServer, Reply
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from PIL import Image
-from servers import OpenAIServer, Reply
 
 from graspstate.data.camera import read_mp4
 from graspstate.data.store import Dataset
@@ -20,6 +19,8 @@ from graspstate.supervisor.prompt import LabelRequest, Reference
 from graspstate.supervisor.runner import label_dataset, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites, format_mmss
+
+from .servers import OpenAIServer, Reply
 
 
 @pytest.fixture

@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import av
@@ -25,8 +24,7 @@ from graspstate.video import (
     write_composite,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from synthetic import make_trial
+from .synthetic import make_trial
 
 
 @pytest.mark.parametrize(("t", "decimals", "text"), [
