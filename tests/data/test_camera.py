@@ -29,7 +29,11 @@ def test_frame_times_survive_at_millisecond_resolution(tmp_path):
 
 def test_identical_frames_encode_to_identical_bytes(tmp_path):
     digests = set()
-    for i in range(3):
+    for i in range(4):
+        # leave freed, non-zero memory behind: the encoder once read such leftovers
+        junk = [np.random.default_rng(i).integers(0, 255, 3_000_000, dtype=np.uint8)
+                for _ in range(3)]
+        del junk
         p = write_mp4(tmp_path / f"{i}.mp4", _frames(seed=1), np.arange(12) / 10)
         digests.add(hashlib.sha256(p.read_bytes()).hexdigest())
     assert len(digests) == 1

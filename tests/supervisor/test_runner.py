@@ -13,6 +13,7 @@ from graspstate.supervisor.prompt import PROMPT_VERSION
 from graspstate.supervisor.runner import (
     already_labelled,
     label_dataset,
+    label_meta,
     pick_references,
     prompt_version_of,
     run_lock,
@@ -38,7 +39,8 @@ def test_labels_every_unannotated_trial_once_and_keeps_humans(ds: Dataset) -> No
             (ann,) = t.annotations
             assert ann.source == SOURCE and ann.reasoning
             assert prompt_version_of(ann) == PROMPT_VERSION
-            assert "shots=2 refs=trial_0,trial_1" in ann.author
+            assert ann.meta == {"prompt_version": PROMPT_VERSION, "shots": 2,
+                                "references": ["trial_0", "trial_1"]}
     again = label_dataset(ds, HeuristicBackend(), shots=2)
     assert (again.targets, again.requests, again.labelled) == (0, 0, 0)
     assert all(len(v) == 1 for v in _sources(ds).values())
@@ -58,13 +60,15 @@ def test_rerun_after_losing_labels_answers_from_the_cache(ds: Dataset) -> None:
 
 
 def test_a_newer_prompt_version_relabels_but_other_sources_do_not_block() -> None:
+    current = label_meta(2, ["a"])
     t = SimpleNamespace(annotations=[
-        Annotation(1.0, 2.0, SOURCE, "graspstate-sg prompt=sg-0 shots=2 refs=a")])
+        Annotation(1.0, 2.0, SOURCE, "graspstate-sg", meta={**current, "prompt_version": "sg-0"})])
     assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
-    t.annotations.append(Annotation(1.0, 2.0, "supervisor:gemini:g", f"x prompt={PROMPT_VERSION}"))
+    t.annotations.append(Annotation(1.0, 2.0, "supervisor:gemini:g", "x", meta=current))
     assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
-    t.annotations.append(Annotation(1.0, 2.0, SOURCE, f"x prompt={PROMPT_VERSION}"))
+    t.annotations.append(Annotation(1.0, 2.0, SOURCE, "x", meta=current))
     assert already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    assert current["prompt_version"] == PROMPT_VERSION
 
 
 def test_references_are_human_annotated_trials(ds: Dataset) -> None:

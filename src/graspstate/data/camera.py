@@ -64,10 +64,11 @@ def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float],
                 stream.pix_fmt = "yuv420p"
                 stream.time_base = TIME_BASE
                 stream.codec_context.time_base = TIME_BASE
-                # One encoder thread: identical frames give identical bytes (content-hash caches).
+                # mbtree=0: x264's macroblock-tree rate control was seen to give different
+                # bytes for the same frames (depending on leftover memory); identical frames
+                # must encode identically, since caches key on video content hashes.
                 stream.options = {"crf": str(crf), "preset": "veryfast", "tune": "stillimage",
-                                  "threads": "1"}
-                stream.codec_context.thread_count = 1
+                                  "x264-params": "mbtree=0"}
             pts = round(float(t) * 1000)
             if pts <= last_pts:
                 raise ValueError(f"frame times must increase by at least 1 ms (frame {count})")

@@ -53,6 +53,8 @@ class Annotation:
     author: str
     created_at: str = field(default_factory=utc_now_iso)
     reasoning: str | None = None
+    meta: dict[str, Any] | None = None
+    """How a machine label was made (e.g. prompt version, shots, reference trial ids)."""
 
     @property
     def is_human(self) -> bool:
@@ -68,6 +70,8 @@ class Annotation:
         }
         if self.reasoning is not None:
             out["reasoning"] = self.reasoning
+        if self.meta is not None:
+            out["meta"] = self.meta
         return out
 
     @classmethod
@@ -90,8 +94,12 @@ class Annotation:
         if reasoning is not None and not isinstance(reasoning, str):
             raise InputError("must be a string", file=file, field="annotation.reasoning",
                              value=reasoning)
+        meta = obj.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            raise InputError("must be a JSON object", file=file, field="annotation.meta",
+                             value=meta)
         return cls(t_grasp, t_deform, source, str(obj["author"]), str(obj["created_at"]),
-                   reasoning)
+                   reasoning, meta)
 
 
 def _finite_float(value: Any, file: str | Path | None, name: str) -> float:

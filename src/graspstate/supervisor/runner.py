@@ -39,16 +39,18 @@ def source_of(backend: Backend) -> str:
     return f"supervisor:{backend.name}:{backend.model}"
 
 
-def author_of(shots: int, references: Sequence[str]) -> str:
-    """The annotation's author: tool, prompt version, shots and reference trial ids."""
-    return f"graspstate-sg prompt={PROMPT_VERSION} shots={shots} refs={','.join(references)}"
+AUTHOR = "graspstate-sg"
+
+
+def label_meta(shots: int, references: Sequence[str]) -> dict[str, Any]:
+    """How a supervisor label was made: prompt version, shots and reference trial ids."""
+    return {"prompt_version": PROMPT_VERSION, "shots": int(shots),
+            "references": list(references)}
 
 
 def prompt_version_of(annotation: Annotation) -> str | None:
-    for token in annotation.author.split():
-        if token.startswith("prompt="):
-            return token.split("=", 1)[1]
-    return None
+    version = (annotation.meta or {}).get("prompt_version")
+    return version if isinstance(version, str) else None
 
 
 def already_labelled(trial: Trial, source: str) -> bool:
@@ -227,8 +229,8 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                 summary.add(outcome)
                 if outcome.label is not None:
                     ann = Annotation(outcome.label.t_grasp_s, outcome.label.t_deform_s, source,
-                                     author_of(shots, ref_ids),
-                                     reasoning=outcome.label.reasoning)
+                                     AUTHOR, reasoning=outcome.label.reasoning,
+                                     meta=label_meta(shots, ref_ids))
                     dataset.add_annotation(trial.object, trial.trial_id, ann)
                     summary.labelled += 1
                     if on_label is not None:
