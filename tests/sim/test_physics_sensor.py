@@ -119,3 +119,28 @@ def test_custom_force_ladder() -> None:
     t = simulate_trial("sandwich", seed=5, trial_id="t", render=False, force_steps_N=steps)
     assert t.n_steps == 6 and t.force_steps_N == steps
     assert abs(t.force_N[t.step == 5][-10:].mean() - 1.2) < 0.06
+
+
+def test_commanded_force_reaches_the_object() -> None:
+    """The force loop compensates the linkage spring: the settled grip is G times the command
+    (G the trial's drive gain), not the command minus the spring."""
+    robot = SimRobot("sandwich", seed=trial_seed(0, "sandwich", 0))
+    for k in range(1, 9):
+        robot.apply_force(0.1 * k)
+        robot.sleep(1.0)
+    grip = robot.object_state().grip_force_N
+    gain = robot.conditions.drive_gain
+    assert abs(grip - 0.8 * gain) < 0.03, (grip, gain)
+
+
+@pytest.mark.parametrize("obj", PAPER_OBJECTS)
+def test_grasp_and_deformation_have_precursors(obj: str) -> None:
+    """The skin dome flattens after the surface reaches the pad edges, so t_grasp comes after
+    that contact; the yield (onset) comes before the dent is visible."""
+    for i in range(4):
+        t = simulate_trial(obj, seed=trial_seed(0, obj, i), trial_id="t", render=False)
+        gt = t.ground_truth
+        assert gt is not None
+        assert gt["t_first_contact_s"] < gt["t_grasp_s"]
+        assert gt["t_onset_s"] < gt["t_deform_s"], (obj, i, gt["t_onset_s"], gt["t_deform_s"])
+

@@ -7,16 +7,22 @@ element, force in N)::
 
 with ``kappa`` the trial's stiffness factor (lognormal, ``stiffness_spread``; for the rice ball
 also ``exp(-temperature_coeff_per_C * (T - 20 C))``: warm rice is softer). Past the trial's
-deformation-onset force ``F_on`` the object deforms plastically, as ``post_onset`` says:
+deformation-onset force ``F_on`` the object yields and flows plastically toward
+``q = yield_flow_mm + plastic_mm_per_N * (F_max - F_on)`` with time constant ``plastic_tau_s``,
+as ``post_onset`` says:
 
-- ``compact`` (rice ball): grains compact, dent ``p = plastic_limit_mm * (1 - exp(-(F_max -
-  F_on) * plastic_mm_per_N / plastic_limit_mm))`` and the stiffness grows by
-  ``1 + hardening * p / plastic_limit_mm`` (compacted rice resists more);
-- ``dent`` (bread): ``p = plastic_mm_per_N * (F_max - F_on)``, kept when the force drops;
-- ``buckle`` (paper cup): the wall buckles: a dent jump ``buckle_jump_mm`` and the wall's
-  stiffness drops to ``post_onset_stiffness_ratio`` of its value, then ``dent`` flow;
-- ``crush`` (sponge cake): foam cells collapse: ``dent`` flow with strong creep;
-- ``crease`` (tofu tray): the tray wall creases: a small jump and drop, then ``dent`` flow.
+- ``compact`` (rice ball): grains compact, dent ``p = plastic_limit_mm * (1 - exp(-q /
+  plastic_limit_mm))`` and the stiffness grows by ``1 + hardening * p / plastic_limit_mm``;
+- ``dent`` (bread): ``p = q``, kept when the force drops;
+- ``buckle`` (paper cup): the wall ovalises (``p = q``) and snaps through when ``p`` reaches
+  ``buckle_trigger_mm``: a dent jump ``buckle_jump_mm`` and the wall's stiffness drops to
+  ``post_onset_stiffness_ratio`` of its value;
+- ``crush`` (sponge cake): foam cells collapse: ``p = q`` with strong creep;
+- ``crease`` (tofu tray): as ``buckle``, a smaller jump and drop.
+
+The yield flattens the surface under the pad to the dent's depth, so the tactile patch spreads
+before the dent is deep enough to see (see :mod:`sensor`). Friction is the finger-object
+coefficient of XELA's silicone skin (about 1 on film-wrapped food, 0.8 on paper).
 
 ``F_max`` is the largest force that finger has pressed with so far; plastic dents grow toward
 their target with time constant ``plastic_tau_s``. Viscoelastic creep adds up to
@@ -59,7 +65,9 @@ class ObjectParams:
     hardening: float = 0.0          # compact: stiffening per unit of p / limit
     buckle_jump_mm: float = 0.0     # buckle / crease
     post_onset_stiffness_ratio: float = 1.0
-    plastic_tau_s: float = 0.25
+    plastic_tau_s: float = 0.3      # viscoplastic flow after the yield onset
+    yield_flow_mm: float = 0.0      # dent the yielded material flows to at the onset force
+    buckle_trigger_mm: float = 0.0  # buckle / crease: ovalisation at which the wall snaps
     creep_fraction: float = 0.15
     creep_tau_s: float = 0.6
     temperature_coeff_per_C: float = 0.0
@@ -84,26 +92,27 @@ OBJECTS: dict[str, ObjectParams] = {
     "rice_ball": ObjectParams(
         name="rice_ball",
         description="onigiri wrapped in film, nori band at the bottom; rice compacts",
-        mass_kg=0.11, friction_mean=0.45, friction_spread=0.05,
-        k1_N_per_mm=0.14, k2_N_per_mm2=0.08, stiffness_spread=0.06,
+        mass_kg=0.11, friction_mean=1.0, friction_spread=0.08,
+        k1_N_per_mm=0.18, k2_N_per_mm2=0.08, stiffness_spread=0.06,
         temperature_coeff_per_C=0.025, temperature_range_C=(14.0, 28.0),
-        onset_force_N=0.55, onset_spread=0.11,
-        post_onset="compact", plastic_mm_per_N=10.0, plastic_limit_mm=3.5, hardening=0.8,
-        visual_threshold_mm=2.2, creep_fraction=0.20, creep_tau_s=0.7,
+        onset_force_N=0.85, onset_spread=0.11,
+        post_onset="compact", plastic_mm_per_N=12.0, plastic_limit_mm=5.0, hardening=0.8,
+        yield_flow_mm=0.2,
+        visual_threshold_mm=2.5, creep_fraction=0.12, creep_tau_s=0.7,
         shape=Shape("rounded_triangle", width=90.0, height=84.0, corner_radius=40.0),
         grasp_height_mm=40.0, depth_radius_mm=12.0, table_friction=0.25,
-        height_spread_mm=1.2,
+        height_spread_mm=1.8, tilt_spread_deg=1.5,
         colours={"body": (244, 243, 236), "grain": (225, 224, 214), "nori": (22, 36, 28),
                  "film": (250, 252, 255)},
     ),
     "sandwich": ObjectParams(
         name="sandwich",
         description="egg sandwich seen on its cut face; bread dents and stays dented",
-        mass_kg=0.13, friction_mean=0.55, friction_spread=0.05,
-        k1_N_per_mm=0.45, k2_N_per_mm2=0.06, stiffness_spread=0.15,
-        onset_force_N=0.60, onset_spread=0.16,
-        post_onset="dent", plastic_mm_per_N=9.0,
-        visual_threshold_mm=2.6, creep_fraction=0.25, creep_tau_s=0.5,
+        mass_kg=0.13, friction_mean=1.05, friction_spread=0.08,
+        k1_N_per_mm=0.6, k2_N_per_mm2=0.06, stiffness_spread=0.15,
+        onset_force_N=1.0, onset_spread=0.12,
+        post_onset="dent", plastic_mm_per_N=17.0, yield_flow_mm=0.2,
+        visual_threshold_mm=3.2, creep_fraction=0.25, creep_tau_s=0.5,
         shape=Shape("rounded_box", width=46.0, height=72.0, corner_radius=7.0, face_bulge=1.2),
         grasp_height_mm=36.0, depth_radius_mm=15.0,
         colours={"bread": (240, 228, 200), "crust": (176, 118, 62), "egg": (240, 206, 86),
@@ -112,12 +121,12 @@ OBJECTS: dict[str, ObjectParams] = {
     "paper_cup": ObjectParams(
         name="paper_cup",
         description="empty paper cup; the wall buckles and its resistance drops",
-        mass_kg=0.012, friction_mean=0.35, friction_spread=0.04,
-        k1_N_per_mm=0.34, k2_N_per_mm2=0.03, stiffness_spread=0.08,
-        onset_force_N=0.74, onset_spread=0.10,
-        post_onset="buckle", plastic_mm_per_N=3.0, buckle_jump_mm=1.6,
-        post_onset_stiffness_ratio=0.45, plastic_tau_s=0.08,
-        visual_threshold_mm=2.2, creep_fraction=0.05, creep_tau_s=0.4,
+        mass_kg=0.012, friction_mean=0.8, friction_spread=0.06,
+        k1_N_per_mm=0.6, k2_N_per_mm2=0.03, stiffness_spread=0.08,
+        onset_force_N=0.95, onset_spread=0.10,
+        post_onset="buckle", plastic_mm_per_N=3.0, buckle_jump_mm=2.2,
+        yield_flow_mm=0.3, buckle_trigger_mm=0.6, post_onset_stiffness_ratio=0.45,
+        visual_threshold_mm=3.0, creep_fraction=0.05, creep_tau_s=0.4,
         shape=Shape("trapezoid", width=70.0, height=84.0, corner_radius=3.0, bottom_width=66.0),
         grasp_height_mm=48.0, depth_radius_mm=20.0, table_friction=0.35,
         colours={"paper": (246, 246, 242), "band": (196, 40, 48), "rim": (230, 230, 226)},
@@ -125,11 +134,11 @@ OBJECTS: dict[str, ObjectParams] = {
     "sponge_cake": ObjectParams(
         name="sponge_cake",
         description="castella slice, brown crust on top; the foam crushes",
-        mass_kg=0.05, friction_mean=0.6, friction_spread=0.06,
-        k1_N_per_mm=0.20, k2_N_per_mm2=0.03, stiffness_spread=0.10,
-        onset_force_N=0.50, onset_spread=0.08,
-        post_onset="crush", plastic_mm_per_N=8.0,
-        visual_threshold_mm=3.0, creep_fraction=0.35, creep_tau_s=0.9,
+        mass_kg=0.05, friction_mean=1.0, friction_spread=0.08,
+        k1_N_per_mm=0.35, k2_N_per_mm2=0.03, stiffness_spread=0.10,
+        onset_force_N=0.80, onset_spread=0.08,
+        post_onset="crush", plastic_mm_per_N=13.0, yield_flow_mm=0.2,
+        visual_threshold_mm=3.5, creep_fraction=0.25, creep_tau_s=0.9,
         shape=Shape("rounded_box", width=52.0, height=46.0, corner_radius=3.0, face_bulge=0.6),
         grasp_height_mm=22.0, depth_radius_mm=25.0,
         colours={"crumb": (246, 212, 120), "crust": (140, 78, 34), "paper": (236, 232, 220)},
@@ -137,12 +146,12 @@ OBJECTS: dict[str, ObjectParams] = {
     "tofu_pack": ObjectParams(
         name="tofu_pack",
         description="silken tofu in a thin PET tray under film; the tray wall creases",
-        mass_kg=0.17, friction_mean=0.3, friction_spread=0.04,
-        k1_N_per_mm=0.25, k2_N_per_mm2=0.05, stiffness_spread=0.08,
-        onset_force_N=0.82, onset_spread=0.06,
+        mass_kg=0.17, friction_mean=0.9, friction_spread=0.06,
+        k1_N_per_mm=0.5, k2_N_per_mm2=0.05, stiffness_spread=0.08,
+        onset_force_N=1.0, onset_spread=0.06,
         post_onset="crease", plastic_mm_per_N=2.5, buckle_jump_mm=1.2,
-        post_onset_stiffness_ratio=0.7, plastic_tau_s=0.12,
-        visual_threshold_mm=1.8, creep_fraction=0.1, creep_tau_s=0.5,
+        yield_flow_mm=0.3, buckle_trigger_mm=0.6, post_onset_stiffness_ratio=0.7,
+        visual_threshold_mm=2.6, creep_fraction=0.1, creep_tau_s=0.5,
         shape=Shape("trapezoid", width=64.0, height=40.0, corner_radius=4.0, bottom_width=61.0),
         grasp_height_mm=22.0, depth_radius_mm=30.0, table_friction=0.2,
         colours={"tray": (214, 226, 232), "tofu": (248, 246, 236), "film": (200, 215, 235)},

@@ -5,8 +5,10 @@ position). The drive force follows the command with a first-order lag, off by th
 force-control gain ``G`` (drive friction, motor temperature), and is resisted by the
 linkage's return spring with preload::
 
-    dF_act/dt = (G F_cmd - F_act) / tau_drive
+    dF_act/dt = (G (F_cmd + F0 + k_s s) - F_act) / tau_drive   (the loop adds its spring model)
     2 F_act = 2 (F0 + k_s s) + F_L(s) + F_R(s)          (solved for s at every tick)
+
+The fingers close at most ``CLOSING_SPEED_MM_S`` (delicate force-control mode).
 
 Each finger meets the object's surface profile over its pad (see :mod:`geometry`). With
 ``g_i`` the gap from the finger face to the outermost surface point in the pad's rows, the
@@ -19,7 +21,9 @@ beyond that the object slides toward the weaker side until it balances.
 Ground truth, read from this state (never drawn at random):
 
 - full contact of finger ``i``: it presses on the object (``F_i > 0``) and its visible gap
-  ``max(0, flush_i - delta_i) <= GAP_VISIBLE_MM``,
+  ``max(0, flush_i - delta_i) + (PAD_CROWN_MM - f_i) <= GAP_VISIBLE_MM``, where ``f_i`` is
+  how far the skin's domed face has flattened (``df/dt = (PAD_CROWN_MM - f) / SKIN_TAU_S``
+  once the surface reaches the pad's edge rows, relaxing back otherwise),
   where ``flush_i`` is the approach at which the face lies flush on the surface over the
   pad's rows (the depth of the profile across the pad); ``t_grasp`` is the first time both
   fingers are in full contact;
@@ -51,6 +55,10 @@ FORCE_SENSOR_TAU_S = 0.04     # low-pass of the force reading
 CLOSING_FORCE_DROP = 0.004    # N per mm/s of finger closing speed (motor loop lag)
 DRIVE_GAIN_SD = 0.06          # sd of log(actual / commanded drive force) over trials
 PROFILE_RESOLUTION_MM = 0.25  # row spacing of the surface profile across the pad
+PAD_CROWN_MM = 0.8            # the skin's domed face: edge rows sit this far behind its centre
+SKIN_TAU_S = 1.0              # viscoelastic flattening of the skin's dome once pressed at its edges
+SPRING_COMPENSATION = 1.0     # share of the linkage spring the force loop adds to its target
+CLOSING_SPEED_MM_S = 2.0      # finger speed limit of the delicate force-control mode
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,13 @@ class FingerContact:
     max_force_N: float = 0.0
     onset: bool = False
     onset_time_s: float | None = None
+    snapped: bool = False          # buckle / crease: the wall has snapped through
+    skin_flat_mm: float = 0.0      # how much of the skin's dome (PAD_CROWN_MM) is pressed flat
+
+    @property
+    def crown_gap_mm(self) -> float:
+        """The dome's remaining height at the pad edges (a gap between skin and object)."""
+        return max(0.0, PAD_CROWN_MM - self.skin_flat_mm)
 
     def modifier(self, obj: ObjectParams) -> float:
         if not self.onset:
@@ -127,13 +142,19 @@ class FingerContact:
         if obj.post_onset == "compact":
             return 1.0 + obj.hardening * self.plastic_mm / max(obj.plastic_limit_mm, 1e-9)
         if obj.post_onset in ("buckle", "crease"):
-            return obj.post_onset_stiffness_ratio
+            return obj.post_onset_stiffness_ratio if self.snapped else 1.0
         return 1.0
 
     def force(self, approach_mm: float, obj: ObjectParams) -> float:
         e = approach_mm - self.plastic_mm - self.creep_mm
         return self.kappa * self.modifier(obj) * contact_force(e, obj.k1_N_per_mm,
                                                                obj.k2_N_per_mm2)
+
+
+def pad_crown_mm(y_rel_mm: np.ndarray) -> np.ndarray:
+    """Height of the pad's domed skin face behind its centre at ``y_rel_mm`` from the pad
+    centre: ``PAD_CROWN_MM (2 y / PAD_SIZE_MM)^2`` (the edge rows meet the object last)."""
+    return PAD_CROWN_MM * (2.0 * np.asarray(y_rel_mm, dtype=np.float64) / PAD_SIZE_MM) ** 2
 
 
 def pad_rows(obj: ObjectParams, cond: TrialConditions) -> np.ndarray:
@@ -158,7 +179,8 @@ def finger_contacts(obj: ObjectParams, cond: TrialConditions) -> tuple[FingerCon
         x_max = float(np.max(prof[ok]))
         deficit = x_max - prof[ok]
         out.append(FingerContact(side=side, rows_y=rows[ok], deficit_mm=deficit,
-                                 x_max_mm=x_max, flush_mm=float(deficit.max()), kappa=kappa))
+                                 x_max_mm=x_max, flush_mm=float(deficit.max()),
+                                 kappa=kappa))
     return out[0], out[1]
 
 
@@ -201,8 +223,13 @@ class GripMechanics:
         surface = self.object_x_mm + shift + finger.side * finger.x_max_mm
         return finger.side * (surface - finger.side * (self.x_open_mm - s))
 
-    def visible_gap_mm(self, finger: FingerContact) -> float:
+    def object_gap_mm(self, finger: FingerContact) -> float:
+        """Gap between the flat-pressed face and the surface at the pad's far rows."""
         return max(0.0, finger.flush_mm - self.approach(finger))
+
+    def visible_gap_mm(self, finger: FingerContact) -> float:
+        """Widest gap along the pad's edge: the surface's and the skin dome's."""
+        return self.object_gap_mm(finger) + finger.crown_gap_mm
 
     def dent_mm(self, finger: FingerContact) -> float:
         return max(0.0, self.approach(finger) - finger.flush_mm)
@@ -272,7 +299,8 @@ class GripMechanics:
         """Advance the state by ``dt`` seconds (one tick) to time ``now`` (default
         ``time_s + dt``)."""
         obj = self.obj
-        target = self.command_N * self.cond.drive_gain
+        spring = DRIVE_PRELOAD_N + DRIVE_SPRING_N_PER_MM * self.stroke_mm
+        target = (self.command_N + SPRING_COMPENSATION * spring) * self.cond.drive_gain
         self.drive_N += (target - self.drive_N) * (1.0 - math.exp(-dt / DRIVE_TAU_S))
         prev_stroke = self.stroke_mm
         limit = obj.table_friction * obj.weight_N
@@ -281,6 +309,7 @@ class GripMechanics:
         if shift:
             self.object_x_mm += shift
             stroke = self._solve_stroke(0.0)
+        stroke = min(stroke, prev_stroke + CLOSING_SPEED_MM_S * dt)
         self.stroke_mm = stroke
         self.stroke_speed_mm_s = (stroke - prev_stroke) / dt
         fl, fr = self._forces(stroke, 0.0)
@@ -290,12 +319,28 @@ class GripMechanics:
             self._update_material(finger, f, dt)
         # the reading is the drive's own estimate: it assumes the nominal gain
         measured = (self.drive_N / self.cond.drive_gain
+                    - SPRING_COMPENSATION * (DRIVE_PRELOAD_N + DRIVE_SPRING_N_PER_MM * stroke)
                     - CLOSING_FORCE_DROP * max(self.stroke_speed_mm_s, 0.0))
         self.reading_N += (measured - self.reading_N) * (1.0 - math.exp(-dt / FORCE_SENSOR_TAU_S))
         self._update_ground_truth()
 
     def _update_material(self, finger: FingerContact, force: float, dt: float) -> None:
+        """Creep, yield onset and the viscoplastic flow that follows it.
+
+        Past the onset force the yielded material flows at the force it carries: the dent
+        grows toward ``yield_flow_mm + plastic_mm_per_N (F_max - F_on)`` (``compact``:
+        saturating at ``plastic_limit_mm``) with time constant ``plastic_tau_s``, so a dent
+        takes about a second to become visible after the yield began. A buckling wall
+        (``buckle``/``crease``) first ovalises the same way; when the dent reaches
+        ``buckle_trigger_mm`` it snaps through (``buckle_jump_mm`` at once, stiffness down
+        to ``post_onset_stiffness_ratio``).
+        """
         obj = self.obj
+        # the dome's edges are pressed only once the surface reaches the pad's edge rows;
+        # the silicone then flattens viscoelastically
+        flat_target = PAD_CROWN_MM if force > 0.0 and self.object_gap_mm(finger) <= 0.0 else 0.0
+        finger.skin_flat_mm += (flat_target - finger.skin_flat_mm) * (
+            1.0 - math.exp(-dt / SKIN_TAU_S))
         creep_target = obj.creep_fraction * force / (finger.kappa * obj.k1_N_per_mm)
         relax = 1.0 - math.exp(-dt / obj.creep_tau_s)
         finger.creep_mm += (creep_target - finger.creep_mm) * relax
@@ -303,16 +348,22 @@ class GripMechanics:
         if not finger.onset and force >= self.cond.onset_force_N:
             finger.onset = True
             finger.onset_time_s = self.time_s
-        if finger.onset:
-            excess = finger.max_force_N - self.cond.onset_force_N
-            if obj.post_onset == "compact":
-                lim = max(obj.plastic_limit_mm, 1e-9)
-                target = lim * (1.0 - math.exp(-excess * obj.plastic_mm_per_N / lim))
-            else:
-                target = obj.buckle_jump_mm + obj.plastic_mm_per_N * excess
-            if target > finger.plastic_mm:
-                finger.plastic_mm += (target - finger.plastic_mm) * (
-                    1.0 - math.exp(-dt / obj.plastic_tau_s))
+        if not finger.onset:
+            return
+        excess = finger.max_force_N - self.cond.onset_force_N
+        target = obj.yield_flow_mm + obj.plastic_mm_per_N * excess
+        if obj.post_onset == "compact":
+            lim = max(obj.plastic_limit_mm, 1e-9)
+            target = lim * (1.0 - math.exp(-target / lim))
+        elif obj.post_onset in ("buckle", "crease") and finger.snapped:
+            target += obj.buckle_jump_mm
+        if target > finger.plastic_mm:
+            finger.plastic_mm += (target - finger.plastic_mm) * (
+                1.0 - math.exp(-dt / obj.plastic_tau_s))
+        if (obj.post_onset in ("buckle", "crease") and not finger.snapped
+                and finger.plastic_mm >= obj.buckle_trigger_mm):
+            finger.snapped = True
+            finger.plastic_mm += obj.buckle_jump_mm
 
     def _update_ground_truth(self) -> None:
         if self.t_first_contact_s is None and (self.force_left_N > 0 or self.force_right_N > 0):

@@ -157,7 +157,9 @@ class SimRobot:
             ch.set_contact(patch_loads(force, m.approach(finger), finger.rows_y,
                                        finger.deficit_mm, centre,
                                        self.conditions.depth_offset_mm,
-                                       self.object.depth_radius_mm, yielded=finger.onset))
+                                       self.object.depth_radius_mm, yielded=finger.onset,
+                                       plastic_mm=finger.plastic_mm,
+                                       crown_mm=finger.crown_gap_mm))
 
     # ------------------------------------------------------------ inspection
     @property

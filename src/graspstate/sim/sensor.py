@@ -44,8 +44,8 @@ X_BASELINE, Y_BASELINE = 48_900.0, 16_390.0
 XY_BASELINE_SPREAD = 20.0
 TRIAL_OFFSET_SD = 15.0         # per-trial baseline shift (temperature), counts
 GAIN_SPREAD = 0.10
-A_SAT = 3_700.0                # counts of z at saturation (gain 1)
-F_SAT = 0.05                   # N per taxel at which the response reaches 63 %
+A_SAT = 2_750.0                # counts of z at saturation (gain 1)
+F_SAT = 0.015                  # N per taxel at which the response reaches 63 %
 CREEP_GAIN = 0.06
 CREEP_TAU_S = 2.5
 SHEAR_GAIN = 0.08
@@ -95,7 +95,8 @@ def spread_matrix() -> np.ndarray:
 
 def patch_loads(force_N: float, approach_mm: float, deficit_rows_y: np.ndarray,
                 deficit_mm: np.ndarray, pad_centre_y: float, depth_offset_mm: float,
-                depth_radius_mm: float, yielded: bool = False) -> np.ndarray:
+                depth_radius_mm: float, yielded: bool = False,
+                plastic_mm: float = 0.0, crown_mm: float = 0.0) -> np.ndarray:
     """Load (N) on each pad grid cell (GRID*GRID,), Winkler share of ``force_N``.
 
     ``deficit_rows_y``/``deficit_mm``: the surface profile's deficit on world rows; rows of
@@ -111,7 +112,11 @@ def patch_loads(force_N: float, approach_mm: float, deficit_rows_y: np.ndarray,
     lo, hi = deficit_rows_y[0], deficit_rows_y[-1]
     d = np.interp(row_y, deficit_rows_y, deficit_mm)
     d = np.where((row_y >= lo - 1e-9) & (row_y <= hi + 1e-9), d, np.inf)
-    h = approach_mm - d[:, None] - (gw[None, :] - depth_offset_mm) ** 2 / (2.0 * depth_radius_mm)
+    crown = crown_mm * (2.0 * gy / PAD_SIZE_MM) ** 2       # the skin dome not yet flat
+    depth = (d[:, None] + crown[:, None]
+             + (gw[None, :] - depth_offset_mm) ** 2 / (2.0 * depth_radius_mm))
+    # a plastic dent p has flattened the surface down to depth p under the pad
+    h = approach_mm - np.maximum(depth, plastic_mm)
     h = np.maximum(h, 0.0).ravel()
     total = h.sum()
     if total <= 0.0:
