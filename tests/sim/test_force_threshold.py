@@ -44,33 +44,39 @@ def test_no_force_threshold_labels_every_boundary(paper_trials: dict[str, list[T
         assert any(len(set(states[:, k])) > 1 for k in range(states.shape[1])), obj
 
 
-def _conflicting_pairs(paper_trials: dict[str, list[Trial]], lower: int,
-                       upper: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _conflicting_pairs(paper_trials: dict[str, list[Trial]], lower: int, upper: int,
+                       lag: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
     """(features of the trial already in `upper`, of the trial still in `lower`) at the same
-    step of the same object."""
+    step of the same object, read ``lag`` steps earlier (``lag=1``: the step before, what a
+    one-step-ahead predictor sees)."""
     pairs = []
     for trials in paper_trials.values():
         feats = [raw_step_features(t) for t in trials]
         states = [trial_states(t) for t in trials]
         for a in range(len(trials)):
             for b in range(len(trials)):
-                for k in range(feats[a].shape[0]):
+                for k in range(lag, feats[a].shape[0]):
                     if states[a][k] == upper and states[b][k] == lower:
-                        pairs.append((feats[a][k], feats[b][k]))
+                        pairs.append((feats[a][k - lag], feats[b][k - lag]))
     return pairs
 
 
 def test_tactile_features_carry_the_difference(paper_trials: dict[str, list[Trial]]) -> None:
-    """At the same force step, the trial already grasped has the larger tactile reading on
-    its weaker finger (the measured force also tends to, as fingers still closing read a
-    little low); the trial already deformed has the larger mean tactile reading, which the
-    measured force does not show."""
-    grasp = _conflicting_pairs(paper_trials, SLIDING, APPROPRIATE)
-    deform = _conflicting_pairs(paper_trials, APPROPRIATE, EXCESSIVE)
-    assert len(grasp) >= 10 and len(deform) >= 6
-    tactile_g = np.mean([min(a[0], a[1]) > min(b[0], b[1]) for a, b in grasp])
-    force_g = np.mean([a[2] > b[2] for a, b in grasp])
-    tactile_d = np.mean([a[0] + a[1] > b[0] + b[1] for a, b in deform])
-    force_d = np.mean([a[2] > b[2] for a, b in deform])
-    assert tactile_g >= 0.9, (tactile_g, force_g)
-    assert tactile_d >= 0.6 and tactile_d >= force_d + 0.2, (tactile_d, force_d)
+    """Where two trials of an object disagree at the same force step, the tactile features
+    order them and the measured force does not: the trial already grasped had the larger
+    reading on its weaker finger one step earlier (its far finger's patch had reached the
+    pad's edges, the skin dome then flattened); the trial already deformed has the larger
+    mean tactile reading (its yielded surface flattened under the pads and collapsed) at that
+    step and the step before."""
+    grasp_now = _conflicting_pairs(paper_trials, SLIDING, APPROPRIATE)
+    grasp_before = _conflicting_pairs(paper_trials, SLIDING, APPROPRIATE, lag=1)
+    deform_now = _conflicting_pairs(paper_trials, APPROPRIATE, EXCESSIVE)
+    deform_before = _conflicting_pairs(paper_trials, APPROPRIATE, EXCESSIVE, lag=1)
+    assert len(grasp_now) >= 8 and len(deform_now) >= 8
+    tactile_g = np.mean([min(a[0], a[1]) > min(b[0], b[1]) for a, b in grasp_before])
+    force_g = np.mean([a[2] > b[2] for a, b in grasp_now])
+    assert tactile_g >= 0.8 and tactile_g >= force_g + 0.4, (tactile_g, force_g)
+    for pairs in (deform_now, deform_before):
+        tactile_d = np.mean([a[0] + a[1] > b[0] + b[1] for a, b in pairs])
+        force_d = np.mean([a[2] > b[2] for a, b in deform_now])
+        assert tactile_d >= 0.9 and tactile_d >= force_d + 0.3, (tactile_d, force_d)

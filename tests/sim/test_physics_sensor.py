@@ -71,7 +71,9 @@ def test_patch_grows_with_force() -> None:
         robot.sleep(1.0)
         rise = robot.tactile.read()[:, :, 2] - rest[:, :, 2]
         active.append(int((rise > 300).sum()))
-    assert active[0] == 0 and active[-1] > active[6] > 0
+    # it grows from nothing until the patch covers both pads (the response saturates)
+    assert active[0] == 0 and any(0 < a < 32 for a in active) and active[-1] == 32
+    assert active.index(32) > active.index(next(a for a in active if a > 0))
     assert all(b >= a - 1 for a, b in itertools.pairwise(active))
 
 

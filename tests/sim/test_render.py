@@ -52,7 +52,8 @@ def test_gap_before_grasp_closes_at_grasp_and_outline_bulges_after_deform(
     pad_row = _row(pad_y)
     above_fingers = _row(pad_y + FINGER_HALF_MM + 1.5)
     (t0, before), (t1, at_grasp), (t2, at_deform), (t3, end) = key_frames(rendered)
-    assert t0 < gt["t_grasp_s"] <= t1 < gt["t_deform_s"] <= t2 < t3
+    eps = 1e-6                                                      # ms frame times
+    assert t0 < gt["t_grasp_s"] <= t1 + eps and t1 < gt["t_deform_s"] <= t2 + eps and t2 < t3
     # the wall colour, sampled at the image edges above the fingers (no object there)
     ref_row = _row(pad_y + PAD_SIZE_MM)
     reference = np.median(np.r_[before[ref_row, 2:12], before[ref_row, -12:-2]], axis=0)

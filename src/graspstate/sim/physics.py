@@ -58,7 +58,9 @@ PROFILE_RESOLUTION_MM = 0.25  # row spacing of the surface profile across the pa
 PAD_CROWN_MM = 0.8            # the skin's domed face: edge rows sit this far behind its centre
 SKIN_TAU_S = 1.0              # viscoelastic flattening of the skin's dome once pressed at its edges
 SPRING_COMPENSATION = 1.0     # share of the linkage spring the force loop adds to its target
-CLOSING_SPEED_MM_S = 2.0      # finger speed limit of the delicate force-control mode
+PLACEMENT_BIAS_MM = 0.8       # the rig's hand-eye offset: objects sit this far right of centre
+YIELD_SETTLE_S = 0.5          # a yielded structure settles under its load within this time
+CLOSING_SPEED_MM_S = 2.0      # free-closing speed of the delicate force-control mode
 
 
 @dataclass(frozen=True)
@@ -93,14 +95,17 @@ def draw_conditions(obj: ObjectParams, rng: np.random.Generator) -> TrialConditi
     kappa = math.exp(_clipped_normal(rng, obj.stiffness_spread)
                      - obj.temperature_coeff_per_C * (temperature - 20.0))
     return TrialConditions(
-        offset_x_mm=_clipped_normal(rng, obj.placement_spread_mm),
+        offset_x_mm=PLACEMENT_BIAS_MM + _clipped_normal(rng, obj.placement_spread_mm),
         height_offset_mm=_clipped_normal(rng, obj.height_spread_mm),
         tilt_deg=_clipped_normal(rng, obj.tilt_spread_deg),
         depth_offset_mm=_clipped_normal(rng, 1.5),
         stiffness_factor=kappa,
         stiffness_asymmetry=math.exp(_clipped_normal(rng, 0.05)),
         temperature_C=temperature,
-        onset_force_N=obj.onset_force_N * math.exp(_clipped_normal(rng, obj.onset_spread)),
+        # yield is a strain limit: a stiffer (colder, drier) object also yields at a higher
+        # force, F_on = F_on,nominal * kappa * lognormal(onset_spread)
+        onset_force_N=obj.onset_force_N * kappa * math.exp(_clipped_normal(rng,
+                                                                           obj.onset_spread)),
         friction=max(0.05, obj.friction_mean + _clipped_normal(rng, obj.friction_spread)),
         opening_gap_mm=float(rng.uniform(3.0, 6.0)),
         force_bias_N=_clipped_normal(rng, 0.008),
@@ -128,7 +133,8 @@ class FingerContact:
     max_force_N: float = 0.0
     onset: bool = False
     onset_time_s: float | None = None
-    snapped: bool = False          # buckle / crease: the wall has snapped through
+    snapped: bool = False          # the yielded structure has collapsed (snapped through)
+    onset_grip_N: float = 0.0      # grip (mean finger force) this side settled at after yielding
     skin_flat_mm: float = 0.0      # how much of the skin's dome (PAD_CROWN_MM) is pressed flat
 
     @property
@@ -224,8 +230,12 @@ class GripMechanics:
         return finger.side * (surface - finger.side * (self.x_open_mm - s))
 
     def object_gap_mm(self, finger: FingerContact) -> float:
-        """Gap between the flat-pressed face and the surface at the pad's far rows."""
-        return max(0.0, finger.flush_mm - self.approach(finger))
+        """Gap between the flat-pressed face and the surface at the pad's far rows; the surface
+        also conforms to the face (a thin wall bends, loose surface grains settle:
+        ``conform_mm_per_N`` per newton the finger carries)."""
+        force = self.force_left_N if finger.side < 0 else self.force_right_N
+        return max(0.0, finger.flush_mm - self.approach(finger)
+                   - self.obj.conform_mm_per_N * force)
 
     def visible_gap_mm(self, finger: FingerContact) -> float:
         """Widest gap along the pad's edge: the surface's and the skin dome's."""
@@ -309,7 +319,8 @@ class GripMechanics:
         if shift:
             self.object_x_mm += shift
             stroke = self._solve_stroke(0.0)
-        stroke = min(stroke, prev_stroke + CLOSING_SPEED_MM_S * dt)
+        if self.force_left_N <= 0.0 and self.force_right_N <= 0.0:
+            stroke = min(stroke, prev_stroke + CLOSING_SPEED_MM_S * dt)   # free closing
         self.stroke_mm = stroke
         self.stroke_speed_mm_s = (stroke - prev_stroke) / dt
         fl, fr = self._forces(stroke, 0.0)
@@ -325,15 +336,18 @@ class GripMechanics:
         self._update_ground_truth()
 
     def _update_material(self, finger: FingerContact, force: float, dt: float) -> None:
-        """Creep, yield onset and the viscoplastic flow that follows it.
+        """Creep, skin flattening, yield onset, plastic flow and collapse.
 
-        Past the onset force the yielded material flows at the force it carries: the dent
-        grows toward ``yield_flow_mm + plastic_mm_per_N (F_max - F_on)`` (``compact``:
-        saturating at ``plastic_limit_mm``) with time constant ``plastic_tau_s``, so a dent
-        takes about a second to become visible after the yield began. A buckling wall
-        (``buckle``/``crease``) first ovalises the same way; when the dent reaches
-        ``buckle_trigger_mm`` it snaps through (``buckle_jump_mm`` at once, stiffness down
-        to ``post_onset_stiffness_ratio``).
+        Past the onset force the yielded material flows toward ``yield_flow_mm +
+        plastic_mm_per_N (F_max - F_on)`` (``compact``: saturating at ``plastic_limit_mm``)
+        with time constant ``plastic_tau_s``: the surface under the pad flattens (the patch
+        spreads) but the dent is not yet deep enough to see. Objects with a collapse
+        (``collapse_jump_mm > 0``: rice grains giving way, bread crumb and foam cells
+        collapsing, a cup wall or tray wall snapping through) collapse once the excess
+        grip past the load it settled at after the onset (within ``YIELD_SETTLE_S``) reaches
+        ``collapse_excess_N``: the dent jumps by
+        ``collapse_jump_mm`` (buckle / crease: the wall's stiffness drops to
+        ``post_onset_stiffness_ratio``).
         """
         obj = self.obj
         # the dome's edges are pressed only once the surface reaches the pad's edge rows;
@@ -348,22 +362,29 @@ class GripMechanics:
         if not finger.onset and force >= self.cond.onset_force_N:
             finger.onset = True
             finger.onset_time_s = self.time_s
+            finger.onset_grip_N = self.object_force_N
         if not finger.onset:
             return
         excess = finger.max_force_N - self.cond.onset_force_N
+        # the yielded structure settles under the load it yielded at (the grip it reached
+        # within YIELD_SETTLE_S of the onset); a further rise of the squeeze on the object by
+        # collapse_excess_N collapses it (a yielding side sheds load to the other finger, so
+        # the grip, not the side's own force, is what keeps rising)
+        if self.time_s - (finger.onset_time_s or 0.0) <= YIELD_SETTLE_S:
+            finger.onset_grip_N = max(finger.onset_grip_N, self.object_force_N)
+        if (obj.collapse_jump_mm > 0.0 and not finger.snapped
+                and self.object_force_N - finger.onset_grip_N >= obj.collapse_excess_N):
+            finger.snapped = True
+            finger.plastic_mm += obj.collapse_jump_mm
         target = obj.yield_flow_mm + obj.plastic_mm_per_N * excess
+        if finger.snapped:
+            target += obj.collapse_jump_mm
         if obj.post_onset == "compact":
             lim = max(obj.plastic_limit_mm, 1e-9)
             target = lim * (1.0 - math.exp(-target / lim))
-        elif obj.post_onset in ("buckle", "crease") and finger.snapped:
-            target += obj.buckle_jump_mm
         if target > finger.plastic_mm:
             finger.plastic_mm += (target - finger.plastic_mm) * (
                 1.0 - math.exp(-dt / obj.plastic_tau_s))
-        if (obj.post_onset in ("buckle", "crease") and not finger.snapped
-                and finger.plastic_mm >= obj.buckle_trigger_mm):
-            finger.snapped = True
-            finger.plastic_mm += obj.buckle_jump_mm
 
     def _update_ground_truth(self) -> None:
         if self.t_first_contact_s is None and (self.force_left_N > 0 or self.force_right_N > 0):
