@@ -93,7 +93,7 @@ OBJECTS: dict[str, ObjectParams] = {
     "rice_ball": ObjectParams(
         name="rice_ball",
         description="onigiri wrapped in film, nori band at the bottom; rice compacts",
-        mass_kg=0.11, friction_mean=1.0, friction_spread=0.08,
+        mass_kg=0.11, friction_mean=1.1, friction_spread=0.08,
         k1_N_per_mm=0.18, k2_N_per_mm2=0.08, stiffness_spread=0.06,
         temperature_coeff_per_C=0.025, temperature_range_C=(14.0, 28.0),
         onset_force_N=0.85, onset_spread=0.04,
@@ -109,7 +109,7 @@ OBJECTS: dict[str, ObjectParams] = {
     "sandwich": ObjectParams(
         name="sandwich",
         description="egg sandwich seen on its cut face; bread dents and stays dented",
-        mass_kg=0.13, friction_mean=1.05, friction_spread=0.08,
+        mass_kg=0.13, friction_mean=1.4, friction_spread=0.1,
         k1_N_per_mm=0.6, k2_N_per_mm2=0.06, stiffness_spread=0.08,
         onset_force_N=0.9, onset_spread=0.04,
         post_onset="dent", plastic_mm_per_N=3.0, yield_flow_mm=0.9,
