@@ -23,6 +23,8 @@ def test_frame_times_survive_at_millisecond_resolution(tmp_path):
     assert frames.shape == (12, 48, 64, 3)
     np.testing.assert_allclose(got, np.round(times, 3), atol=1e-12)
     np.testing.assert_allclose(read_frame_times(path), np.round(times, 3), atol=1e-12)
+    data = path.read_bytes()  # faststart: the index precedes the media data (browser playback)
+    assert 0 < data.find(b"moov") < data.find(b"mdat")
     # lossy codec, but close to the input
     assert np.abs(frames.astype(int) - np.stack(_frames()).astype(int)).mean() < 20
 

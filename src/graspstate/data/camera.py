@@ -46,7 +46,8 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], times_s: Iterable[
 
 def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float], *,
             fps: float, crf: int) -> None:
-    container = av.open(target, mode="w", format="mp4")
+    # faststart: the index (moov) goes first, so a browser can start playing before the end.
+    container = av.open(target, mode="w", format="mp4", options={"movflags": "+faststart"})
     stream = None
     last_pts = -1
     count = 0
