@@ -200,16 +200,23 @@ def test_reservoirpy_on_the_same_matrices_gives_the_same_rmse(tune_dataset):
     assert full_rmse(build_objective(tune_dataset), SMALL) == pytest.approx(want, rel=1e-9)
 
 
-@pytest.mark.parametrize(("n", "c"), [(1, 1.0), (7, 0.3), (120, 0.05), (300, 0.9)])
-def test_recurrent_csr_is_the_predictors_draw(n, c):
-    from graspstate.predictor.esn import random_recurrent
-    from graspstate.tuning.objective import recurrent_csr
-
-    a = recurrent_csr(n, c, np.random.default_rng(5))
-    b = random_recurrent(n, c, np.random.default_rng(5))
-    for name in ("data", "indices", "indptr"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    np.testing.assert_array_equal(a.toarray(), b.toarray())
+@pytest.mark.parametrize(("n", "c", "meaning"), [(1, 0.0, "fraction_zero"),
+                                                  (7, 0.3, "connectivity"),
+                                                  (120, 0.95, "fraction_zero"),
+                                                  (300, 0.9, "connectivity")])
+def test_objective_reservoir_is_the_predictors_draw(n, c, meaning):
+    """The cheap-radius reservoir of the objective is the predictor's W up to one scale
+    factor (same positions, same values), and the same W_in and b."""
+    params = {**SMALL, "n_units": n, "sparsity": c, "sparsity_meaning": meaning, "seed": 5}
+    cheap = build_reservoir(params, "circular")
+    exact = build_reservoir(params, "arpack")
+    a, b = cheap.W_, exact.W_
+    np.testing.assert_array_equal(a.indptr, b.indptr)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    ratio = a.data / b.data
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-12)
+    np.testing.assert_array_equal(cheap.W_in_, exact.W_in_)
+    np.testing.assert_array_equal(cheap.bias_, exact.bias_)
 
 
 class DivergingObjective:

@@ -9,10 +9,11 @@ with ``a`` the leak rate, ``u_t`` ∈ R³ the sensor vector and ``x_t`` ∈ Rⁿ
 Initialisation, from ``numpy.random.SeedSequence(seed).spawn(3)`` (one child generator for
 W, one for W_in, one for b, so changing one never moves the others):
 
-- ``W`` (n×n, sparse): exactly ``round(c·n²)`` non-zeros at uniformly random positions,
-  values N(0, 1), then rescaled so that its spectral radius ρ(W) = max |λ_i(W)| equals
-  ``spectral_radius`` (see :func:`spectral_radius` for how ρ is computed; the unscaled W
-  and its ρ are memoised per (n, c, seed)).
+- ``W`` (n×n, sparse): exactly ``round(c·n²)`` non-zeros at uniformly random positions
+  (drawn in O(nnz) by geometric gaps, :func:`random_positions`), values N(0, 1), then
+  rescaled so that its spectral radius ρ(W) = max |λ_i(W)| equals ``spectral_radius``
+  (see :func:`spectral_radius` for how ρ is computed; the unscaled W and its ρ are memoised
+  per (n, c, seed)).
 - ``W_in`` (n×3): Bernoulli ±1 entries times ``input_scaling`` (ReservoirPy's default
   input initialiser), with ``input_connectivity`` the fraction of non-zero entries.
 - ``b`` (n,): Bernoulli ±1 times ``bias_scaling`` (ReservoirPy 0.3's default input bias).
@@ -39,6 +40,7 @@ from typing import Any, Literal
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+from numba import njit
 from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
 from graspstate.features import N_FEATURES
@@ -108,19 +110,99 @@ def _dense(w: Any) -> np.ndarray:
     return w.toarray() if sp.issparse(w) else np.asarray(w)
 
 
+def random_positions(total: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` distinct positions in ``[0, total)``, uniformly at random, sorted (int64).
+
+    O(count) instead of ``rng.choice(total, count, replace=False)`` plus a sort:
+
+    1. a Bernoulli(p) subset of ``[0, total)`` by geometric gaps, ``g = 1 + ⌊E / λ⌋`` with
+       E ~ Exp(1) and λ = −ln(1 − p) (so P(g = k) = (1 − p)^{k−1} p), positions = cumsum(g) − 1,
+       with p four standard deviations above ``count / total`` so that the subset almost
+       always holds K ≥ ``count`` positions (otherwise it is drawn again);
+    2. K − ``count`` of them, chosen uniformly without replacement, are dropped.
+
+    Given K, a Bernoulli subset is a uniform K-subset, and a uniform ``count``-subset of it
+    is a uniform ``count``-subset of ``[0, total)``: the same law as ``rng.choice``.
+    """
+    if not 0 <= count <= total:
+        raise ValueError(f"count must be in [0, {total}], got {count}")
+    if count == total:
+        return np.arange(total, dtype=np.int64)
+    if count == 0:
+        return np.zeros(0, dtype=np.int64)
+    q = count / total
+    p = min(1.0, (count + 4.0 * np.sqrt(total * q * (1.0 - q)) + 8.0) / total)
+    if p >= 1.0:
+        pos = np.arange(total, dtype=np.int64)
+    else:
+        inv_rate = -1.0 / np.log1p(-p)
+        chunk = int(total * p + 4.0 * np.sqrt(total * p * (1.0 - p))) + 16
+        while True:
+            parts, last = [], -1
+            while last < total:
+                part, last = _gap_positions(rng.standard_exponential(chunk), inv_rate, last,
+                                            total)
+                parts.append(part)
+            pos = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            if pos.size >= count:
+                break
+    extra = pos.size - count
+    if extra:
+        keep = np.ones(pos.size, dtype=bool)
+        keep[rng.choice(pos.size, size=extra, replace=False)] = False
+        pos = pos[keep]
+    return pos
+
+
+@njit(cache=True, boundscheck=False, nogil=True)
+def _gap_positions(e: np.ndarray, inv_rate: float, last: int, total: int
+                   ) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
+    """Positions ``last + g_1, last + g_1 + g_2, …`` below ``total`` with gaps
+    ``g = 1 + ⌊e·inv_rate⌋``; returns them and the last position reached (≥ ``total`` once
+    the range is covered, else the caller draws more exponentials and continues)."""
+    out = np.empty(e.size, dtype=np.int64)
+    k = 0
+    for i in range(e.size):
+        last += 1 + np.int64(e[i] * inv_rate)
+        if last >= total:
+            return out[:k], last
+        out[k] = last
+        k += 1
+    return out[:k], last
+
+
+@njit(cache=True, boundscheck=False, nogil=True)
+def _flat_to_csr(flat: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray
+                                                     ]:  # pragma: no cover - compiled
+    """CSR row pointer and column indices (int32) of sorted flat positions ``i·n + j``."""
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    cols = np.empty(flat.size, dtype=np.int32)
+    row = 0
+    for k in range(flat.size):
+        r = flat[k] // n
+        while row < r:
+            row += 1
+            indptr[row] = k
+        cols[k] = flat[k] - r * n
+    while row < n:
+        row += 1
+        indptr[row] = flat.size
+    return indptr, cols
+
+
 def random_recurrent(n: int, connectivity: float, rng: np.random.Generator) -> sp.csr_array:
     """W before rescaling: ``round(c·n²)`` N(0,1) values at distinct uniform positions.
 
-    Draws: the sorted flat positions (``rng.choice`` without replacement), then the values.
-    Sorted flat positions are already in CSR order, so the row pointer is a cumulative count.
+    Draws, in this order: the sorted flat positions (:func:`random_positions`), then the
+    values. Sorted flat positions are already in CSR order: row i holds those in
+    ``[i·n, (i+1)·n)`` (a binary search gives the row pointer), nothing is re-sorted.
+    This is the one place W is drawn: the predictor and the tuning objective both call it.
     """
     nnz = round(connectivity * n * n)
-    flat = np.sort(rng.choice(n * n, size=nnz, replace=False))
+    flat = random_positions(n * n, nnz, rng)
     values = rng.standard_normal(nnz)
-    rows, cols = np.divmod(flat, n)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
-    w = sp.csr_array((values, cols.astype(np.int32), indptr), shape=(n, n))
+    indptr, cols = _flat_to_csr(flat, n)
+    w = sp.csr_array((values, cols, indptr), shape=(n, n))
     w.has_sorted_indices = True
     return w
 

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 LANES = 16
 BLOCK = 32
@@ -154,25 +155,58 @@ def layout_pattern(w: sp.csr_array) -> PermPattern:
 
     In CSR order (rows ascending, columns ascending within a row) the non-zeros of one
     (row, column block) pair are contiguous, so a non-zero's slot in its tile is its rank in
-    that run; a tile needs as many slots as its longest run. No sorting is needed.
+    that run; a tile needs as many slots as its longest run. No sorting is needed: two
+    linear passes over the non-zeros (:func:`_pattern_kernel`).
     """
     w = sp.csr_array(w)
     w.sort_indices()
     n = w.shape[0]
     n_slices = -(-n // LANES)
     n_blocks = -(-n // BLOCK)
-    rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(w.indptr))
-    cols = w.indices.astype(np.int32, copy=False)
-    blk = cols >> 5                                   # BLOCK = 32
-    key = rows * n_blocks + blk                       # non-decreasing in CSR order
-    counts = np.bincount(key, minlength=n_slices * LANES * n_blocks)
-    run_start = np.cumsum(counts) - counts            # first position of each run
-    rank = np.arange(key.size, dtype=np.int64) - run_start[key]
-    slots_per_tile = counts.reshape(n_slices, LANES, n_blocks).max(axis=1).ravel()
-    tile_ptr = np.r_[0, np.cumsum(slots_per_tile)].astype(np.int64)
-    pos = (tile_ptr[(rows >> 4) * n_blocks + blk] + rank) * LANES + (rows & 15)  # LANES = 16
-    off = cols & 31
-    return PermPattern(pos, off.astype(np.uint8), tile_ptr, n_slices, n_blocks, n, key.size)
+    pos, off, tile_ptr = _pattern_kernel(np.ascontiguousarray(w.indptr, dtype=np.int64),
+                                         np.ascontiguousarray(w.indices, dtype=np.int32),
+                                         n, n_slices, n_blocks)
+    return PermPattern(pos, off, tile_ptr, n_slices, n_blocks, n, int(w.nnz))
+
+
+@njit(cache=True, boundscheck=False, nogil=True)
+def _pattern_kernel(indptr, cols, n, n_slices, n_blocks):  # pragma: no cover - compiled
+    """(pos, off, tile_ptr): slot index × 16 + lane of each non-zero, its column offset in
+    its 32-column block, and the first slot of each 16×32 tile (rank of a non-zero in its
+    (row, block) run; a tile's slot count is its longest run)."""
+    n_tiles = n_slices * n_blocks
+    slots = np.zeros(n_tiles, dtype=np.int64)
+    for r in range(n):
+        base = (r >> 4) * n_blocks
+        k = indptr[r]
+        end = indptr[r + 1]
+        while k < end:
+            blk = cols[k] >> 5
+            start = k
+            while k < end and (cols[k] >> 5) == blk:
+                k += 1
+            run = k - start
+            if run > slots[base + blk]:
+                slots[base + blk] = run
+    tile_ptr = np.zeros(n_tiles + 1, dtype=np.int64)
+    for t in range(n_tiles):
+        tile_ptr[t + 1] = tile_ptr[t] + slots[t]
+    nnz = indptr[n]
+    pos = np.empty(nnz, dtype=np.int64)
+    off = np.empty(nnz, dtype=np.uint8)
+    for r in range(n):
+        base = (r >> 4) * n_blocks
+        lane = r & 15
+        prev = -1
+        rank = 0
+        for k in range(indptr[r], indptr[r + 1]):
+            c = cols[k]
+            blk = c >> 5
+            rank = rank + 1 if blk == prev else 0
+            prev = blk
+            pos[k] = (tile_ptr[base + blk] + rank) * LANES + lane
+            off[k] = c & 31
+    return pos, off, tile_ptr
 
 
 def build_layout(w: sp.csr_array, pattern: PermPattern | None = None) -> PermLayout:
@@ -272,9 +306,15 @@ def perm_kernels() -> tuple[object, object]:
     return step, run
 
 
+DGKS_ETA = 0.7071067811865476
+ARNOLDI_STEPS = 75
+
+
 @cache
 def perm_arnoldi() -> object:
-    """numba Arnoldi on W^k (classical Gram–Schmidt, twice) over the perm mat-vec.
+    """numba Arnoldi on W^k over the perm mat-vec: classical Gram–Schmidt, repeated once
+    only when it cancelled most of the vector (‖w‖ dropped below 1/√2 of its norm, the
+    Daniel–Gragg–Kaufman–Stewart criterion), which is what keeps the basis orthogonal.
 
     ``arnoldi(vals, idx, tptr, ns, nb, power, V, H, xpad, rec) -> m_done`` fills the Krylov
     basis V (m+1, n) of W^power (row 0 must hold the unit start vector) and the Hessenberg
@@ -298,9 +338,13 @@ def perm_arnoldi() -> object:
                         xpad[i] = rec[i]
                 cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
                    rec.ctypes.data, ns, nb)
+            norm = 0.0
             for i in range(n):
                 w[i] = rec[i]
+                norm += w[i] * w[i]
+            norm = np.sqrt(norm)
             for _ in range(2):
+                before = norm
                 for k in range(j + 1):
                     h = 0.0
                     for i in range(n):
@@ -308,10 +352,12 @@ def perm_arnoldi() -> object:
                     H[k, j] += h
                     for i in range(n):
                         w[i] -= h * V[k, i]
-            norm = 0.0
-            for i in range(n):
-                norm += w[i] * w[i]
-            norm = np.sqrt(norm)
+                norm = 0.0
+                for i in range(n):
+                    norm += w[i] * w[i]
+                norm = np.sqrt(norm)
+                if norm > DGKS_ETA * before:  # little cancellation: no second pass needed
+                    break
             H[j + 1, j] = norm
             if norm < 1e-12:
                 return j + 1
@@ -322,7 +368,6 @@ def perm_arnoldi() -> object:
     return arnoldi
 
 
-ARNOLDI_STEPS = 80
 ARNOLDI_POWER = 4
 
 

@@ -44,6 +44,7 @@ from graspstate.predictor.esn import (
     EchoStateNetwork,
     bernoulli,
     connectivity_from_sparsity,
+    random_recurrent,
 )
 
 N_FOLDS = 4
@@ -245,26 +246,6 @@ def circular_law_radius(w: sp.csr_array) -> float:
     return float(np.sqrt(np.dot(w.data, w.data) / n))
 
 
-def recurrent_csr(n: int, connectivity: float, rng: np.random.Generator) -> sp.csr_array:
-    """:func:`graspstate.predictor.esn.random_recurrent`'s W, built without the COO detour.
-
-    The same draws in the same order (``round(c n²)`` distinct flat positions, sorted, then
-    N(0, 1) values), so the same matrix; sorted flat positions are already CSR order, so the
-    row pointer is a cumulative count and nothing is re-sorted (a third of a trial's cost
-    went to the COO -> CSR conversion and index sort).
-    """
-    nnz = round(connectivity * n * n)
-    flat = np.sort(rng.choice(n * n, size=nnz, replace=False))
-    values = rng.standard_normal(nnz)
-    # Row i holds the flat positions in [i n, (i + 1) n): binary search, no integer division.
-    index = np.int32 if nnz < 2**31 else np.int64
-    indptr = np.searchsorted(flat, np.arange(n + 1, dtype=np.int64) * n).astype(index)
-    cols = (flat - np.repeat(np.arange(n, dtype=np.int64) * n, np.diff(indptr))).astype(index)
-    w = sp.csr_array((values, cols, indptr), shape=(n, n))
-    w.has_sorted_indices = True
-    return w
-
-
 def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
                     dtype: Any = np.float64) -> EchoStateNetwork:
     """The predictor's ESN for ``params`` (same seed streams, same W, W_in and b draws as
@@ -281,7 +262,7 @@ def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
             layout="dense" if c > DENSE_ABOVE else "csr")
     rng_w, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(int(params["seed"])).spawn(3))
-    w = recurrent_csr(n, c, rng_w)
+    w = random_recurrent(n, c, rng_w)  # the predictor's own draw, not a copy of it
     rho = circular_law_radius(w)
     if rho > 0:
         w = w * (float(params["spectral_radius"]) / rho)
