@@ -136,3 +136,39 @@ def test_states_equal_reservoirpy_given_same_matrices(paper_esn):
                      bias=paper_esn.bias_.copy(), lr=paper_esn.leak_rate)
     ref = node.run(U)
     assert np.max(np.abs(paper_esn.run(U) - ref)) <= 1e-9
+
+
+@pytest.mark.parametrize(("total", "count"), [(1, 1), (49, 15), (49, 0), (400, 399),
+                                              (628 * 628, 72567)])
+def test_random_positions_are_distinct_sorted_and_exact(total, count):
+    from graspstate.predictor.esn import random_positions
+
+    pos = random_positions(total, count, np.random.default_rng(11))
+    assert pos.size == count
+    assert np.all(np.diff(pos) > 0)
+    assert count == 0 or (pos[0] >= 0 and pos[-1] < total)
+
+
+def test_random_positions_are_uniform():
+    """Every position of [0, 20) is picked with probability 5/20 (binomial, 4000 draws)."""
+    from graspstate.predictor.esn import random_positions
+
+    hits = np.zeros(20)
+    for s in range(4000):
+        hits[random_positions(20, 5, np.random.default_rng(s))] += 1
+    freq = hits / 4000
+    sd = np.sqrt(0.25 * 0.75 / 4000)
+    assert np.max(np.abs(freq - 0.25)) < 4.5 * sd
+    # pairs are not correlated either: P(0 and 19 both picked) = (5/20)(4/19)
+    both = sum(np.isin([0, 19], random_positions(20, 5, np.random.default_rng(s))).all()
+               for s in range(4000)) / 4000
+    assert both == pytest.approx(5 / 20 * 4 / 19, abs=4.5 * np.sqrt(0.0526 / 4000))
+
+
+def test_hessenberg_eigvals_equal_lapack_eigvals():
+    simd = pytest.importorskip("graspstate.predictor.simd")
+    for m in (1, 2, 7, 75, 90):
+        h = np.triu(np.random.default_rng(m).standard_normal((m, m)), -1)
+        ours = np.sort_complex(simd.hessenberg_eigvals(h))
+        ref = np.sort_complex(scipy.linalg.eigvals(h))
+        np.testing.assert_allclose(ours, ref, atol=1e-10 * np.max(np.abs(ref)))

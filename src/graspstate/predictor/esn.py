@@ -65,9 +65,10 @@ def spectral_radius(w: sp.spmatrix | sp.sparray | np.ndarray, tol: float = SR_TO
                     layout: simd.PermLayout | None = None) -> float:
     """ρ(W) = max_i |λ_i(W)|.
 
-    On AVX-512 hosts: ρ(W⁴)^(1/4) from 80 Arnoldi steps on W⁴ with the float32 perm
-    mat-vec (:func:`graspstate.predictor.simd.spectral_radius_perm`, relative error ≲ 2e-6
-    for n ≈ 600, a few times cheaper than ARPACK). Elsewhere: ARPACK's largest-magnitude
+    On AVX-512 hosts: ρ(W⁴)^(1/4) from 16 power steps and 60 Arnoldi steps on W⁴ with the
+    float32 perm mat-vec (:func:`graspstate.predictor.simd.spectral_radius_perm`, relative
+    error ≤ 2.4e-6 measured on 96 reservoirs with n = 628, about 3 ms, several times
+    cheaper than ARPACK). Elsewhere: ARPACK's largest-magnitude
     eigenvalue to relative tolerance ``tol``, with dense LAPACK as the fallback.
     """
     n = w.shape[0]
@@ -95,12 +96,12 @@ def unit_reservoir(n: int, connectivity: float, seed_entropy: int) -> tuple[sp.c
 
 @lru_cache(maxsize=8)
 def _unit_reservoir(n: int, connectivity: float, seed_entropy: int
-                    ) -> tuple[sp.csr_array, float, simd.PermPattern | None]:
+                    ) -> tuple[sp.csr_array, float, simd.PermLayout | None]:
     rng = np.random.default_rng(np.random.SeedSequence(seed_entropy).spawn(3)[0])
     w = random_recurrent(n, connectivity, rng)
     pattern = simd.layout_pattern(w) if n >= 200 and simd.available() else None
     layout = simd.build_layout(w, pattern) if pattern is not None else None
-    return w, spectral_radius(w, layout=layout), pattern
+    return w, spectral_radius(w, layout=layout), layout
 
 
 unit_reservoir.cache_clear = _unit_reservoir.cache_clear  # type: ignore[attr-defined]
@@ -255,9 +256,11 @@ class EchoStateNetwork:
             raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
         _, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(self.seed).spawn(3))
-        w0, rho, pattern = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
-        w = w0 * (self.spectral_radius / rho) if rho > 0 else w0.copy()
-        self._pattern = pattern
+        w0, rho, unit_layout = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
+        scale = self.spectral_radius / rho if rho > 0 else 1.0
+        w = w0 * scale
+        # the perm layout of W is the unit one times the scale (float32: ≤ 1 ulp apart)
+        self._scaled_layout = (unit_layout, scale) if unit_layout is not None else None
         w_in = self.input_scaling * bernoulli((self.n_units, self.n_inputs),
                                               self.input_connectivity, rng_in)
         bias = self.bias_scaling * bernoulli((self.n_units,), 1.0, rng_b)
@@ -315,10 +318,12 @@ class EchoStateNetwork:
                      np.ascontiguousarray(w_c.indptr, dtype=np.int32))
         self._w_dense_c = (kernels.as_compute(self.W_.toarray(), dt)
                            if self.layout_ == "dense" else None)
-        pattern = getattr(self, "_pattern", None)
-        self._perm = (simd.build_layout(self.W_, pattern if pattern is not None
-                                        and pattern.nnz == self.W_.nnz else None)
-                      if self.layout_ == "perm" else None)
+        scaled = getattr(self, "_scaled_layout", None)
+        self._scaled_layout = None
+        self._perm = None
+        if self.layout_ == "perm":
+            self._perm = (simd.scale_layout(scaled[0], scaled[1]) if scaled is not None
+                          and scaled[0].n == self.W_.shape[0] else simd.build_layout(self.W_))
         if self._perm is not None:
             self._xpad = np.zeros(self._perm.padded_x, dtype=np.float32)
             self._rec_pad = np.zeros(self._perm.padded_out, dtype=np.float32)

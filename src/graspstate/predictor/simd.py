@@ -228,6 +228,12 @@ def build_layout(w: sp.csr_array, pattern: PermPattern | None = None) -> PermLay
     return PermLayout(out_vals, out_idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
 
 
+def scale_layout(layout: PermLayout, scale: float) -> PermLayout:
+    """The layout of ``scale · W`` from that of W (values rounded to float32 once more; the
+    slot pattern and offsets are shared, treat them as read-only)."""
+    return layout._replace(vals=layout.vals * np.float32(scale))
+
+
 @cache
 def _compiled() -> tuple[object, int] | None:
     import llvmlite.binding as llvm
@@ -307,7 +313,8 @@ def perm_kernels() -> tuple[object, object]:
 
 
 DGKS_ETA = 0.7071067811865476
-ARNOLDI_STEPS = 75
+ARNOLDI_STEPS = 60
+ARNOLDI_PRE = 16
 
 
 @cache
@@ -316,19 +323,39 @@ def perm_arnoldi() -> object:
     only when it cancelled most of the vector (‖w‖ dropped below 1/√2 of its norm, the
     Daniel–Gragg–Kaufman–Stewart criterion), which is what keeps the basis orthogonal.
 
-    ``arnoldi(vals, idx, tptr, ns, nb, power, V, H, xpad, rec) -> m_done`` fills the Krylov
-    basis V (m+1, n) of W^power (row 0 must hold the unit start vector) and the Hessenberg
-    matrix H (m+1, m), in float64 apart from the float32 products. Compiled on first use.
+    ``arnoldi(vals, idx, tptr, ns, nb, power, pre, V, H, xpad, rec) -> m_done`` first
+    replaces the unit start vector in row 0 of V by ``(W^power)^pre`` times it (normalised
+    after every W^power: a few power-method steps that tilt it towards the outer
+    eigenvectors at no Gram–Schmidt cost), then fills the Krylov basis V (m+1, n) of
+    W^power and the Hessenberg matrix H (m+1, m), in float64 apart from the float32
+    products. Compiled on first use.
     """
     from numba import njit
 
     cf = perm_matvec_cfunc()
 
     @njit(boundscheck=False, nogil=True, fastmath=True)
-    def arnoldi(vals, idx, tptr, ns, nb, power, V, H, xpad, rec):  # pragma: no cover
+    def arnoldi(vals, idx, tptr, ns, nb, power, pre, V, H, xpad, rec):  # pragma: no cover
         m = H.shape[1]
         n = V.shape[1]
         w = np.empty(n)
+        for _ in range(pre):  # V[0] <- W^power V[0] / ‖·‖, ``pre`` times
+            for i in range(n):
+                xpad[i] = V[0, i]
+            for p in range(power):
+                if p > 0:
+                    for i in range(n):
+                        xpad[i] = rec[i]
+                cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+                   rec.ctypes.data, ns, nb)
+            norm = 0.0
+            for i in range(n):
+                norm += np.float64(rec[i]) * rec[i]
+            norm = np.sqrt(norm)
+            if norm == 0.0:
+                break
+            for i in range(n):
+                V[0, i] = rec[i] / norm
         for j in range(m):
             for i in range(n):
                 xpad[i] = V[j, i]
@@ -372,17 +399,19 @@ ARNOLDI_POWER = 4
 
 
 def spectral_radius_perm(w: sp.csr_array, m: int = ARNOLDI_STEPS, power: int = ARNOLDI_POWER,
-                         layout: PermLayout | None = None) -> float:
+                         layout: PermLayout | None = None, pre: int = ARNOLDI_PRE) -> float:
     """ρ(W) = ρ(W^k)^(1/k), ρ(W^k) ≈ the largest |Ritz value| of ``m`` Arnoldi steps on W^k.
 
     Raising W to the power k = 4 spreads the crowded outer eigenvalues of a random matrix
-    apart (|λ|⁴), so 80 steps (320 float32 products) do better than 150 steps on W, and the
-    Hessenberg eigenproblem (LAPACK, O(m³)) is 6.6× smaller. Measured during development on
-    24 random 628-unit reservoirs at 18.4 % connectivity: relative error ≤ 1.2e-6 against
-    LAPACK's dense eigenvalues (150 plain steps: ≤ 3e-6); the tests check a 300-unit one.
+    apart (|λ|⁴). The start vector is first pushed ``pre`` = 16 power steps towards the
+    outer eigenvectors ((W⁴)¹⁶ times the constant vector, 64 products without
+    Gram–Schmidt), then 60 Arnoldi steps (240 products) follow: 304 float32 products in
+    all, and the 60 × 60 Hessenberg eigenvalues come from LAPACK's ``dlahqr`` directly
+    (:func:`hessenberg_eigvals`). Measured on 96 random 628-unit reservoirs at 18.4 %
+    connectivity (seeds 300–395, against LAPACK's dense eigenvalues): relative error
+    ≤ 2.4e-6, median 6e-9 (80 plain W⁴ steps without the power steps: ≤ 1e-7 but 1.5 ms
+    slower; 60 steps after 10 power steps: ≤ 1.5e-5). The tests bound it by 1e-5.
     """
-    import scipy.linalg
-
     lay = layout if layout is not None else build_layout(w)
     n = w.shape[0]
     m = min(m, n)
@@ -392,6 +421,47 @@ def spectral_radius_perm(w: sp.csr_array, m: int = ARNOLDI_STEPS, power: int = A
     xpad = np.zeros(lay.padded_x, dtype=np.float32)
     rec = np.zeros(lay.padded_out, dtype=np.float32)
     done = perm_arnoldi()(lay.vals, lay.idx, lay.tile_ptr, lay.n_slices, lay.n_blocks,
-                          power, V, H, xpad, rec)
-    rho_k = float(np.max(np.abs(scipy.linalg.eigvals(H[:done, :done], check_finite=False))))
+                          power, pre, V, H, xpad, rec)
+    rho_k = float(np.max(np.abs(hessenberg_eigvals(H[:done, :done]))))
     return rho_k ** (1.0 / power)
+
+
+@cache
+def _dlahqr() -> ctypes._CFuncPtr:
+    """LAPACK's ``dlahqr`` (double-shift QR of a Hessenberg matrix), from SciPy's
+    ``cython_lapack`` function table: the same library SciPy's own ``eigvals`` calls."""
+    import scipy.linalg.cython_lapack as cython_lapack
+
+    capsule = cython_lapack.__pyx_capi__["dlahqr"]
+    get_name = ctypes.pythonapi.PyCapsule_GetName
+    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+    get_pointer.restype = ctypes.c_void_p
+    get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+    address = get_pointer(capsule, get_name(capsule))
+    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 14))(address)
+
+
+def hessenberg_eigvals(h: np.ndarray) -> np.ndarray:
+    """Eigenvalues of an upper Hessenberg matrix (entries below the subdiagonal ignored).
+
+    Calls LAPACK's ``dlahqr`` directly (eigenvalues only, no Schur form): ``eigvals`` would
+    first balance and reduce the already-Hessenberg matrix (``dgebal``, ``dgehrd``) and, from
+    75 rows on, switch to the multishift ``dlaqr0``, which for an 80 × 80 matrix took 1.6 ms
+    here against ~0.5 ms at 60 rows. Falls back to ``scipy.linalg.eigvals`` if the QR
+    iteration does not converge.
+    """
+    import scipy.linalg
+
+    m = h.shape[0]
+    a = np.array(np.triu(h, -1), dtype=np.float64, order="F")
+    wr = np.zeros(m)
+    wi = np.zeros(m)
+    z = np.zeros(1)
+    ints = np.array([0, 0, m, 1, m, m, 1, m, 1, 0], dtype=np.int32)  # wantt wantz n ilo ihi
+    p = [ints[i:].ctypes.data for i in range(10)]                     # ldh iloz ihiz ldz info
+    _dlahqr()(p[0], p[1], p[2], p[3], p[4], a.ctypes.data, p[5], wr.ctypes.data,
+              wi.ctypes.data, p[6], p[7], z.ctypes.data, p[8], p[9])
+    if ints[9] != 0:
+        return scipy.linalg.eigvals(h, check_finite=False)
+    return wr + 1j * wi
