@@ -130,6 +130,26 @@ def main() -> int:
     print(f"  float64  max |Δx| = {diff64:.2e} (14 steps), {diff64_long:.2e} (500 random steps)")
     print(f"  float32  max |Δx| = {diff32:.2e} (layout {esn32.layout_})")
 
+    # ---------------------------------------------- spectral radius check
+    # The build scales W by a cheap estimate of ρ(W) (Arnoldi on W⁴); against LAPACK's dense
+    # eigenvalues, and what its error does to the states (same W up to the scale factor).
+    import scipy.linalg
+
+    rel_errs = []
+    for s_ in range(4):
+        w0, rho_est = esn_mod.unit_reservoir(params["n_units"], c, 50_000 + s_)
+        rho_ref = float(np.max(np.abs(scipy.linalg.eigvals(w0.toarray()))))
+        rel_errs.append(abs(rho_est - rho_ref) / rho_ref)
+    rho_true = float(np.max(np.abs(scipy.linalg.eigvals(esn64.W_.toarray()))))
+    esn_exact = EchoStateNetwork.from_matrices(
+        esn64.W_ * (params["spectral_radius"] / rho_true), esn64.W_in_, esn64.bias_,
+        esn64.leak_rate)
+    dx_radius = max(float(np.max(np.abs(esn64.run(u_) - esn_exact.run(u_))))
+                    for u_ in (U, long_u))
+    print(f"spectral radius: max relative error {max(rel_errs):.1e} over 4 new seeds, "
+          f"{abs(rho_true - params['spectral_radius']) / params['spectral_radius']:.1e} for "
+          f"the paper ESN, whose states move by {dx_radius:.1e} against exact scaling")
+
     # ----------------------------------------------------------- timings
     rows: list[tuple[str, float, float | None]] = []
     seeds = iter(range(1000, 100000))

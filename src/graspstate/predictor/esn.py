@@ -99,8 +99,7 @@ def _unit_reservoir(n: int, connectivity: float, seed_entropy: int
                     ) -> tuple[sp.csr_array, float, simd.PermLayout | None]:
     rng = np.random.default_rng(np.random.SeedSequence(seed_entropy).spawn(3)[0])
     w = random_recurrent(n, connectivity, rng)
-    pattern = simd.layout_pattern(w) if n >= 200 and simd.available() else None
-    layout = simd.build_layout(w, pattern) if pattern is not None else None
+    layout = simd.build_layout(w) if n >= 200 and simd.available() else None
     return w, spectral_radius(w, layout=layout), layout
 
 

@@ -160,20 +160,30 @@ def layout_pattern(w: sp.csr_array) -> PermPattern:
     """
     w = sp.csr_array(w)
     w.sort_indices()
+    return _pattern(w)[0]
+
+
+def _pattern(w: sp.csr_array, scatter: bool = False
+             ) -> tuple[PermPattern, np.ndarray, np.ndarray]:
     n = w.shape[0]
     n_slices = -(-n // LANES)
     n_blocks = -(-n // BLOCK)
-    pos, off, tile_ptr = _pattern_kernel(np.ascontiguousarray(w.indptr, dtype=np.int64),
-                                         np.ascontiguousarray(w.indices, dtype=np.int32),
-                                         n, n_slices, n_blocks)
-    return PermPattern(pos, off, tile_ptr, n_slices, n_blocks, n, int(w.nnz))
+    data = (np.ascontiguousarray(w.data, dtype=np.float64) if scatter
+            else np.zeros(0, dtype=np.float64))
+    pos, off, tile_ptr, vals, idx = _pattern_kernel(
+        np.ascontiguousarray(w.indptr, dtype=np.int64),
+        np.ascontiguousarray(w.indices, dtype=np.int32), data, scatter, n, n_slices,
+        n_blocks)
+    return PermPattern(pos, off, tile_ptr, n_slices, n_blocks, n, int(w.nnz)), vals, idx
 
 
 @njit(cache=True, boundscheck=False, nogil=True)
-def _pattern_kernel(indptr, cols, n, n_slices, n_blocks):  # pragma: no cover - compiled
-    """(pos, off, tile_ptr): slot index × 16 + lane of each non-zero, its column offset in
-    its 32-column block, and the first slot of each 16×32 tile (rank of a non-zero in its
-    (row, block) run; a tile's slot count is its longest run)."""
+def _pattern_kernel(indptr, cols, data, scatter, n, n_slices, n_blocks
+                    ):  # pragma: no cover - compiled
+    """(pos, off, tile_ptr, vals, idx): slot index × 16 + lane of each non-zero, its column
+    offset in its 32-column block, the first slot of each 16×32 tile (rank of a non-zero in
+    its (row, block) run; a tile's slot count is its longest run) and, if ``scatter``, the
+    slot arrays filled with ``data`` (float32) and the offsets."""
     n_tiles = n_slices * n_blocks
     slots = np.zeros(n_tiles, dtype=np.int64)
     for r in range(n):
@@ -194,6 +204,12 @@ def _pattern_kernel(indptr, cols, n, n_slices, n_blocks):  # pragma: no cover - 
     nnz = indptr[n]
     pos = np.empty(nnz, dtype=np.int64)
     off = np.empty(nnz, dtype=np.uint8)
+    if scatter:
+        vals = np.zeros(tile_ptr[n_tiles] * LANES, dtype=np.float32)
+        idx = np.zeros(tile_ptr[n_tiles] * LANES, dtype=np.uint8)
+    else:
+        vals = np.zeros(0, dtype=np.float32)
+        idx = np.zeros(0, dtype=np.uint8)
     for r in range(n):
         base = (r >> 4) * n_blocks
         lane = r & 15
@@ -204,9 +220,13 @@ def _pattern_kernel(indptr, cols, n, n_slices, n_blocks):  # pragma: no cover - 
             blk = c >> 5
             rank = rank + 1 if blk == prev else 0
             prev = blk
-            pos[k] = (tile_ptr[base + blk] + rank) * LANES + lane
+            q = (tile_ptr[base + blk] + rank) * LANES + lane
+            pos[k] = q
             off[k] = c & 31
-    return pos, off, tile_ptr
+            if scatter:
+                vals[q] = data[k]
+                idx[q] = c & 31
+    return pos, off, tile_ptr, vals, idx
 
 
 def build_layout(w: sp.csr_array, pattern: PermPattern | None = None) -> PermLayout:
@@ -217,7 +237,10 @@ def build_layout(w: sp.csr_array, pattern: PermPattern | None = None) -> PermLay
     """
     w = sp.csr_array(w)
     w.sort_indices()
-    pat = pattern if pattern is not None else layout_pattern(w)
+    if pattern is None:  # one pass computes the pattern and fills the slots
+        pat, vals, idx = _pattern(w, scatter=True)
+        return PermLayout(vals, idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
+    pat = pattern
     if pat.nnz != w.nnz or pat.n != w.shape[0]:
         raise ValueError("pattern does not match W")
     n_slots = int(pat.tile_ptr[-1])
