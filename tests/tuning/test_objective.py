@@ -235,3 +235,11 @@ def test_a_diverging_set_scores_inf_and_stops_at_once():
     trial = optuna.create_study().ask()
     assert evaluate_trial(trial, objective, SMALL) == math.inf
     assert objective.calls == 1
+
+
+def test_fingerprint_names_the_w_draw(tune_dataset):
+    from graspstate.predictor.esn import W_DRAW
+
+    fp = build_objective(tune_dataset).fingerprint()
+    assert fp["w_draw"] == W_DRAW
+    assert set(fp) == {"objects", "sha256", "n_folds", "w_draw"}

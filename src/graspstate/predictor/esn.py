@@ -50,6 +50,9 @@ SparsityMeaning = Literal["fraction_zero", "connectivity"]
 SPARSITY_MEANINGS: tuple[str, str] = ("fraction_zero", "connectivity")
 LAYOUTS = ("auto", "csr", "dense", "perm")
 SR_TOL = 1e-9
+# Names how W is drawn from the seed (positions by geometric gaps, then N(0, 1) values): a
+# tuning study records it, so a study scored with another draw is not silently resumed.
+W_DRAW = "geometric-gaps/1"
 
 
 def connectivity_from_sparsity(sparsity: float, meaning: str) -> float:

@@ -41,6 +41,7 @@ from graspstate.data.trial import Trial
 from graspstate.errors import InputError
 from graspstate.features import N_FEATURES, FeatureScaler, raw_step_features, trial_states
 from graspstate.predictor.esn import (
+    W_DRAW,
     EchoStateNetwork,
     bernoulli,
     connectivity_from_sparsity,
@@ -215,7 +216,8 @@ class PredictabilityObjective:
 
     # ---------------------------------------------------------------- reporting
     def fingerprint(self) -> dict[str, Any]:
-        """What the study is tuned on: objects, trial ids, and a hash of features and labels."""
+        """What the study is tuned on: objects, trial ids, a hash of features and labels, and
+        how the reservoir's W is drawn from its seed (scores of another draw differ)."""
         h = hashlib.sha256()
         for s in self.sequences:
             h.update(f"{s.object}/{s.trial_id}".encode())
@@ -223,7 +225,7 @@ class PredictabilityObjective:
             h.update(np.ascontiguousarray(s.states, dtype=np.int64).tobytes())
         return {"objects": {o: [self.sequences[i].trial_id for i in idx]
                             for o, idx in self.objects_.items()},
-                "sha256": h.hexdigest(), "n_folds": self.n_folds}
+                "sha256": h.hexdigest(), "n_folds": self.n_folds, "w_draw": W_DRAW}
 
     def describe(self) -> str:
         n = sum(len(i) for i in self.objects_.values())
