@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
+
+
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# mkstemp makes files 0600; a finished file gets the mode a plain open() would give it.
+FILE_MODE = 0o666 & ~_current_umask()
+DIR_MODE = 0o777 & ~_current_umask()
 
 
 def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
@@ -21,6 +33,7 @@ def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
         with os.fdopen(fd, "wb") as fh:
             writer(fh)
             fh.flush()
+            os.fchmod(fh.fileno(), FILE_MODE)
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -52,3 +65,11 @@ def file_lock(path: str | Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def atomic_write_png(path: str | Path, figure: Any, **savefig_kwargs: Any) -> Path:
+    """Render a matplotlib figure to PNG and write it atomically; the caller closes it."""
+    buf = io.BytesIO()
+    figure.savefig(buf, format="png", **savefig_kwargs)
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)

@@ -282,14 +282,13 @@ def adaptability_curves(trials_by_object: Mapping[str, Sequence[Any]],
 
 def plot_adaptability(curves: Mapping[str, Mapping[str, Any]], path: str | Path) -> Path:
     """PNG in the style of the paper's Fig. (GT solid blue, prediction dashed orange)."""
-    import io
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from graspstate.data.atomic import atomic_write_bytes
+    from graspstate.data.atomic import atomic_write_png
     from graspstate.states import STATE_NAMES
 
     objs = list(curves)
@@ -310,9 +309,6 @@ def plot_adaptability(curves: Mapping[str, Mapping[str, Any]], path: str | Path)
             if r == 0 and col == 0:
                 ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
+    out = atomic_write_png(path, fig, dpi=120)
     plt.close(fig)
-    out = Path(path)
-    atomic_write_bytes(out, buf.getvalue())
     return out

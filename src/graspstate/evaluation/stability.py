@@ -176,7 +176,7 @@ def plot_stability(trials: Sequence[Trial], entries: Sequence[dict[str, Any]],
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from graspstate.data.atomic import atomic_write_bytes
+    from graspstate.data.atomic import atomic_write_png
 
     n = len(trials)
     cols = min(3, max(n, 1))
@@ -211,14 +211,9 @@ def plot_stability(trials: Sequence[Trial], entries: Sequence[dict[str, Any]],
         ax.grid(alpha=0.3)
     axes.ravel()[0].legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    out = atomic_write_png(path, fig, dpi=110)
     plt.close(fig)
-    path = Path(path)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return out
 
 
 # ------------------------------------------------------------ the simulated protocol

@@ -6,13 +6,12 @@ chosen by the trial's physical ground truth.
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from graspstate.data.atomic import atomic_write_bytes
+from graspstate.data.atomic import atomic_write_png
 from graspstate.data.camera import read_mp4
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -80,9 +79,6 @@ def write_contact_sheet(trials: Sequence[Trial], path: str | Path, *, dpi: int =
                             fontsize=7, va="center")
     fig.suptitle("graspstate simulator: hand camera at the ground-truth times", fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    out = atomic_write_png(path, fig, dpi=dpi)
     plt.close("all")
-    path = Path(path)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return out

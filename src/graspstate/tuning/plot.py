@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from graspstate.data.atomic import atomic_write_bytes
+from graspstate.data.atomic import atomic_write_png
 
 
 def history_png(path: str | Path, history: Sequence[dict[str, Any]], *,
@@ -54,9 +53,7 @@ def history_png(path: str | Path, history: Sequence[dict[str, Any]], *,
     ax.grid(True, alpha=0.3)
     if done or pruned or paper_rmse is not None:
         ax.legend(loc="upper right", fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_png(path, fig, bbox_inches="tight")
 
 
 def _finite(value: Any) -> bool:

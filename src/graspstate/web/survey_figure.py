@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from graspstate.data.atomic import atomic_write_png
 from graspstate.states import STATE_NAMES
 
 COLOURS = {"sliding": "#1f77b4", "appropriate": "#2ca02c", "excessive": "#ff7f0e"}
@@ -29,10 +30,6 @@ def plot_survey(results: dict[str, Any], path: str | Path) -> Path:
     ax.legend(loc="upper right", fontsize="small")
     ax.tick_params(axis="x", labelsize="small")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    out = atomic_write_png(path, fig, dpi=120)
     plt.close(fig)
-    tmp.replace(path)
-    return path
+    return out
