@@ -91,3 +91,18 @@ def test_create_refuses_a_non_empty_foreign_folder(tmp_path):
         Dataset.create(tmp_path / "x")
     with pytest.raises(InputError, match=r"no dataset\.json"):
         Dataset(tmp_path / "x")
+
+
+def test_written_files_get_ordinary_permissions(tmp_path, make_trial):
+    import os
+    import stat
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    mask = os.umask(0o022)
+    os.umask(mask)
+    for p in (tmp_path / "ds").rglob("*"):
+        if p.is_file() and not p.name.startswith("."):
+            assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask, p
+        elif p.is_dir():
+            assert stat.S_IMODE(p.stat().st_mode) == 0o777 & ~mask, p
