@@ -130,3 +130,31 @@ def test_carry_on_robot_sees_grip_loss_and_growing_dents() -> None:
     out = carry_on_robot(creeping)
     assert out.damaged and not out.slipped and not out.success
     assert out.max_visible_deformation_mm >= 1.0 and out.pressed_past_onset
+
+
+@pytest.mark.parametrize("obj", ["rice_ball", "sandwich", "paper_cup"])
+def test_holding_the_last_appropriate_step_leaves_no_visible_dent(obj: str) -> None:
+    """The last step a ramp labels appropriate is past the yield onset by design (the tactile
+    precursor of the dent), so the dent keeps flowing while it is held; it must settle below
+    the visual threshold, or the ground truth would call a force appropriate that visibly
+    damages the object during the carry (the sandwich did, with a 0.9 mm yield flow)."""
+    from graspstate.sim import SimRobot, get_object, trial_seed
+
+    o = get_object(obj)
+    for i in range(16):   # with a 0.9 mm sandwich flow, closed-loop seeds 9, 11, 12, 14 failed
+        seed = trial_seed(11, obj, i, stream=1)
+        ramp = SimRobot(o, seed=seed)
+        deform = None
+        for k in range(14):
+            ramp.apply_force(0.1 * (k + 1))
+            ramp.sleep(1.0)
+            if ramp.mechanics.t_deform_s is not None:
+                deform = k
+                break
+        assert deform is not None and deform >= 2
+        held = SimRobot(o, seed=seed)
+        for k in range(deform):        # up to the last appropriate step, then hold it
+            held.apply_force(0.1 * (k + 1))
+            held.sleep(1.0)
+        held.sleep(12.0)
+        assert held.object_state().visible_deformation_mm < o.visual_threshold_mm, (obj, i)

@@ -53,7 +53,7 @@ DRIVE_SPRING_N_PER_MM = 0.04  # k_s
 DRIVE_TAU_S = 0.12            # lag of the drive force behind the command
 FORCE_SENSOR_TAU_S = 0.04     # low-pass of the force reading
 CLOSING_FORCE_DROP = 0.004    # N per mm/s of finger closing speed (motor loop lag)
-DRIVE_GAIN_SD = 0.06          # sd of log(actual / commanded drive force) over trials
+DRIVE_GAIN_SD = 0.02          # sd of log(actual / commanded drive force) over trials
 PROFILE_RESOLUTION_MM = 0.25  # row spacing of the surface profile across the pad
 PAD_CROWN_MM = 0.8            # the skin's domed face: edge rows sit this far behind its centre
 SKIN_TAU_S = 1.0              # viscoelastic flattening of the skin's dome once pressed at its edges
@@ -61,6 +61,7 @@ SPRING_COMPENSATION = 1.0     # share of the linkage spring the force loop adds 
 PLACEMENT_BIAS_MM = 0.8       # the rig's hand-eye offset: objects sit this far right of centre
 YIELD_SETTLE_S = 0.5          # a yielded structure settles under its load within this time
 CLOSING_SPEED_MM_S = 2.0      # free-closing speed of the delicate force-control mode
+OPENING_GAP_RANGE_MM = (1.5, 3.0)  # gap of the nearer finger when the ramp starts (uniform)
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,7 @@ def draw_conditions(obj: ObjectParams, rng: np.random.Generator) -> TrialConditi
         onset_force_N=obj.onset_force_N * kappa * math.exp(_clipped_normal(rng,
                                                                            obj.onset_spread)),
         friction=max(0.05, obj.friction_mean + _clipped_normal(rng, obj.friction_spread)),
-        opening_gap_mm=float(rng.uniform(3.0, 6.0)),
+        opening_gap_mm=float(rng.uniform(*OPENING_GAP_RANGE_MM)),
         force_bias_N=_clipped_normal(rng, 0.008),
         drive_gain=math.exp(_clipped_normal(rng, DRIVE_GAIN_SD)),
     )

@@ -57,7 +57,7 @@ WANDER_SD = (1.0, 1.0, 2.0)    # stationary sd of the OU wander, counts
 WANDER_TAU_S = 3.0
 SKIN_SPREAD_MM = 1.6
 GRID = 16
-YIELD_PLATEAU = 0.3            # yielded material: pressure capped at this share of the peak
+YIELD_PLATEAU = 0.15           # yielded material: pressure capped at this share of the peak
 RAW_MAX = 65_535.0
 
 

@@ -30,7 +30,7 @@ from graspstate.sim.objects import PAPER_OBJECTS, get_object
 from graspstate.sim.physics import GAP_VISIBLE_MM
 from graspstate.sim.rig import SimRobot
 
-MODEL_VERSION = 2
+MODEL_VERSION = 3
 STEP_DURATION_S = 1.0
 TACTILE_RATE_HZ = 40.0
 CAMERA_FPS = 15.0
