@@ -358,19 +358,24 @@ def perm_arnoldi() -> object:
     cf = perm_matvec_cfunc()
 
     @njit(boundscheck=False, nogil=True, fastmath=True)
+    def apply_power(vals, idx, tptr, ns, nb, power, v, xpad, rec):  # pragma: no cover
+        """rec <- W^power v (float32 products through xpad)."""
+        for i in range(v.shape[0]):
+            xpad[i] = v[i]
+        for p in range(power):
+            if p > 0:
+                for i in range(v.shape[0]):
+                    xpad[i] = rec[i]
+            cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+               rec.ctypes.data, ns, nb)
+
+    @njit(boundscheck=False, nogil=True, fastmath=True)
     def arnoldi(vals, idx, tptr, ns, nb, power, pre, V, H, xpad, rec):  # pragma: no cover
         m = H.shape[1]
         n = V.shape[1]
         w = np.empty(n)
         for _ in range(pre):  # V[0] <- W^power V[0] / ‖·‖, ``pre`` times
-            for i in range(n):
-                xpad[i] = V[0, i]
-            for p in range(power):
-                if p > 0:
-                    for i in range(n):
-                        xpad[i] = rec[i]
-                cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
-                   rec.ctypes.data, ns, nb)
+            apply_power(vals, idx, tptr, ns, nb, power, V[0], xpad, rec)
             norm = 0.0
             for i in range(n):
                 norm += np.float64(rec[i]) * rec[i]
@@ -380,14 +385,7 @@ def perm_arnoldi() -> object:
             for i in range(n):
                 V[0, i] = rec[i] / norm
         for j in range(m):
-            for i in range(n):
-                xpad[i] = V[j, i]
-            for p in range(power):
-                if p > 0:
-                    for i in range(n):
-                        xpad[i] = rec[i]
-                cf(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
-                   rec.ctypes.data, ns, nb)
+            apply_power(vals, idx, tptr, ns, nb, power, V[j], xpad, rec)
             norm = 0.0
             for i in range(n):
                 w[i] = rec[i]
