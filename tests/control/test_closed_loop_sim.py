@@ -166,3 +166,22 @@ def test_cli_errors_name_the_problem(trained, tmp_path: Path, capsys) -> None:
     assert main(["control", "--sim", "--object", "sandwich", "--dataset", str(ds.root),
                  "--runs", str(tmp_path / "r2")]) == 2
     assert "sandwich" in capsys.readouterr().err
+
+
+def test_no_lift_when_no_level_was_predicted_appropriate(trained) -> None:
+    """A predictor that jumps from sliding to excessive (no appropriate level between): the
+    runner records the ramp but does not carry an object it believes is not held."""
+    from graspstate.features import FeatureScaler
+
+    from .fakes import ThresholdPredictor
+
+    ds, _ = trained
+    scaler = FeatureScaler().fit([raw_step_features(t) for t in ds.trials(OBJ)])
+    jump = (0.35 - scaler.low_[2]) / (scaler.high_[2] - scaler.low_[2])
+    trial = run_closed_loop_sim(ThresholdPredictor(jump, jump, scaler), OBJ, seed=4242,
+                                trial_id="jump")
+    control, transport = trial.extra["control"], trial.extra["transport"]
+    assert control["stop_reason"] == "excessive_before_appropriate"
+    assert [s["predicted_next"] for s in control["steps"]][-1] == 2
+    assert 1 not in [s["predicted_next"] for s in control["steps"]]
+    assert transport["attempted"] is False and transport["success"] is False

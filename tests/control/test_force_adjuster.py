@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from graspstate.control.force_adjuster import (
+    EXCESSIVE_BEFORE_APPROPRIATE,
     EXCESSIVE_NEXT,
     FORCE_STUCK,
     PREDICTOR_FAULT,
@@ -224,3 +225,16 @@ def test_fault_predictor_nan_stops_safely() -> None:
     res = _run(obj, Broken(_scaled(0.35), _scaled(0.95), force_scaler()))
     _assert_safe_stop(obj, res, PREDICTOR_FAULT)
     assert len(obj.commanded) == 3
+
+
+def test_a_jump_from_sliding_to_excessive_is_told_apart() -> None:
+    """No level between the two thresholds: the prediction goes sliding -> excessive, so no
+    force was ever foreseen as appropriate; the ramp holds where it is and says so."""
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.55), _scaled(0.55), force_scaler())
+    res = _run(obj, pred)
+    assert res.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE and not res.faulted
+    assert APPROPRIATE not in res.predicted_states
+    assert res.predicted_states[-1] == EXCESSIVE
+    assert res.chosen_force_N == pytest.approx(max(obj.commanded)) and max(obj.commanded) < 0.55
+    assert "never predicted appropriate" in res.detail

@@ -9,9 +9,13 @@ and the step's settled reading (its last sample) gives the sensor vector
 with ``b`` the per-taxel rest reading (median of the first samples of step 0, as in
 :mod:`graspstate.features`) and ``scale`` the object's stored min-max scaling. The GSP's
 ``step(u_k)`` predicts the state at the *next* step ``k + 1``. When that prediction is
-excessive the adjuster stops and holds ``F_k`` -- the current level, the last one not yet
-foreseen as excessive; when the top of the ladder is reached it stops there and says whether
-sliding was still predicted.
+excessive the adjuster stops and holds ``F_k`` -- the current level, the last one predicted
+appropriate. If ``F_k`` itself was never predicted appropriate (the prediction made at step
+``k - 1`` was sliding, or ``k = 0``), the predictor has jumped from sliding to excessive: no
+level was foreseen as a good grasp, so the ramp stops there too but says so
+(``excessive_before_appropriate``) and the stability runner does not lift the object. When
+the top of the ladder is reached it stops there and says whether sliding was still
+predicted.
 
 Safety:
 
@@ -52,6 +56,7 @@ _F64 = np.dtype(np.float64)
 
 # stop reasons
 EXCESSIVE_NEXT = "excessive_next"
+EXCESSIVE_BEFORE_APPROPRIATE = "excessive_before_appropriate"
 REACHED_MAXIMUM = "reached_maximum"
 SLIDING_AT_MAXIMUM = "sliding_at_maximum"
 SENSOR_FAULT = "sensor_fault"
@@ -379,6 +384,11 @@ class _Run:
             self.steps.append(StepRecord(k, force, float(self.force_N[last]),
                                          float(self.time_s[last]), u.copy(), state, scores))
             if state == EXCESSIVE:
+                if k == 0 or self.steps[-2].predicted_next != APPROPRIATE:
+                    return EXCESSIVE_BEFORE_APPROPRIATE, (
+                        f"step {k} predicts excessive at the next step, but {force:g} N was "
+                        "never predicted appropriate (the prediction went from sliding to "
+                        f"excessive); holding {force:g} N, no appropriate level found")
                 return EXCESSIVE_NEXT, (f"step {k} predicts excessive at the next step; "
                                         f"holding {force:g} N")
             if k == len(self.ladder) - 1:
@@ -445,7 +455,7 @@ def control_record(result: ControlResult) -> dict[str, Any]:
     }
 
 
-__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_NEXT", "FAULT_REASONS", "FORCE_STUCK", "INTERRUPTED",
-           "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT", "SENSOR_TIMEOUT",
-           "SLIDING_AT_MAXIMUM", "ControlResult", "ForceAdjuster", "StatePredictor",
-           "StepRecord", "control_record", "force_ladder", "settled_features"]
+__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_BEFORE_APPROPRIATE", "EXCESSIVE_NEXT", "FAULT_REASONS",
+           "FORCE_STUCK", "INTERRUPTED", "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT",
+           "SENSOR_TIMEOUT", "SLIDING_AT_MAXIMUM", "ControlResult", "ForceAdjuster",
+           "StatePredictor", "StepRecord", "control_record", "force_ladder", "settled_features"]

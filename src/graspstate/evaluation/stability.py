@@ -35,7 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.control.force_adjuster import ForceAdjuster, StatePredictor
+from graspstate.control.force_adjuster import (
+    EXCESSIVE_BEFORE_APPROPRIATE,
+    ForceAdjuster,
+    StatePredictor,
+)
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -269,6 +273,9 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     if result.faulted or result.chosen_force_N is None:
         transport = {"attempted": False, "success": False,
                      "reason": f"ramp stopped on a fault: {result.stop_reason}"}
+    elif result.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE:
+        transport = {"attempted": False, "success": False,
+                     "reason": "no force level was predicted appropriate; not lifted"}
     else:
         held = robot.object_state()
         outcome = carry_on_robot(robot, plan)
