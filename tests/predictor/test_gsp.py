@@ -163,3 +163,48 @@ def test_use_warms_up_so_the_first_step_matches(trials):
     gsp.reset()
     assert gsp.step(u[0])[0] == first[0]
     np.testing.assert_array_equal(gsp.state_, gsp.esn_.run(u[:1])[0])
+
+
+def _mirror_trial(t):
+    """The same trial with the fingertips swapped (what a mirrored placement records)."""
+    import copy
+
+    m = copy.copy(t)
+    m.tactile = t.tactile[:, ::-1].copy()
+    m.trial_id = f"{t.trial_id}-mirror"
+    return m
+
+
+def test_mirror_fingers_equals_fitting_on_the_swapped_trials_too(trials):
+    mirror = GraspStatePredictor(**SMALL, mirror_fingers=True).fit("cup", trials[:3])
+    swapped = [_mirror_trial(t) for t in trials[:3]]
+    by_hand = GraspStatePredictor(**SMALL).fit("cup", [*trials[:3], *swapped])
+    np.testing.assert_array_equal(mirror.scaler("cup").low_, by_hand.scaler("cup").low_)
+    np.testing.assert_array_equal(mirror.scaler("cup").high_, by_hand.scaler("cup").high_)
+    np.testing.assert_allclose(mirror.readout("cup").coef_, by_hand.readout("cup").coef_,
+                               atol=1e-12)
+    assert mirror.readout("cup").n_samples_seen_ == 2 * 3 * 13
+    assert mirror.trial_ids("cup") == [t.trial_id for t in trials[:3]]  # recorded ones only
+    # the scaler treats both fingers alike, and a mirrored trial is no longer unseen
+    np.testing.assert_array_equal(mirror.scaler("cup").high_[:2],
+                                  mirror.scaler("cup").high_[1::-1])
+    plain = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    assert not np.allclose(plain.readout("cup").coef_, mirror.readout("cup").coef_)
+
+
+def test_mirror_fingers_partial_fit_and_save_load_equal_batch_fit(tmp_path, trials):
+    inc = GraspStatePredictor(**SMALL, mirror_fingers=True)
+    for t in trials[:3]:
+        inc.partial_fit("cup", t)
+    batch = GraspStatePredictor(**SMALL, mirror_fingers=True).fit(
+        "cup", trials[:3], scaler=inc.scaler("cup"))
+    np.testing.assert_allclose(inc.readout("cup").coef_, batch.readout("cup").coef_, atol=1e-9)
+    inc.save(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "gsp.json").read_text())
+    assert meta["params"]["mirror_fingers"] is True
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.mirror_fingers is True
+    back.partial_fit("cup", trials[3])
+    ref = GraspStatePredictor(**SMALL, mirror_fingers=True).fit(
+        "cup", trials, scaler=inc.scaler("cup"))
+    np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)

@@ -7,14 +7,24 @@ import json
 import pytest
 
 from graspstate.errors import FormatVersionError, InputError
-from graspstate.predictor.params import load_params, save_params
+from graspstate.predictor.params import check_params, load_params, save_params
 
 
 def test_paper_defaults():
     p = load_params(None)
     assert p == {"n_units": 628, "input_scaling": 0.671, "spectral_radius": 0.366,
                  "sparsity": 0.816, "sparsity_meaning": "fraction_zero", "leak_rate": 0.808,
-                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0}
+                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0, "mirror_fingers": False}
+
+
+def test_mirror_fingers_is_optional_and_must_be_a_boolean(tmp_path):
+    base = {k: v for k, v in load_params(None).items() if k != "mirror_fingers"}
+    assert check_params(base)["mirror_fingers"] is False
+    assert check_params(dict(base, mirror_fingers=True))["mirror_fingers"] is True
+    with pytest.raises(InputError) as err:
+        check_params(dict(base, mirror_fingers="yes"), file=tmp_path / "p.json")
+    msg = str(err.value)
+    assert "p.json" in msg and "mirror_fingers" in msg and "'yes'" in msg
 
 
 def test_round_trip_keeps_extra_keys(tmp_path):

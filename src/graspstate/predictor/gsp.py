@@ -17,6 +17,14 @@ trial runs through the reservoir and its states join the readout's sufficient st
 (equal to a batch fit on all trials with that scaler); with ``refit_scaler=True`` the scaler
 is refitted and, if its bounds move, every stored trial is re-run (equal to a plain batch
 :meth:`~GraspStatePredictor.fit`).
+
+Mirrored fingers (``mirror_fingers=True``, off by default as in the paper): the two fingers
+of the gripper are alike, so a trial with its left and right fingertip features swapped,
+``(u_R, u_L, f)``, is a trial of the same object with the same labels, placed the other way
+round. Each readout (and scaler) is then fitted on every trial and its mirror: the training
+set doubles without another human label, and an object placed so that the usually later
+finger touches first is no longer outside what the readout has seen. The stored trials are
+the recorded ones; the mirrors are made when fitting.
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ from graspstate.errors import InputError
 from graspstate.features import FeatureScaler, raw_step_features, trial_states
 from graspstate.predictor import kernels
 from graspstate.predictor.esn import EchoStateNetwork
-from graspstate.predictor.params import PARAM_KEYS, check_params
+from graspstate.predictor.params import GSP_KEYS, check_params
 from graspstate.predictor.ridge import RidgeReadout, decode_scores
 
 DTYPES = {"float64": np.float64, "float32": np.float32}
@@ -41,6 +49,11 @@ DTYPES = {"float64": np.float64, "float32": np.float32}
 def next_step_pairs(predicted: np.ndarray, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(truth, prediction) aligned for scoring: ``states[1:]`` against ``predicted[:-1]``."""
     return np.asarray(states)[1:], np.asarray(predicted)[:-1]
+
+
+def mirrored(raw: np.ndarray) -> np.ndarray:
+    """Step features (K, 3) with the fingers swapped: ``(u_R, u_L, f)`` for ``(u_L, u_R, f)``."""
+    return np.asarray(raw)[:, [1, 0, 2]]
 
 
 def labelled_steps(trial: Trial) -> tuple[np.ndarray, np.ndarray]:
@@ -75,15 +88,17 @@ class GraspStatePredictor:
     Hyperparameters: those of :class:`EchoStateNetwork` and :class:`RidgeReadout`, plus
     ``dtype`` (compute precision; float32 by default: ``benchmarks/bench_predictor.py``
     checks that it predicts the same classes as float64 on every evaluation split, with
-    states within 1e-5). Learned state: ``esn_``, ``active_object_`` and one
-    :class:`ObjectReadout` per object (``objects()``, ``readout(obj)``, ``scaler(obj)``).
+    states within 1e-5) and ``mirror_fingers`` (see the module doc). Learned state:
+    ``esn_``, ``active_object_`` and one :class:`ObjectReadout` per object (``objects()``,
+    ``readout(obj)``, ``scaler(obj)``).
     """
 
     def __init__(self, n_units: int = 628, input_scaling: float = 0.671,
                  spectral_radius: float = 0.366, sparsity: float = 0.816,
                  sparsity_meaning: str = "fraction_zero", leak_rate: float = 0.808,
                  ridge: float = 0.0045, encoding: str = "ordinal", seed: int = 0,
-                 dtype: Any = np.float32, esn: EchoStateNetwork | None = None) -> None:
+                 mirror_fingers: bool = False, dtype: Any = np.float32,
+                 esn: EchoStateNetwork | None = None) -> None:
         self.n_units = n_units
         self.input_scaling = input_scaling
         self.spectral_radius = spectral_radius
@@ -93,6 +108,7 @@ class GraspStatePredictor:
         self.ridge = ridge
         self.encoding = encoding
         self.seed = seed
+        self.mirror_fingers = mirror_fingers
         self.dtype = dtype
         if encoding not in ("ordinal", "onehot"):
             raise ValueError(f"encoding must be 'ordinal' or 'onehot', got {encoding!r}")
@@ -115,15 +131,16 @@ class GraspStatePredictor:
         """A predictor from a hyperparameter dict (:func:`~graspstate.predictor.params.
         load_params`)."""
         p = check_params(params)
-        return cls(**{k: p[k] for k in PARAM_KEYS}, dtype=dtype)
+        return cls(**{k: p[k] for k in GSP_KEYS}, dtype=dtype)
 
     def params(self) -> dict[str, Any]:
-        """The 9 hyperparameters in the parameter-file format."""
+        """The hyperparameters in the parameter-file format (``GSP_KEYS``)."""
         return {"n_units": int(self.n_units), "input_scaling": float(self.input_scaling),
                 "spectral_radius": float(self.spectral_radius),
                 "sparsity": float(self.sparsity), "sparsity_meaning": self.sparsity_meaning,
                 "leak_rate": float(self.leak_rate), "ridge": float(self.ridge),
-                "encoding": self.encoding, "seed": int(self.seed)}
+                "encoding": self.encoding, "seed": int(self.seed),
+                "mirror_fingers": bool(self.mirror_fingers)}
 
     # ----------------------------------------------------------- registry
     def objects(self) -> list[str]:
@@ -211,19 +228,20 @@ class GraspStatePredictor:
         raw, states = labelled_steps(trial)
         entry = self._objects.get(obj)
         if entry is None:
-            entry = ObjectReadout(FeatureScaler().fit([raw]),
+            entry = ObjectReadout(FeatureScaler().fit(self._with_mirrors([raw])),
                                   RidgeReadout(self.ridge, self.encoding))
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
         entry.raw.append(raw)
         entry.states.append(states)
         entry.trial_ids.append(trial.trial_id)
         if refit_scaler:
-            entry.scaler = FeatureScaler().fit(entry.raw)
+            entry.scaler = FeatureScaler().fit(self._with_mirrors(entry.raw))
         same_bounds = (old_low is not None and np.array_equal(old_low, entry.scaler.low_)
                        and np.array_equal(old_high, entry.scaler.high_))
         if same_bounds and getattr(entry.readout, "solver_", None) in ("dual", "primal"):
-            x = self._states_for(entry.scaler, raw)
-            entry.readout.partial_fit(x[:-1], states[1:])
+            xs = self._states_many(entry.scaler, self._with_mirrors([raw]))
+            entry.readout.partial_fit(np.vstack([x[:-1] for x in xs]),
+                                      np.concatenate([states[1:]] * len(xs)))
         else:
             self._refit(entry, refit_scaler=refit_scaler)
         self._install(obj, entry)
@@ -234,12 +252,20 @@ class GraspStatePredictor:
         if self.active_object_ == obj:
             self._active = entry
 
+    def _with_mirrors(self, items: list[np.ndarray], same: bool = False) -> list[np.ndarray]:
+        """``items`` and, with ``mirror_fingers``, their mirrors after them (``same``: the
+        items are labels, repeated as they are)."""
+        if not self.mirror_fingers:
+            return list(items)
+        return list(items) + [np.asarray(v) if same else mirrored(v) for v in items]
+
     def _refit(self, entry: ObjectReadout, refit_scaler: bool = True) -> None:
+        raws = self._with_mirrors(entry.raw)
         if refit_scaler or entry.scaler.low_ is None:
-            entry.scaler = FeatureScaler().fit(entry.raw)
-        xs = self._states_many(entry.scaler, entry.raw)
+            entry.scaler = FeatureScaler().fit(raws)
+        xs = self._states_many(entry.scaler, raws)
         X = np.vstack([x[:-1] for x in xs])
-        y = np.concatenate([s[1:] for s in entry.states])
+        y = np.concatenate([s[1:] for s in self._with_mirrors(entry.states, same=True)])
         entry.readout = RidgeReadout(self.ridge, self.encoding).fit(X, y)
 
     def _states_for(self, scaler: FeatureScaler, raw: np.ndarray) -> np.ndarray:

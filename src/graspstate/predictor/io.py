@@ -4,7 +4,7 @@
 
     MODEL/
       gsp.json   {"format": "graspstate-gsp-model", "format_version": 1,
-                  "package_version", "params": {9 hyperparameters}, "esn": {dtype, layout,
+                  "package_version", "params": {hyperparameters}, "esn": {dtype, layout,
                   bias_scaling, input_connectivity}, "active_object",
                   "objects": [{"name", "scaler": {low, high, names}, "trial_ids",
                                "n_samples_seen"}]}
@@ -34,7 +34,7 @@ from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import FeatureScaler
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.gsp import DTYPES, GraspStatePredictor, ObjectReadout
-from graspstate.predictor.params import PARAM_KEYS, check_params
+from graspstate.predictor.params import GSP_KEYS, check_params
 from graspstate.predictor.ridge import RidgeReadout
 
 MODEL_FORMAT = "graspstate-gsp-model"
@@ -123,7 +123,7 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
             input_connectivity=float(esn_meta.get("input_connectivity", 1.0)))
     except (KeyError, ValueError) as exc:
         raise InputError(f"inconsistent reservoir arrays ({exc})", file=npz_path) from None
-    model = GraspStatePredictor(**{k: params[k] for k in PARAM_KEYS}, dtype=DTYPES[dt_name],
+    model = GraspStatePredictor(**{k: params[k] for k in GSP_KEYS}, dtype=DTYPES[dt_name],
                                 esn=esn)
     for i, obj in enumerate(meta.get("objects", [])):
         try:

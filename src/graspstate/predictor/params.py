@@ -9,8 +9,10 @@
 
 ``sparsity_meaning`` says how ``sparsity`` is read (see :mod:`graspstate.predictor.esn`):
 ``"fraction_zero"`` (W has ``1 − sparsity`` non-zeros) or ``"connectivity"`` (W has
-``sparsity`` non-zeros). Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are
-kept and ignored.
+``sparsity`` non-zeros). Optional: ``"mirror_fingers"`` (default ``false``, the paper's
+training): also train every readout on each trial with its left and right fingertips
+swapped (see :class:`~graspstate.predictor.gsp.GraspStatePredictor`). Extra keys (e.g.
+``"source"``, an Optuna study's ``"trial"``) are kept and ignored.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ PARAMS_FORMAT = "graspstate-gsp-params"
 PARAMS_FORMAT_VERSION = 1
 PARAM_KEYS = ("n_units", "input_scaling", "spectral_radius", "sparsity", "sparsity_meaning",
               "leak_rate", "ridge", "encoding", "seed")
+OPTIONAL_PARAMS: dict[str, Any] = {"mirror_fingers": False}
+GSP_KEYS = PARAM_KEYS + tuple(OPTIONAL_PARAMS)
 
 
 def paper_params_path() -> Path:
@@ -35,7 +39,7 @@ def paper_params_path() -> Path:
 
 
 def load_params(path: str | Path | None = None) -> dict[str, Any]:
-    """Read and check a hyperparameter file (None: the paper's); returns the 9 keys."""
+    """Read and check a hyperparameter file (None: the paper's); returns ``GSP_KEYS``."""
     file = paper_params_path() if path is None else Path(path)
     try:
         obj = json.loads(file.read_text(encoding="utf-8"))
@@ -56,7 +60,8 @@ def load_params(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict[str, Any]:
-    """The 9 hyperparameters from ``obj``, type- and range-checked (InputError otherwise)."""
+    """The 9 required hyperparameters and the optional ones (``OPTIONAL_PARAMS``, defaults
+    filled in) from ``obj``, type- and range-checked (InputError otherwise)."""
     for key in PARAM_KEYS:
         if key not in obj:
             raise InputError("missing key", file=file, field=key)
@@ -75,6 +80,12 @@ def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict
             raise InputError(f"must be one of {list(allowed)}", file=file, field=key,
                              value=obj[key], has_value=True)
         out[key] = obj[key]
+    for key, default in OPTIONAL_PARAMS.items():
+        v = obj.get(key, default)
+        if not isinstance(v, bool):
+            raise InputError("must be true or false", file=file, field=key, value=v,
+                             has_value=True)
+        out[key] = v
     c = 1.0 - out["sparsity"] if out["sparsity_meaning"] == "fraction_zero" else out["sparsity"]
     if c <= 0.0:
         raise InputError("leaves W without connections", file=file, field="sparsity",

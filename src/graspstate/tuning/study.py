@@ -39,6 +39,7 @@ from optuna.storages import BaseStorage
 from optuna.trial import TrialState
 
 from graspstate.errors import InputError
+from graspstate.predictor.params import OPTIONAL_PARAMS
 from graspstate.tuning.space import SEARCHED_KEYS, params_from_trial, space_to_json, suggest_params
 from graspstate.tuning.storage import StudyStorage, describe, open_storage
 
@@ -264,6 +265,13 @@ class TuneRequest:
     objective_factory: str = "graspstate.tuning.objective:build_objective"
 
 
+def fixed_params(base_params: Mapping[str, Any]) -> dict[str, Any]:
+    """The unsearched keys a study records; an optional key left at its default is not
+    recorded, so a study made before that key existed is still joined."""
+    return {k: v for k, v in base_params.items() if k not in SEARCHED_KEYS
+            and not (k in OPTIONAL_PARAMS and v == OPTIONAL_PARAMS[k])}
+
+
 def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optuna.Study:
     """Create the study, or join it after checking it searches the same data and space."""
     store = open_storage(request.storage)
@@ -272,8 +280,7 @@ def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optun
                                     direction="minimize", load_if_exists=True)
         attrs = study.user_attrs
         expected = {"format": STUDY_FORMAT, "data": dict(fingerprint), "space": space_to_json(),
-                    "fixed": {k: v for k, v in request.base_params.items()
-                              if k not in SEARCHED_KEYS}}
+                    "fixed": fixed_params(request.base_params)}
         if "format" not in attrs:
             for key, value in expected.items():
                 study.set_user_attr(key, value)
