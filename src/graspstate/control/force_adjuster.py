@@ -113,6 +113,13 @@ class ControlResult:
         return self.stop_reason in FAULT_REASONS
 
     @property
+    def holds_object(self) -> bool:
+        """The ramp ended on a level meant to carry the object: no fault, and not a jump from
+        sliding to excessive (no level was ever predicted appropriate)."""
+        return (not self.faulted and self.chosen_force_N is not None
+                and self.stop_reason != EXCESSIVE_BEFORE_APPROPRIATE)
+
+    @property
     def predicted_states(self) -> np.ndarray:
         """Prediction made at step k for step k + 1, k = 0..n-1."""
         return np.asarray([s.predicted_next for s in self.steps], dtype=np.int64)

@@ -35,11 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.control.force_adjuster import (
-    EXCESSIVE_BEFORE_APPROPRIATE,
-    ForceAdjuster,
-    StatePredictor,
-)
+from graspstate.control.force_adjuster import ForceAdjuster, StatePredictor
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -238,7 +234,7 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     ``extra["control"]`` is the adjuster's record, ``extra["ground_truth"]`` the simulator's
     physics (``t_grasp_s``/``t_deform_s`` on this trial's clock, the steps they fall in and
     the appropriate force interval of the executed steps), ``extra["transport"]`` the outcome
-    (not attempted when the ramp stopped on a fault).
+    (not attempted unless :attr:`ControlResult.holds_object`).
     """
     adjuster = adjuster if adjuster is not None else sim_adjuster()
     robot = SimRobot(get_object(object_name), seed=seed)
@@ -270,12 +266,9 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
                            "replay_t_deform_s": None if replay_gt is None else
                            replay_gt["t_deform_s"]}}
     transport: dict[str, Any]
-    if result.faulted or result.chosen_force_N is None:
+    if not result.holds_object:
         transport = {"attempted": False, "success": False,
-                     "reason": f"ramp stopped on a fault: {result.stop_reason}"}
-    elif result.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE:
-        transport = {"attempted": False, "success": False,
-                     "reason": "no force level was predicted appropriate; not lifted"}
+                     "reason": f"not lifted, the ramp stopped with {result.stop_reason}"}
     else:
         held = robot.object_state()
         outcome = carry_on_robot(robot, plan)

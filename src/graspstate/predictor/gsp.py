@@ -252,12 +252,9 @@ class GraspStatePredictor:
         if self.active_object_ == obj:
             self._active = entry
 
-    def _with_mirrors(self, items: list[np.ndarray], same: bool = False) -> list[np.ndarray]:
-        """``items`` and, with ``mirror_fingers``, their mirrors after them (``same``: the
-        items are labels, repeated as they are)."""
-        if not self.mirror_fingers:
-            return list(items)
-        return list(items) + [np.asarray(v) if same else mirrored(v) for v in items]
+    def _with_mirrors(self, raws: list[np.ndarray]) -> list[np.ndarray]:
+        """``raws`` and, with ``mirror_fingers``, their mirrors after them (labels repeat)."""
+        return [*raws, *map(mirrored, raws)] if self.mirror_fingers else list(raws)
 
     def _refit(self, entry: ObjectReadout, refit_scaler: bool = True) -> None:
         raws = self._with_mirrors(entry.raw)
@@ -265,7 +262,7 @@ class GraspStatePredictor:
             entry.scaler = FeatureScaler().fit(raws)
         xs = self._states_many(entry.scaler, raws)
         X = np.vstack([x[:-1] for x in xs])
-        y = np.concatenate([s[1:] for s in self._with_mirrors(entry.states, same=True)])
+        y = np.concatenate([s[1:] for s in entry.states] * (len(xs) // len(entry.states)))
         entry.readout = RidgeReadout(self.ridge, self.encoding).fit(X, y)
 
     def _states_for(self, scaler: FeatureScaler, raw: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ Ground truth, read from this state (never drawn at random):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -112,6 +113,18 @@ def draw_conditions(obj: ObjectParams, rng: np.random.Generator) -> TrialConditi
         force_bias_N=_clipped_normal(rng, 0.008),
         drive_gain=math.exp(_clipped_normal(rng, DRIVE_GAIN_SD)),
     )
+
+
+def bisect(below_root: Callable[[float], bool], lo: float, hi: float, steps: int) -> float:
+    """Midpoint of ``[lo, hi]`` after ``steps`` halvings; ``below_root(x)`` says the root
+    lies above ``x``."""
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if below_root(mid):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def contact_force(e_mm: float, k1: float, k2: float) -> float:
@@ -274,16 +287,10 @@ class GripMechanics:
             fl, fr = self._forces(s, shift)
             return 2.0 * DRIVE_SPRING_N_PER_MM * s + fl + fr - target
 
-        lo, hi = 0.0, self.x_open_mm + 5.0
+        hi = self.x_open_mm + 5.0
         if residual(hi) < 0.0:
             return hi
-        for _ in range(44):
-            mid = 0.5 * (lo + hi)
-            if residual(mid) > 0.0:
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
+        return bisect(lambda s: residual(s) <= 0.0, 0.0, hi, 44)
 
     def _solve_shift(self, stroke: float, limit: float) -> float:
         """Object shift (mm, + right) that brings |F_L - F_R| down to the table's hold."""
@@ -296,14 +303,7 @@ class GripMechanics:
             a, b = self._forces(stroke, sign * u)
             return sign * (a - b) - limit
 
-        lo, hi = 0.0, 2.0 * self.x_open_mm
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            if excess(mid) > 0.0:
-                lo = mid
-            else:
-                hi = mid
-        return sign * 0.5 * (lo + hi)
+        return sign * bisect(lambda u: excess(u) > 0.0, 0.0, 2.0 * self.x_open_mm, 40)
 
     # ------------------------------------------------------------------ step
     def advance(self, dt: float, now: float | None = None) -> None:
