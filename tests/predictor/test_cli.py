@@ -59,6 +59,25 @@ def test_evaluate_predictability_json(dataset, small_params, capsys):
         assert set(r["verdict"]) == {"force_threshold", "logistic_regression"}
 
 
+def test_evaluate_predictability_text_names_every_missed_transition(dataset, small_params,
+                                                                    capsys):
+    assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params)]) == 0
+    text = capsys.readouterr().out
+    expected = [f"{obj} {b['trial_id']}: {name} transition predicted at step "
+                f"{b[f'predicted_{name}_step']}, labelled at step {b[f'{name}_step']}"
+                for obj, r in res["per_object"].items() for split in r["splits"]
+                for b in split["boundaries"] for name in ("grasp", "deform")
+                if b[f"predicted_{name}_step"] != b[f"{name}_step"]]
+    lines = [line for line in text.splitlines() if " transition predicted at step " in line]
+    # the 80-unit reservoir misses some transitions of this fixture (seeded): lines to check
+    assert len(lines) == len(expected) > 0
+    assert all(line.startswith(e) for line, e in zip(lines, expected, strict=True))
+    assert len(expected) == sum(r["boundary_misses"][n]["missed"]
+                                for r in res["per_object"].values() for n in ("grasp", "deform"))
+
+
 def test_evaluate_adaptability_json_and_figure(tmp_path, dataset, small_params, capsys):
     fig = tmp_path / "a.png"
     code, res = run_json(capsys, ["evaluate", "gsp", str(dataset), "--protocol", "adaptability",

@@ -96,6 +96,47 @@ def test_predictability_shape_and_fold_means(dataset):
     assert {m: first[m] for m in ev.METRICS} == pytest.approx(ref)
 
 
+def _labelled(trial_id, states):
+    states = np.asarray(states)
+    return ev.LabelledTrial(trial_id, np.zeros((states.size, 3)), states,
+                            0.1 * np.arange(1, states.size + 1))
+
+
+def test_boundary_check_numbers_steps_like_the_labels():
+    test = _labelled("a", [0, 0, 0, 1, 1, 1, 2, 2])            # grasp 3, deform 6
+    train = [_labelled("b", [0, 0, 1, 1, 1, 1, 2, 2]),           # grasp 2, deform 6
+             _labelled("c", [0, 0, 1, 1, 1, 2, 2, 2])]           # grasp 2, deform 5
+    # predicted_next[t] is the state announced for step t + 1
+    pred = np.array([0, 1, 1, 1, 1, 2, 2])                       # grasp at 2, deform at 6
+    b = ev.boundary_check(test, pred, train)
+    assert b == {"trial_id": "a", "grasp_step": 3, "predicted_grasp_step": 2,
+                 "grasp_step_in_training": False, "deform_step": 6,
+                 "predicted_deform_step": 6, "deform_step_in_training": True}
+    never = ev.boundary_check(test, np.zeros(7, dtype=int), train)
+    assert never["predicted_grasp_step"] is None and never["predicted_deform_step"] is None
+    splits = [{"boundaries": [b]}, {"boundaries": [never]}]
+    assert ev.boundary_summary(splits) == {
+        "grasp": {"trials": 2, "missed": 2, "unseen": 2, "missed_unseen": 2},
+        "deform": {"trials": 2, "missed": 1, "unseen": 0, "missed_unseen": 0}}
+
+
+def test_predictability_reports_where_each_fold_put_the_transitions(dataset):
+    res = ev.predictability(dataset, SMALL, baselines=False)
+    for r in res["per_object"].values():
+        transitions = {t["trial_id"]: t for t in r["transitions"]}
+        for split in r["splits"]:
+            (b,) = split["boundaries"]
+            assert b["trial_id"] == split["test"][0]
+            assert b["grasp_step"] == transitions[b["trial_id"]]["grasp_step"]
+            assert b["deform_step"] == transitions[b["trial_id"]]["deform_step"]
+            if split["accuracy"] == 1.0:   # every next state right: both transitions placed
+                assert b["predicted_grasp_step"] == b["grasp_step"]
+                assert b["predicted_deform_step"] == b["deform_step"]
+        summary = r["boundary_misses"]
+        assert summary == ev.boundary_summary(r["splits"])
+        assert summary["grasp"]["trials"] == summary["deform"]["trials"] == 4
+
+
 def test_adaptability_shape(dataset):
     res = ev.adaptability(dataset, SMALL)
     for r in res["per_object"].values():

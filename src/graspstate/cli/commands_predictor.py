@@ -193,6 +193,17 @@ def _render_predictability(console: Any, result: dict[str, Any]) -> None:
             console.print(f"{obj}: ESN {r['verdict']['force_threshold']} vs force threshold, "
                           f"{r['verdict']['logistic_regression']} vs logistic regression "
                           "(mean accuracy)")
+    for obj, r in result["per_object"].items():
+        for split in r["splits"]:
+            for b in split["boundaries"]:
+                for name in ("grasp", "deform"):
+                    truth, pred = b[f"{name}_step"], b[f"predicted_{name}_step"]
+                    if truth is None or pred == truth:
+                        continue
+                    where = ("" if b[f"{name}_step_in_training"]
+                             else f" (no training trial has it at step {truth})")
+                    console.print(f"{obj} {b['trial_id']}: {name} transition predicted at "
+                                  f"step {pred}, labelled at step {truth}{where}")
 
 
 def _render_adaptability(console: Any, result: dict[str, Any]) -> None:

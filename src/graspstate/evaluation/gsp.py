@@ -89,6 +89,46 @@ def label_transitions(trials: Sequence[LabelledTrial]) -> list[dict[str, Any]]:
     return out
 
 
+def _first_step(states: np.ndarray, at_least: int, offset: int = 0) -> int | None:
+    hit = np.flatnonzero(np.asarray(states) >= at_least)
+    return int(hit[0]) + offset if hit.size else None
+
+
+def boundary_check(test: LabelledTrial, predicted_next: np.ndarray,
+                   train: Sequence[LabelledTrial]) -> dict[str, Any]:
+    """Where a held-out trial's two transitions are and where the GSP put them.
+
+    Steps are numbered as in :func:`label_transitions` (0 = the first force step); the
+    prediction ``predicted_next[t]`` is the state announced for step ``t + 1``.
+    ``*_in_training`` says whether some training trial has its transition at the same step:
+    a transition at a step no training trial shows must be inferred from u_t alone, and
+    that is where one-step misses concentrate.
+    """
+    out: dict[str, Any] = {"trial_id": test.trial_id}
+    for name, level in (("grasp", 1), ("deform", 2)):
+        truth = _first_step(test.states, level)
+        seen = {_first_step(t.states, level) for t in train}
+        out[f"{name}_step"] = truth
+        out[f"predicted_{name}_step"] = _first_step(predicted_next, level, offset=1)
+        out[f"{name}_step_in_training"] = truth in seen
+    return out
+
+
+def boundary_summary(splits: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, int]]:
+    """Over an object's splits, per transition: held-out trials, how many the GSP placed at
+    another step, how many of them were at a step no training trial shows, and how many of
+    those it missed."""
+    out = {}
+    for name in ("grasp", "deform"):
+        checks = [b for split in splits for b in split.get("boundaries", ())
+                  if b[f"{name}_step"] is not None]
+        missed = [b for b in checks if b[f"predicted_{name}_step"] != b[f"{name}_step"]]
+        unseen = [b for b in checks if not b[f"{name}_step_in_training"]]
+        out[name] = {"trials": len(checks), "missed": len(missed), "unseen": len(unseen),
+                     "missed_unseen": sum(not b[f"{name}_step_in_training"] for b in missed)}
+    return out
+
+
 def _predictor(params: Mapping[str, Any], dtype: Any) -> GraspStatePredictor:
     return GraspStatePredictor.from_params(dict(params), dtype=dtype)
 
@@ -148,6 +188,8 @@ def _run_splits(gsp: GraspStatePredictor, obj: str, trials: list[LabelledTrial],
             per_method[method].append(s)
             if method == "gsp":
                 record.update(s)
+                record["boundaries"] = [boundary_check(t, pred, train)
+                                        for t, (_, pred) in zip(test, pairs, strict=True)]
             else:
                 record.setdefault("baselines", {})[method] = s
         records.append(record)
@@ -165,8 +207,9 @@ def predictability(trials_by_object: Mapping[str, Sequence[Any]], params: Mappin
 
     Returns ``{"protocol", "n_folds", "params", "per_object": {obj: {"accuracy", "f1",
     "iou_appropriate", "std", "min", "n_splits", "n_trials", "paper", "baselines",
-    "splits", "transitions"}}, "all_objects": {...}}`` (``transitions``: see
-    :func:`label_transitions`).
+    "splits", "transitions", "boundary_misses"}}, "all_objects": {...}}``
+    (``boundary_misses``: see :func:`boundary_summary`; ``transitions``: see
+    :func:`label_transitions`; each split's ``boundaries``: see :func:`boundary_check`).
     """
     checked = check_params(dict(params))
     data = _as_prepared(trials_by_object)
@@ -177,6 +220,7 @@ def predictability(trials_by_object: Mapping[str, Sequence[Any]], params: Mappin
         res["n_trials"] = len(trials)
         res["paper"] = PAPER_PREDICTABILITY.get(obj)
         res["transitions"] = label_transitions(trials)
+        res["boundary_misses"] = boundary_summary(res["splits"])
         per_object[obj] = res
     return {"protocol": "predictability", "n_folds": n_folds, "params": checked,
             "dtype": np.dtype(dtype).name, "per_object": per_object,
