@@ -75,3 +75,27 @@ def test_trial_states_use_the_active_annotation(make_trial):
     states = trial_states(trial)
     assert states.tolist() == [0] * 3 + [1] * 6 + [2] * 5
     assert trial_states(make_trial(annotate=False)) is None
+
+
+def _steps(left, right):
+    left, right = np.asarray(left, float), np.asarray(right, float)
+    return np.column_stack([left, right, 0.1 * np.arange(1, left.size + 1)])
+
+
+def test_first_contact_finger_reads_the_first_touching_step():
+    from graspstate.features import first_contact_finger
+
+    # step 1: right 40 < 10 % of the peak 1500, so the contact step is 2: 380 >= 1.5 * 200
+    assert first_contact_finger(_steps([0, 0, 200, 900, 1400], [0, 40, 380, 1000, 1500])) == \
+        "right"
+    assert first_contact_finger(_steps([0, 0, 300, 900, 1400], [0, 40, 380, 1000, 1500])) == \
+        "both"           # 380 < 1.5 * 300
+    assert first_contact_finger(_steps([0, 0, 600, 900], [0, 0, 300, 1000])) == "left"
+    assert first_contact_finger(_steps([0, 400, 900], [0, 450, 1000])) == "both"
+    assert first_contact_finger(_steps([0, 0, 0], [0, 0, 0])) is None
+    # relative: the same trial in displacement units (counts / 1000) reads the same
+    counts = _steps([0, 120, 700, 1300], [0, 500, 1100, 1600])
+    scaled = counts.copy()
+    scaled[:, :2] /= 1000.0
+    assert first_contact_finger(counts) == first_contact_finger(scaled) == "right"
+    assert first_contact_finger(counts, ratio=5.0) == "both"

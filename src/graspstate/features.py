@@ -84,6 +84,31 @@ def trial_states(trial: Trial, annotation: Annotation | None = None) -> np.ndarr
     return labels_from_times(step_times(trial), ann.t_grasp_s, ann.t_deform_s)
 
 
+FIRST_CONTACT_LEVEL = 0.1   # share of the trial's peak tactile value that counts as touching
+FIRST_CONTACT_RATIO = 1.5   # one finger leads when its value is this many times the other's
+
+
+def first_contact_finger(raw: np.ndarray, level: float = FIRST_CONTACT_LEVEL,
+                         ratio: float = FIRST_CONTACT_RATIO) -> str | None:
+    """Which fingertip touched first in unscaled step features (K, 3): ``"left"``,
+    ``"right"``, ``"both"`` or None (no contact).
+
+    The contact step is the first whose larger tactile value reaches ``level`` times the
+    trial's peak tactile value; a finger leads there if its value is at least ``ratio``
+    times the other's. Relative, so it reads raw counts and displacements alike.
+    """
+    tactile = np.asarray(raw, dtype=np.float64).reshape(-1, N_FEATURES)[:, :2]
+    peak = float(tactile.max()) if tactile.size else 0.0
+    if not np.isfinite(peak) or peak <= 0.0:
+        return None
+    left, right = tactile[int(np.argmax(tactile.max(axis=1) >= level * peak))]
+    if left >= ratio * right:
+        return "left"
+    if right >= ratio * left:
+        return "right"
+    return "both"
+
+
 @dataclass
 class FeatureScaler:
     """Min-max scaling to [0, 1] with bounds learned on training data, clipped outside.

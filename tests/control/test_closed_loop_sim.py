@@ -21,7 +21,12 @@ from graspstate.evaluation.stability import (
     stability_report,
     used_seeds,
 )
-from graspstate.features import labels_from_times, raw_step_features, step_times
+from graspstate.features import (
+    first_contact_finger,
+    labels_from_times,
+    raw_step_features,
+    step_times,
+)
 from graspstate.sim import SimRobot, simulate_dataset
 
 from .test_force_adjuster import DropoutSensor, NaNSensor, StuckForceGripper
@@ -144,6 +149,13 @@ def test_cli_control_then_report_from_stored_runs(trained, tmp_path: Path, capsy
     stored = Dataset(runs)
     assert len(stored.trial_ids(OBJ)) == 2
     assert stability_report(list(stored.trials()))["overall"] == live["overall"]
+    # which fingertip touched first, from the stored run; compared with the training trials
+    counts = fit_predictor(ds, [OBJ]).training_first_contact(OBJ)
+    for row in live["trials"]:
+        finger = first_contact_finger(raw_step_features(stored.load(OBJ, row["trial_id"])))
+        assert row["first_contact_finger"] == finger
+        assert row["first_contact_in_training"] is (None if finger is None
+                                                    else counts[finger] > 0)
     code = main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
                  "--json"])
     assert code == 0
@@ -185,3 +197,30 @@ def test_no_lift_when_no_level_was_predicted_appropriate(trained) -> None:
     assert [s["predicted_next"] for s in control["steps"]][-1] == 2
     assert 1 not in [s["predicted_next"] for s in control["steps"]]
     assert transport["attempted"] is False and transport["success"] is False
+
+
+def _row(trial_id: str, held: bool, finger: str | None, seen: bool | None) -> dict:
+    return {"object": OBJ, "trial_id": trial_id, "chosen_force_N": 0.5,
+            "gt_appropriate_N": [0.3, 0.8], "transport": {}, "transport_success": held,
+            "in_appropriate_interval": held, "stop_reason": "excessive_next",
+            "first_contact_finger": finger, "first_contact_in_training": seen}
+
+
+def test_report_text_points_at_an_unseen_first_finger_only_when_the_trial_failed() -> None:
+    import io
+
+    from rich.console import Console
+
+    from graspstate.cli.commands_control import _render
+
+    score = {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0, "trials": 4,
+             "in_appropriate_interval": 2, "transport_success": 2, "paper": {}}
+    report = {"trials": [_row("a", False, "left", False), _row("b", True, "left", False),
+                         _row("c", False, "right", True), _row("d", False, None, None)],
+              "per_object": {OBJ: score}, "overall": score}
+    buf = io.StringIO()
+    _render(Console(file=buf, width=400), report)
+    hints = [line for line in buf.getvalue().splitlines() if "touched first" in line]
+    assert len(hints) == 1
+    assert hints[0].startswith(f"{OBJ} a: the left fingertip touched first")
+    assert "mirror_fingers" in hints[0]

@@ -192,6 +192,24 @@ def test_mirror_fingers_equals_fitting_on_the_swapped_trials_too(trials):
     assert not np.allclose(plain.readout("cup").coef_, mirror.readout("cup").coef_)
 
 
+def test_training_first_contact_counts_each_trial_and_with_mirrors_its_mirror(tmp_path,
+                                                                             trials):
+    from graspstate.features import first_contact_finger, raw_step_features
+
+    fingers = [first_contact_finger(raw_step_features(t)) for t in trials[:3]]
+    plain = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    expected = {f: fingers.count(f) for f in ("left", "right", "both")}
+    assert plain.training_first_contact("cup") == expected
+    swapped = [_mirror_trial(t) for t in trials[:3]]
+    both = GraspStatePredictor(**SMALL).fit("cup", [*trials[:3], *swapped])
+    mirror = GraspStatePredictor(**SMALL, mirror_fingers=True).fit("cup", trials[:3])
+    assert mirror.training_first_contact("cup") == both.training_first_contact("cup")
+    assert mirror.training_first_contact("cup")["left"] == \
+        mirror.training_first_contact("cup")["right"]
+    plain.save(tmp_path / "m")   # kept with the model: the stored raw step features
+    assert GraspStatePredictor.load(tmp_path / "m").training_first_contact("cup") == expected
+
+
 def test_mirror_fingers_partial_fit_and_save_load_equal_batch_fit(tmp_path, trials):
     inc = GraspStatePredictor(**SMALL, mirror_fingers=True)
     for t in trials[:3]:

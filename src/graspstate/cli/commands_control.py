@@ -244,6 +244,14 @@ def _render(console: Console, report: dict[str, Any]) -> None:
                       f"{v['in_appropriate_interval']}/{v['trials']}",
                       f"{v['transport_success']}/{v['trials']}")
     console.print(table)
+    for r in report["trials"]:
+        held = r["in_appropriate_interval"] and r["transport_success"]
+        if not held and r.get("first_contact_in_training") is False:
+            console.print(f"{r['object']} {r['trial_id']}: the {r['first_contact_finger']} "
+                          f"fingertip touched first, which no training trial of "
+                          f"{r['object']} did, so the readout extrapolated (a training trial "
+                          "placed that way, or \"mirror_fingers\": true in a --params file, "
+                          "covers it)")
     if report.get("figure"):
         console.print(f"figure: {report['figure']}")
 

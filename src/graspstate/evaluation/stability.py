@@ -39,7 +39,13 @@ from graspstate.control.force_adjuster import ForceAdjuster, StatePredictor
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
-from graspstate.features import labels_from_times, step_times, trial_states
+from graspstate.features import (
+    first_contact_finger,
+    labels_from_times,
+    raw_step_features,
+    step_times,
+    trial_states,
+)
 from graspstate.metrics import score
 from graspstate.sim import FRESH_STREAM, PAPER_OBJECTS, SimRobot, get_object, trial_seed
 from graspstate.sim.transport import TransportPlan, carry_on_robot
@@ -110,6 +116,7 @@ def trial_entry(trial: Trial) -> dict[str, Any]:
         "gt_next_step_state": None if next_state is None else int(next_state),
         "predicted_next": [int(s) for s in predicted],
         "scored_steps": int(truth.size),
+        "first_contact_finger": first_contact_finger(raw_step_features(trial)),
         "_truth": truth, "_pred": pred,
     }
 
@@ -315,6 +322,19 @@ def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
     return int(labels_from_times(np.array([t_end]), tg, td)[0]), gt
 
 
+def mark_unseen_first_contact(entries: Sequence[dict[str, Any]], predictor: Any) -> None:
+    """Add ``first_contact_in_training`` to each report row: did some training trial of the
+    object (its readout's, mirrors included) touch with the same finger first? None when
+    the predictor keeps no training features or the run made no contact."""
+    counts = getattr(predictor, "training_first_contact", None)
+    for e in entries:
+        finger = e.get("first_contact_finger")
+        if counts is None or finger is None:
+            e["first_contact_in_training"] = None
+            continue
+        e["first_contact_in_training"] = counts(e["object"]).get(finger, 0) > 0
+
+
 def _first(states: np.ndarray, value: int, *, above: bool) -> int | None:
     hits = np.flatnonzero(states >= value) if above else np.flatnonzero(states == value)
     return int(hits[0]) if hits.size else None
@@ -403,6 +423,7 @@ def run_stability(predictor: StatePredictor, objects: Sequence[str] = PAPER_OBJE
         if runs is not None:
             runs.add_trials(trials)
     report = stability_report(trials, figure=figure)
+    mark_unseen_first_contact(report["trials"], predictor)
     report["seed"] = int(seed)
     report["runs"] = None if runs is None else str(runs.root)
     return report
@@ -416,6 +437,7 @@ __all__ = [
     "fresh_seeds",
     "ground_truth_states",
     "is_closed_loop",
+    "mark_unseen_first_contact",
     "plot_stability",
     "run_closed_loop_sim",
     "run_stability",

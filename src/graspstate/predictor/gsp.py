@@ -37,7 +37,12 @@ import numpy as np
 
 from graspstate.data.trial import Trial, check_name
 from graspstate.errors import InputError
-from graspstate.features import FeatureScaler, raw_step_features, trial_states
+from graspstate.features import (
+    FeatureScaler,
+    first_contact_finger,
+    raw_step_features,
+    trial_states,
+)
 from graspstate.predictor import kernels
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.params import GSP_KEYS, check_params
@@ -162,6 +167,22 @@ class GraspStatePredictor:
 
     def trial_ids(self, obj: str) -> list[str]:
         return list(self._entry(obj).trial_ids)
+
+    def training_first_contact(self, obj: str) -> dict[str, int]:
+        """How many of the object's training trials touched ``left``, ``right`` or ``both``
+        first (:func:`~graspstate.features.first_contact_finger`); with mirrored fingers each
+        trial's mirror counts too. A grasp whose first finger has count 0 is outside what
+        the readout has seen."""
+        counts = {"left": 0, "right": 0, "both": 0}
+        swap = {"left": "right", "right": "left", "both": "both"}
+        for raw in self._entry(obj).raw:
+            finger = first_contact_finger(raw)
+            if finger is None:
+                continue
+            counts[finger] += 1
+            if self.mirror_fingers:
+                counts[swap[finger]] += 1
+        return counts
 
     def use(self, obj: str) -> GraspStatePredictor:
         """Switch the streaming readout to ``obj`` (a dictionary look-up) and reset.
