@@ -136,6 +136,28 @@ def test_save_load_round_trip_without_pickle(tmp_path, trials, dtype):
     np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)
 
 
+def test_reservoir_settings_from_a_parameter_file_reach_the_esn_and_survive_saving(
+        tmp_path, trials):
+    from graspstate.predictor.params import load_params
+
+    params = dict(load_params(None), n_units=200, input_connectivity=0.1, bias_scaling=0.0)
+    gsp = GraspStatePredictor.from_params(params).fit("cup", trials[:3])
+    w_in = gsp.esn_.W_in_
+    assert 0.05 < np.count_nonzero(w_in) / w_in.size < 0.15     # Bernoulli, p = 0.1
+    np.testing.assert_allclose(np.abs(w_in[w_in != 0]), 0.671, rtol=1e-6)
+    assert not gsp.esn_.bias_.any()
+    dense = GraspStatePredictor.from_params(dict(params, input_connectivity=1.0,
+                                                 bias_scaling=1.0)).esn_
+    assert np.count_nonzero(dense.W_in_) == dense.W_in_.size
+    np.testing.assert_array_equal(np.abs(dense.bias_), 1.0)
+    gsp.save(tmp_path / "m")
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.params() == gsp.params()
+    assert (back.input_connectivity, back.bias_scaling) == (0.1, 0.0)
+    np.testing.assert_array_equal(back.esn_.W_in_, w_in)
+    np.testing.assert_array_equal(back.predict(trials[3]), gsp.predict(trials[3]))
+
+
 def test_incompatible_version_fails_clearly(tmp_path, trials):
     GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
     meta_path = tmp_path / "m" / "gsp.json"

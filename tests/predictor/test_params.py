@@ -14,7 +14,22 @@ def test_paper_defaults():
     p = load_params(None)
     assert p == {"n_units": 628, "input_scaling": 0.671, "spectral_radius": 0.366,
                  "sparsity": 0.816, "sparsity_meaning": "fraction_zero", "leak_rate": 0.808,
-                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0, "mirror_fingers": False}
+                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0, "mirror_fingers": False,
+                 "input_connectivity": 1.0, "bias_scaling": 1.0}
+
+
+def test_reservoir_settings_are_optional_and_range_checked(tmp_path):
+    base = {k: v for k, v in load_params(None).items()
+            if k not in ("input_connectivity", "bias_scaling")}
+    assert check_params(base)["input_connectivity"] == 1.0
+    assert check_params(base)["bias_scaling"] == 1.0
+    rpy = check_params(dict(base, input_connectivity=0.1, bias_scaling=0))
+    assert (rpy["input_connectivity"], rpy["bias_scaling"]) == (0.1, 0.0)
+    for key, value in (("input_connectivity", 0.0), ("input_connectivity", 1.5),
+                       ("bias_scaling", -1.0), ("bias_scaling", "none")):
+        with pytest.raises(InputError) as err:
+            check_params(dict(base, **{key: value}), file=tmp_path / "p.json")
+        assert "p.json" in str(err.value) and key in str(err.value)
 
 
 def test_mirror_fingers_is_optional_and_must_be_a_boolean(tmp_path):

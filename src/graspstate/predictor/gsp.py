@@ -93,7 +93,9 @@ class GraspStatePredictor:
     Hyperparameters: those of :class:`EchoStateNetwork` and :class:`RidgeReadout`, plus
     ``dtype`` (compute precision; float32 by default: ``benchmarks/bench_predictor.py``
     checks that it predicts the same classes as float64 on every evaluation split, with
-    states within 1e-5) and ``mirror_fingers`` (see the module doc). Learned state:
+    states within 1e-5), ``mirror_fingers`` (see the module doc), and the reservoir's
+    ``input_connectivity`` and ``bias_scaling`` (passed to :class:`EchoStateNetwork`; not in
+    the paper). Learned state:
     ``esn_``, ``active_object_`` and one :class:`ObjectReadout` per object (``objects()``,
     ``readout(obj)``, ``scaler(obj)``).
     """
@@ -102,7 +104,8 @@ class GraspStatePredictor:
                  spectral_radius: float = 0.366, sparsity: float = 0.816,
                  sparsity_meaning: str = "fraction_zero", leak_rate: float = 0.808,
                  ridge: float = 0.0045, encoding: str = "ordinal", seed: int = 0,
-                 mirror_fingers: bool = False, dtype: Any = np.float32,
+                 mirror_fingers: bool = False, input_connectivity: float = 1.0,
+                 bias_scaling: float = 1.0, dtype: Any = np.float32,
                  esn: EchoStateNetwork | None = None) -> None:
         self.n_units = n_units
         self.input_scaling = input_scaling
@@ -114,13 +117,16 @@ class GraspStatePredictor:
         self.encoding = encoding
         self.seed = seed
         self.mirror_fingers = mirror_fingers
+        self.input_connectivity = input_connectivity
+        self.bias_scaling = bias_scaling
         self.dtype = dtype
         if encoding not in ("ordinal", "onehot"):
             raise ValueError(f"encoding must be 'ordinal' or 'onehot', got {encoding!r}")
         self.esn_ = esn if esn is not None else EchoStateNetwork(
             n_units=n_units, input_scaling=input_scaling, spectral_radius=spectral_radius,
             sparsity=sparsity, leak_rate=leak_rate, seed=seed,
-            sparsity_meaning=sparsity_meaning, dtype=dtype)  # type: ignore[arg-type]
+            sparsity_meaning=sparsity_meaning, dtype=dtype,  # type: ignore[arg-type]
+            input_connectivity=input_connectivity, bias_scaling=bias_scaling)
         self._objects: dict[str, ObjectReadout] = {}
         self.active_object_: str | None = None
         self._active: ObjectReadout | None = None
@@ -145,7 +151,9 @@ class GraspStatePredictor:
                 "sparsity": float(self.sparsity), "sparsity_meaning": self.sparsity_meaning,
                 "leak_rate": float(self.leak_rate), "ridge": float(self.ridge),
                 "encoding": self.encoding, "seed": int(self.seed),
-                "mirror_fingers": bool(self.mirror_fingers)}
+                "mirror_fingers": bool(self.mirror_fingers),
+                "input_connectivity": float(self.input_connectivity),
+                "bias_scaling": float(self.bias_scaling)}
 
     # ----------------------------------------------------------- registry
     def objects(self) -> list[str]:

@@ -9,10 +9,17 @@
 
 ``sparsity_meaning`` says how ``sparsity`` is read (see :mod:`graspstate.predictor.esn`):
 ``"fraction_zero"`` (W has ``1 − sparsity`` non-zeros) or ``"connectivity"`` (W has
-``sparsity`` non-zeros). Optional: ``"mirror_fingers"`` (default ``false``, the paper's
-training): also train every readout on each trial with its left and right fingertips
-swapped (see :class:`~graspstate.predictor.gsp.GraspStatePredictor`). Extra keys (e.g.
-``"source"``, an Optuna study's ``"trial"``) are kept and ignored.
+``sparsity`` non-zeros). Optional:
+
+- ``"mirror_fingers"`` (default ``false``, the paper's training): also train every readout on
+  each trial with its left and right fingertips swapped (see
+  :class:`~graspstate.predictor.gsp.GraspStatePredictor`);
+- ``"input_connectivity"`` (default 1.0: every unit sees every input) and ``"bias_scaling"``
+  (default 1.0: a ±1 bias per unit), the two reservoir settings the paper does not list (see
+  :mod:`graspstate.predictor.esn`). ReservoirPy 0.4's ``Reservoir`` defaults are 0.1 and no
+  bias (``0``).
+
+Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are kept and ignored.
 """
 
 from __future__ import annotations
@@ -29,7 +36,8 @@ PARAMS_FORMAT = "graspstate-gsp-params"
 PARAMS_FORMAT_VERSION = 1
 PARAM_KEYS = ("n_units", "input_scaling", "spectral_radius", "sparsity", "sparsity_meaning",
               "leak_rate", "ridge", "encoding", "seed")
-OPTIONAL_PARAMS: dict[str, Any] = {"mirror_fingers": False}
+OPTIONAL_PARAMS: dict[str, Any] = {"mirror_fingers": False, "input_connectivity": 1.0,
+                                   "bias_scaling": 1.0}
 GSP_KEYS = PARAM_KEYS + tuple(OPTIONAL_PARAMS)
 
 
@@ -80,12 +88,15 @@ def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict
             raise InputError(f"must be one of {list(allowed)}", file=file, field=key,
                              value=obj[key], has_value=True)
         out[key] = obj[key]
-    for key, default in OPTIONAL_PARAMS.items():
-        v = obj.get(key, default)
-        if not isinstance(v, bool):
-            raise InputError("must be true or false", file=file, field=key, value=v,
-                             has_value=True)
-        out[key] = v
+    mirror = obj.get("mirror_fingers", OPTIONAL_PARAMS["mirror_fingers"])
+    if not isinstance(mirror, bool):
+        raise InputError("must be true or false", file=file, field="mirror_fingers",
+                         value=mirror, has_value=True)
+    out["mirror_fingers"] = mirror
+    with_defaults = {**OPTIONAL_PARAMS, **obj}
+    out["input_connectivity"] = _float(with_defaults, "input_connectivity", file, 0.0, 1.0,
+                                       True)
+    out["bias_scaling"] = _float(with_defaults, "bias_scaling", file, 0.0, None, False)
     c = 1.0 - out["sparsity"] if out["sparsity_meaning"] == "fraction_zero" else out["sparsity"]
     if c <= 0.0:
         raise InputError("leaves W without connections", file=file, field="sparsity",
