@@ -82,6 +82,23 @@ def test_cheap_radius_reservoir_is_the_predictors_up_to_the_scale_of_w():
     assert rho == pytest.approx(SMALL["spectral_radius"], rel=0.05)
 
 
+@pytest.mark.parametrize(("input_connectivity", "bias_scaling"), [(0.1, 0.0), (0.5, 0.3)])
+def test_objective_reservoir_follows_the_optional_reservoir_settings(input_connectivity,
+                                                                     bias_scaling):
+    params = {**SMALL, "n_units": 300, "input_connectivity": input_connectivity,
+              "bias_scaling": bias_scaling}
+    exact = EchoStateNetwork(n_units=300, input_scaling=SMALL["input_scaling"],
+                             spectral_radius=SMALL["spectral_radius"],
+                             sparsity=SMALL["sparsity"], leak_rate=SMALL["leak_rate"],
+                             seed=SMALL["seed"], input_connectivity=input_connectivity,
+                             bias_scaling=bias_scaling)
+    for radius in ("circular", "arpack"):
+        esn = build_reservoir(params, radius)
+        np.testing.assert_array_equal(esn.W_in_, exact.W_in_)
+        np.testing.assert_array_equal(esn.bias_, exact.bias_)
+    assert np.count_nonzero(exact.W_in_) < exact.W_in_.size
+
+
 def test_dual_ridge_predict_matches_scikit_learn():
     rng = np.random.default_rng(0)
     X, Z = rng.normal(size=(3, 20, 50)), rng.normal(size=(3, 7, 50))

@@ -47,6 +47,7 @@ from graspstate.predictor.esn import (
     connectivity_from_sparsity,
     random_recurrent,
 )
+from graspstate.predictor.params import OPTIONAL_PARAMS
 
 N_FOLDS = 4
 RADIUS_METHODS = ("circular", "arpack")
@@ -255,12 +256,16 @@ def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
     radius (``"arpack"``, what ``EchoStateNetwork`` does) or the circular-law estimate."""
     n = int(params["n_units"])
     c = connectivity_from_sparsity(float(params["sparsity"]), params["sparsity_meaning"])
+    input_connectivity = float(params.get("input_connectivity",
+                                          OPTIONAL_PARAMS["input_connectivity"]))
+    bias_scaling = float(params.get("bias_scaling", OPTIONAL_PARAMS["bias_scaling"]))
     if radius == "arpack":
         return EchoStateNetwork(
             n_units=n, input_scaling=float(params["input_scaling"]),
             spectral_radius=float(params["spectral_radius"]), sparsity=float(params["sparsity"]),
             leak_rate=float(params["leak_rate"]), seed=int(params["seed"]),
             sparsity_meaning=params["sparsity_meaning"], dtype=dtype,
+            input_connectivity=input_connectivity, bias_scaling=bias_scaling,
             layout="dense" if c > DENSE_ABOVE else "csr")
     rng_w, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(int(params["seed"])).spawn(3))
@@ -268,14 +273,15 @@ def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
     rho = circular_law_radius(w)
     if rho > 0:
         w = w * (float(params["spectral_radius"]) / rho)
-    w_in = float(params["input_scaling"]) * bernoulli((n, N_FEATURES), 1.0, rng_in)
-    bias = bernoulli((n,), 1.0, rng_b)
+    w_in = float(params["input_scaling"]) * bernoulli((n, N_FEATURES), input_connectivity,
+                                                      rng_in)
+    bias = bias_scaling * bernoulli((n,), 1.0, rng_b)
     return EchoStateNetwork.from_matrices(
         w, w_in, bias, float(params["leak_rate"]), dtype=dtype, n_units=n,
         input_scaling=float(params["input_scaling"]),
         spectral_radius=float(params["spectral_radius"]), sparsity=float(params["sparsity"]),
         seed=int(params["seed"]), sparsity_meaning=params["sparsity_meaning"],
-        bias_scaling=1.0, input_connectivity=1.0,
+        bias_scaling=bias_scaling, input_connectivity=input_connectivity,
         layout="dense" if c > DENSE_ABOVE else "csr")
 
 
