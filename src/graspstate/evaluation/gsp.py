@@ -115,9 +115,9 @@ def boundary_check(test: LabelledTrial, predicted_next: np.ndarray,
 
 
 def boundary_summary(splits: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, int]]:
-    """Over an object's splits, per transition: held-out trials, how many the GSP placed at
-    another step, how many of them were at a step no training trial shows, and how many of
-    those it missed."""
+    """Over an object's splits, per transition (``grasp``, ``deform``): ``trials`` (held-out
+    trials that have it), ``missed`` (placed at another step), ``unseen`` (at a step no
+    training trial of the split has it) and ``missed_unseen`` (both)."""
     out = {}
     for name in ("grasp", "deform"):
         checks = [b for split in splits for b in split.get("boundaries", ())
