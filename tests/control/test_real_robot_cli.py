@@ -22,6 +22,7 @@ from websockets.sync.server import serve
 
 from graspstate.cli import main
 from graspstate.data.store import Dataset
+from graspstate.features import first_contact_finger, raw_step_features
 from graspstate.predictor.gsp import GraspStatePredictor
 
 from .xela_fake_server import encode_frame, greeting
@@ -101,6 +102,10 @@ def test_real_robot_grasp_is_recorded(fake_robot, make_trial, tmp_path: Path, ca
     assert trial.extra["control"]["commands_N"] == pytest.approx(efforts)
     # the recorded tactile is what the fake server streamed (z rises past 0.3 N)
     assert trial.tactile[0, 0, 0, 2] == 37400
+    finger = first_contact_finger(raw_step_features(trial))
+    assert out["first_contact_finger"] == finger
+    assert out["first_contact_in_training"] is (
+        None if finger is None else model.training_first_contact("rice_ball")[finger] > 0)
     np.testing.assert_allclose(trial.force_N[-1], efforts[-1], atol=1e-9)
 
 

@@ -190,11 +190,28 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     if result.trial is not None:
         runs.add_trials([result.trial])
     payload = {"object": obj, "trial_id": trial_id, "runs": str(runs.root),
-               "recorded": result.trial is not None, **result.control_record()}
-    out.emit(payload, lambda c: c.print(
-        f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
-        f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}"))
+               "recorded": result.trial is not None, **result.control_record(),
+               **_first_contact(result.trial, model, obj)}
+
+    def render(c: Console) -> None:
+        c.print(f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
+                f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}")
+        if payload["first_contact_in_training"] is False:
+            c.print(f"note: the {payload['first_contact_finger']} fingertip touched first, "
+                    f"which no training trial of {obj} did: the prediction extrapolated")
+
+    out.emit(payload, render)
     return 1 if result.faulted else 0
+
+
+def _first_contact(trial: Any, model: Any, obj: str) -> dict[str, Any]:
+    """Which fingertip touched first in the recorded run, and whether a training trial of
+    the object did the same (None when nothing was recorded or nothing touched)."""
+    from graspstate.features import first_contact_finger, raw_step_features
+
+    finger = None if trial is None else first_contact_finger(raw_step_features(trial))
+    seen = None if finger is None else model.training_first_contact(obj).get(finger, 0) > 0
+    return {"first_contact_finger": finger, "first_contact_in_training": seen}
 
 
 def _run_stability(args: argparse.Namespace, out: Output) -> int:
