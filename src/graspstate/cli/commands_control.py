@@ -207,11 +207,13 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
 def _first_contact(trial: Any, model: Any, obj: str) -> dict[str, Any]:
     """Which fingertip touched first in the recorded run, and whether a training trial of
     the object did the same (None when nothing was recorded or nothing touched)."""
+    from graspstate.evaluation.stability import mark_unseen_first_contact
     from graspstate.features import first_contact_finger, raw_step_features
 
-    finger = None if trial is None else first_contact_finger(raw_step_features(trial))
-    seen = None if finger is None else model.training_first_contact(obj).get(finger, 0) > 0
-    return {"first_contact_finger": finger, "first_contact_in_training": seen}
+    entry = {"object": obj, "first_contact_finger":
+             None if trial is None else first_contact_finger(raw_step_features(trial))}
+    mark_unseen_first_contact([entry], model)
+    return {k: entry[k] for k in ("first_contact_finger", "first_contact_in_training")}
 
 
 def _run_stability(args: argparse.Namespace, out: Output) -> int:
