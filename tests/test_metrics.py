@@ -1,8 +1,16 @@
 import numpy as np
 import pytest
+from scipy import stats
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, jaccard_score
 
-from graspstate.metrics import accuracy, confusion, iou_appropriate, macro_f1, score
+from graspstate.metrics import (
+    accuracy,
+    confusion,
+    iou_appropriate,
+    macro_f1,
+    score,
+    wilson_interval,
+)
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -34,3 +42,20 @@ def test_score_keys_and_length_mismatch():
         accuracy([0, 1], [0])
     with pytest.raises(ValueError, match="at least one step"):
         accuracy([], [])
+
+
+@pytest.mark.parametrize("k,n", [(0, 9), (7, 9), (8, 9), (9, 9), (63, 72), (1, 1), (5, 40)])
+@pytest.mark.parametrize("confidence", [0.9, 0.95])
+def test_wilson_interval_matches_scipy(k, n, confidence):
+    ref = stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    assert wilson_interval(k, n, confidence) == pytest.approx((ref.low, ref.high), abs=1e-12)
+
+
+def test_wilson_interval_by_hand_and_bad_counts():
+    lo, hi = wilson_interval(7, 9)
+    assert (round(lo, 3), round(hi, 3)) == (0.453, 0.937)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError, match="successes=10, n=9"):
+        wilson_interval(10, 9)
+    with pytest.raises(ValueError, match="confidence must lie in"):
+        wilson_interval(1, 2, confidence=1.0)

@@ -62,3 +62,30 @@ def score(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
     """The paper's three figures for one sequence (or several concatenated)."""
     return {"accuracy": accuracy(y_true, y_pred), "f1": macro_f1(y_true, y_pred),
             "iou_appropriate": iou_appropriate(y_true, y_pred)}
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a success rate from ``successes`` of ``n`` trials.
+
+    With ``p = successes / n`` and ``z`` the two-sided normal quantile of ``confidence``::
+
+        centre    = (p + z^2 / 2n) / (1 + z^2 / n)
+        halfwidth = z * sqrt(p (1 - p) / n + z^2 / 4n^2) / (1 + z^2 / n)
+
+    It stays inside [0, 1] and is honest for the small counts of the paper's protocols
+    (7 of 9 gives about 0.45-0.94). ``n = 0`` gives the uninformative (0, 1).
+    """
+    if n < 0 or not 0 <= successes <= max(n, 0):
+        raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    if n == 0:
+        return 0.0, 1.0
+    from scipy.special import ndtri
+
+    z = float(ndtri(0.5 + confidence / 2.0))
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2.0 * n)) / denom
+    half = z * np.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denom
+    return max(0.0, float(centre - half)), min(1.0, float(centre + half))

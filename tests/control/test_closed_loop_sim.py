@@ -161,6 +161,16 @@ def test_cli_control_then_report_from_stored_runs(trained, tmp_path: Path, capsy
     assert code == 0
     again = json.loads(capsys.readouterr().out)
     assert again["overall"] == live["overall"]
+    k = sum(r["in_appropriate_interval"] and r["transport_success"] for r in live["trials"])
+    assert live["overall"]["held_and_carried"] == k
+    # the text report: untruncated headers in a pipe, and the success count with its interval
+    assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs",
+                 str(runs)]) == 0
+    text = capsys.readouterr().out
+    assert "transport ok" in text and "GT appropriate N" in text
+    lo, hi = live["overall"]["held_and_carried_ci95"]
+    assert (f"held in the appropriate interval and carried: {k} of 2 (Wilson 95 % interval "
+            f"of the rate {lo:.2f}–{hi:.2f})") in text
     # the same command again picks new fresh seeds instead of colliding
     assert main(["control", "--sim", "--object", OBJ, "--trials", "1", "--dataset",
                  str(ds.root), "--runs", str(runs), "--seed", "3", "--json"]) == 0
@@ -214,13 +224,16 @@ def test_report_text_points_at_an_unseen_first_finger_only_when_the_trial_failed
     from graspstate.cli.commands_control import _render
 
     score = {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0, "trials": 4,
-             "in_appropriate_interval": 2, "transport_success": 2, "paper": {}}
+             "in_appropriate_interval": 2, "transport_success": 2, "held_and_carried": 1,
+             "held_and_carried_ci95": [0.05, 0.7], "paper": {}}
     report = {"trials": [_row("a", False, "left", False), _row("b", True, "left", False),
-                         _row("c", False, "right", True), _row("d", False, None, None)],
+                         _row("c", False, "right", True), _row("d", False, None, None),
+                         _row("e", False, "both", False)],
               "per_object": {OBJ: score}, "overall": score}
     buf = io.StringIO()
     _render(Console(file=buf, width=400), report)
-    hints = [line for line in buf.getvalue().splitlines() if "touched first" in line]
-    assert len(hints) == 1
-    assert hints[0].startswith(f"{OBJ} a: the left fingertip touched first")
-    assert "mirror_fingers" in hints[0]
+    hints = [line for line in buf.getvalue().splitlines() if "extrapolated" in line]
+    assert len(hints) == 2
+    assert hints[0].startswith(f"{OBJ} a: the left fingertip touched first, which no")
+    assert hints[1].startswith(f"{OBJ} e: both fingertips touched at once, which no")
+    assert all("mirror_fingers" in h for h in hints)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 from sklearn.metrics import accuracy_score, f1_score
 
 from graspstate.control.force_adjuster import ForceAdjuster
@@ -68,6 +69,11 @@ def test_report_matches_sklearn_on_the_one_step_ahead_pairs(tmp_path: Path) -> N
     assert report["per_object"]["rice_ball"]["paper"] == PAPER_TABLE["rice_ball"]
     assert report["overall"]["transport_success"] == 2
     assert report["overall"]["in_appropriate_interval"] == 2
+    # success = in the interval *and* carried: cl-1 and cl-2 (cl-3 is neither)
+    assert report["overall"]["held_and_carried"] == 2
+    ci = stats.binomtest(2, 3).proportion_ci(confidence_level=0.95, method="wilson")
+    assert report["overall"]["held_and_carried_ci95"] == pytest.approx([ci.low, ci.high])
+    assert report["per_object"]["paper_cup"]["held_and_carried"] == 0
 
 
 def test_pairs_by_hand_with_and_without_the_replayed_next_step() -> None:

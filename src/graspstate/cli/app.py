@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -56,14 +57,31 @@ class App:
         sub.set_defaults(_run=run)
 
 
+PIPED_WIDTH = 132
+
+
+def _file_width(stream: Any) -> int | None:
+    """Table width when ``stream`` is not a terminal and ``COLUMNS`` is unset (a log, a pipe).
+
+    Rich falls back to 80 columns there, which cuts the stability and predictability tables'
+    headers to "excessiv…"; a terminal (or an explicit ``COLUMNS``) keeps its own width.
+    """
+    isatty = getattr(stream, "isatty", None)
+    if (isatty is not None and isatty()) or os.environ.get("COLUMNS"):
+        return None
+    return PIPED_WIDTH
+
+
 class Output:
     """Where a command's results go: a JSON object, or tables for a person."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.json_mode = bool(getattr(args, "json", False))
         self.quiet = bool(getattr(args, "quiet", False))
-        self.console = Console(file=sys.stdout, highlight=False, soft_wrap=True)
-        self.err = Console(file=sys.stderr, highlight=False, soft_wrap=True)
+        self.console = Console(file=sys.stdout, highlight=False, soft_wrap=True,
+                               width=_file_width(sys.stdout))
+        self.err = Console(file=sys.stderr, highlight=False, soft_wrap=True,
+                           width=_file_width(sys.stderr))
 
     def emit(self, payload: dict[str, Any],
              render: Callable[[Console], None] | None = None) -> None:
@@ -108,3 +126,10 @@ def _jsonable(obj: Any) -> Any:
 def fmt(value: float | None, digits: int = 2) -> str:
     return "—" if value is None or (isinstance(value, float) and math.isnan(value)) \
         else f"{value:.{digits}f}"
+
+
+def held_and_carried_line(overall: dict[str, Any]) -> str:
+    """``held and carried k of n (Wilson 95 % interval a–b of the success rate)``."""
+    lo, hi = overall["held_and_carried_ci95"]
+    return (f"held in the appropriate interval and carried: {overall['held_and_carried']} of "
+            f"{overall['trials']} (Wilson 95 % interval of the rate {lo:.2f}–{hi:.2f})")

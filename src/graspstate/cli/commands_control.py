@@ -11,7 +11,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt
+from graspstate.cli.app import App, Output, fmt, held_and_carried_line
 from graspstate.errors import InputError
 
 
@@ -197,8 +197,8 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
         c.print(f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
                 f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}")
         if payload["first_contact_in_training"] is False:
-            c.print(f"note: the {payload['first_contact_finger']} fingertip touched first, "
-                    f"which no training trial of {obj} did: the prediction extrapolated")
+            c.print(f"note: {first_touch(payload['first_contact_finger'])}, which no "
+                    f"training trial of {obj} did: the prediction extrapolated")
 
     out.emit(payload, render)
     return 1 if result.faulted else 0
@@ -234,6 +234,12 @@ def _run_stability(args: argparse.Namespace, out: Output) -> int:
     return _closed_loop(args, out, args.dataset, _objects(args.objects, PAPER_OBJECTS))
 
 
+def first_touch(finger: str) -> str:
+    """``"the left fingertip touched first"``, or ``"both fingertips touched at once"``."""
+    return ("both fingertips touched at once" if finger == "both"
+            else f"the {finger} fingertip touched first")
+
+
 def _render(console: Console, report: dict[str, Any]) -> None:
     runs = Table(title="closed-loop trials")
     for col in ("object", "trial", "held N", "GT appropriate N", "in interval", "stop",
@@ -263,14 +269,15 @@ def _render(console: Console, report: dict[str, Any]) -> None:
                       f"{v['in_appropriate_interval']}/{v['trials']}",
                       f"{v['transport_success']}/{v['trials']}")
     console.print(table)
+    console.print(held_and_carried_line(report["overall"]))
     for r in report["trials"]:
         held = r["in_appropriate_interval"] and r["transport_success"]
         if not held and r.get("first_contact_in_training") is False:
-            console.print(f"{r['object']} {r['trial_id']}: the {r['first_contact_finger']} "
-                          f"fingertip touched first, which no training trial of "
-                          f"{r['object']} did, so the readout extrapolated (a training trial "
-                          "placed that way, or \"mirror_fingers\": true in a --params file, "
-                          "covers it)")
+            console.print(f"{r['object']} {r['trial_id']}: "
+                          f"{first_touch(r['first_contact_finger'])}, which no training trial "
+                          f"of {r['object']} did, so the readout extrapolated (a training "
+                          "trial placed that way, or \"mirror_fingers\": true in a --params "
+                          "file, covers it)")
     if report.get("figure"):
         console.print(f"figure: {report['figure']}")
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt
+from graspstate.cli.app import App, Output, fmt, held_and_carried_line
 
 ANCHORS_PER_OBJECT = 2
 
@@ -211,6 +211,7 @@ def _render(console: Any, r: dict[str, Any]) -> None:
                          for m in ("accuracy", "f1", "iou_appropriate")),
                   f"{held}/{len(trials)}", f"{ok}/{len(trials)}")
     console.print(t)
+    console.print(held_and_carried_line(st["overall"]))
     t = Table(title="Chosen grip force per closed-loop trial")
     for col in ("object", "trial", "chosen (N)", "in interval", "transport"):
         t.add_column(col, justify="right")

@@ -46,7 +46,7 @@ from graspstate.features import (
     step_times,
     trial_states,
 )
-from graspstate.metrics import score
+from graspstate.metrics import score, wilson_interval
 from graspstate.sim import FRESH_STREAM, PAPER_OBJECTS, SimRobot, get_object, trial_seed
 from graspstate.sim.transport import TransportPlan, carry_on_robot
 from graspstate.sim.trials import CAMERA_FPS, STEP_DURATION_S, TACTILE_RATE_HZ
@@ -130,6 +130,15 @@ def appropriate_interval_N(trial: Trial, states: np.ndarray) -> list[float] | No
     return [float(steps[int(idx[0])]), float(steps[int(idx[-1])])]
 
 
+def held_and_carried(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Trials that held a force in the appropriate interval *and* carried the object (the
+    issue's success criterion), with the Wilson 95 % interval of that rate: with 9 trials
+    one more or one fewer success lies well inside it."""
+    k = sum(bool(e["in_appropriate_interval"] and e["transport_success"]) for e in entries)
+    lo, hi = wilson_interval(k, len(entries))
+    return {"held_and_carried": k, "held_and_carried_ci95": [lo, hi]}
+
+
 def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per-object and overall figures, the paper's table beside ours."""
     objects = sorted({e["object"] for e in entries}, key=lambda o: (
@@ -148,6 +157,7 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "trials": len(rows), "scored_steps": int(t.size),
             "in_appropriate_interval": sum(e["in_appropriate_interval"] for e in rows),
             "transport_success": sum(e["transport_success"] for e in rows),
+            **held_and_carried(rows),
             "paper": PAPER_TABLE.get(obj)}
     t = np.concatenate(all_t) if all_t else np.zeros(0, int)
     p = np.concatenate(all_p) if all_p else np.zeros(0, int)
@@ -157,6 +167,7 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
                     "in_appropriate_interval": sum(e["in_appropriate_interval"]
                                                    for e in entries),
                     "transport_success": sum(e["transport_success"] for e in entries),
+                    **held_and_carried(entries),
                     "paper": PAPER_TABLE["overall"]})
     return {"per_object": per_object, "overall": overall}
 
