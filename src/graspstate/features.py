@@ -63,7 +63,11 @@ def step_times(trial: Trial) -> np.ndarray:
 def raw_step_features(trial: Trial) -> np.ndarray:
     """Unscaled features (K, 3) per step: cleaned left and right z, and measured force."""
     idx = step_last_indices(trial.step)
-    disp_z = tactile_displacement(trial)[idx, :, :, 2]
+    if trial.tactile_units == "displacement":
+        disp_z = trial.tactile[idx, :, :, 2]
+    else:  # as tactile_displacement, at the steps' last samples only
+        disp_z = trial.tactile[idx, :, :, 2] - tactile_baseline(trial.tactile,
+                                                                trial.step)[:, :, 2]
     return np.column_stack([clean_tactile(disp_z), trial.force_N[idx]])
 
 

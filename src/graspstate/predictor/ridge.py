@@ -57,10 +57,11 @@ def decode_scores(scores: np.ndarray, encoding: str) -> np.ndarray:
 
 
 def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float,
-               gram: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(W, c) by the dual form; ``gram`` = X Xᵀ if already known."""
+               gram: np.ndarray | None = None,
+               x_sum: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(W, c) by the dual form; ``gram`` = X Xᵀ and ``x_sum`` = Σ x if already known."""
     n_samples = X.shape[0]
-    x_mean = X.mean(axis=0)
+    x_mean = (X.sum(axis=0) if x_sum is None else x_sum) / n_samples
     y_mean = Y.mean(axis=0)
     g = X @ X.T if gram is None else gram
     r = g.sum(axis=1) / n_samples
@@ -68,7 +69,8 @@ def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float,
     kc = g - r[:, None] - r[None, :] + s
     kc[np.diag_indices_from(kc)] += ridge
     alpha = _solve_spd(kc, Y - y_mean)
-    w = (X - x_mean).T @ alpha
+    # (X - x̄)ᵀ α without materialising the centred copy of X
+    w = X.T @ alpha - np.outer(x_mean, alpha.sum(axis=0))
     return w, y_mean - x_mean @ w
 
 
@@ -84,8 +86,11 @@ def ridge_primal(sxx: np.ndarray, sxy: np.ndarray, sx: np.ndarray, sy: np.ndarra
 
 
 def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ b`` for symmetric positive definite ``a`` by Cholesky (``solve(assume_a="pos")``
+    also estimates the condition number, which costs as much again at the dual's size)."""
     try:
-        return scipy.linalg.solve(a, b, assume_a="pos", check_finite=False)
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(a, check_finite=False), b,
+                                      check_finite=False)
     except np.linalg.LinAlgError:  # ridge = 0 with rank-deficient data
         return scipy.linalg.lstsq(a, b, check_finite=False)[0]
 
@@ -139,23 +144,42 @@ class RidgeReadout:
         return self
 
     def _reset(self) -> None:
+        # dual regime: X, Y, G are views of the first n rows of buffers grown by doubling,
+        # so adding a trial copies only its own rows (not every stored sample again)
         self._stats: dict[str, Any] = {"mode": "dual", "n": 0, "n_features": None,
-                                       "X": None, "Y": None, "G": None}
+                                       "X": None, "Y": None, "G": None, "x_sum": None,
+                                       "buffers": None}
         for name in ("coef_", "intercept_", "n_samples_seen_", "solver_"):
             if hasattr(self, name):
                 delattr(self, name)
 
     def _add_dual(self, X: np.ndarray, Y: np.ndarray) -> None:
         st = self._stats
-        if st["X"] is None:
-            st["X"], st["Y"], st["G"] = X.copy(), Y.copy(), X @ X.T
-        else:
-            cross = X @ st["X"].T
-            g = np.block([[st["G"], cross.T], [cross, X @ X.T]])
-            st["X"] = np.vstack([st["X"], X])
-            st["Y"] = np.vstack([st["Y"], Y])
-            st["G"] = g
-        st["n"] = st["X"].shape[0]
+        n_old = st["n"]
+        n_new = n_old + X.shape[0]
+        bufs = st["buffers"]
+        if bufs is None or n_new > bufs[0].shape[0]:
+            # room for as many samples again (a few more trials), never past n_features:
+            # beyond it the statistics turn primal
+            cap = max(n_new, min(2 * n_new, X.shape[1]))
+            grown = (np.empty((cap, X.shape[1])), np.empty((cap, Y.shape[1])),
+                     np.empty((cap, cap)))
+            if bufs is not None:
+                grown[0][:n_old] = st["X"]
+                grown[1][:n_old] = st["Y"]
+                grown[2][:n_old, :n_old] = st["G"]
+            bufs = st["buffers"] = grown
+            st["x_sum"] = np.zeros(X.shape[1]) if st["x_sum"] is None else st["x_sum"]
+        xb, yb, gb = bufs
+        xb[n_old:n_new] = X
+        yb[n_old:n_new] = Y
+        cross = X @ xb[:n_old].T
+        gb[n_old:n_new, :n_old] = cross
+        gb[:n_old, n_old:n_new] = cross.T
+        gb[n_old:n_new, n_old:n_new] = X @ X.T
+        st["x_sum"] += X.sum(axis=0)
+        st["X"], st["Y"], st["G"] = xb[:n_new], yb[:n_new], gb[:n_new, :n_new]
+        st["n"] = n_new
 
     def _to_primal(self) -> None:
         st = self._stats
@@ -163,7 +187,8 @@ class RidgeReadout:
         m = 1 if self.encoding == "ordinal" else N_STATES
         X, Y = st["X"], st["Y"]
         st.update(mode="primal", sxx=np.zeros((n_feat, n_feat)), sxy=np.zeros((n_feat, m)),
-                  sx=np.zeros(n_feat), sy=np.zeros(m), X=None, Y=None, G=None)
+                  sx=np.zeros(n_feat), sy=np.zeros(m), X=None, Y=None, G=None, x_sum=None,
+                  buffers=None)
         if X is not None:
             st["sxx"] += X.T @ X
             st["sxy"] += X.T @ Y
@@ -173,7 +198,7 @@ class RidgeReadout:
     def _solve(self) -> None:
         st = self._stats
         if st["mode"] == "dual":
-            w, c = ridge_dual(st["X"], st["Y"], float(self.ridge), st["G"])
+            w, c = ridge_dual(st["X"], st["Y"], float(self.ridge), st["G"], st["x_sum"])
         else:
             w, c = ridge_primal(st["sxx"], st["sxy"], st["sx"], st["sy"], st["n"],
                                 float(self.ridge))
