@@ -105,7 +105,11 @@ def main() -> int:
     # ----------------------------------------------------------- models
     esn64 = EchoStateNetwork(dtype=np.float64)
     esn32 = EchoStateNetwork(dtype=np.float32)
-    gsp = {dt: GraspStatePredictor(dtype=dt) for dt in (np.float64, np.float32)}
+    # Against ReservoirPy the training is the paper's (the recorded trials only): the peer
+    # fits the same 3 sequences. The package default also fits each trial's mirror; its
+    # fit and partial_fit are timed below as well, and the partial_fit target is on it.
+    gsp = {dt: GraspStatePredictor(dtype=dt, mirror_fingers=False)
+           for dt in (np.float64, np.float32)}
     for g in gsp.values():
         g.fit(obj, trials[:3]).use(obj)
     scaler = gsp[np.float64].scaler(obj)
@@ -179,6 +183,12 @@ def main() -> int:
     rows.append(("fit on 3 x 14 steps", best_s(lambda: g32.fit_features(obj, raws, sts),
                                                    max(10, int(50 * q))),
                  best_s(rpy_fit, max(5, int(20 * q)))))
+    g32m = GraspStatePredictor(dtype=np.float32, esn=g32.esn_)  # default: mirrored fingers
+    g64m = GraspStatePredictor(dtype=np.float64, esn=gsp[np.float64].esn_)
+    assert g32m.mirror_fingers and g64m.mirror_fingers
+    rows.append(("  fit, mirrored fingers (default)",
+                 best_s(lambda: g32m.fit_features(obj, raws, sts), max(10, int(50 * q))),
+                 None))
 
     u_t = U[5].astype(np.float32)
     rp_model = rpy_reservoir(esn64) >> Ridge(ridge=params["ridge"])
@@ -202,17 +212,20 @@ def main() -> int:
                  per_call_s(lambda: rp_model.run(U), calls // 20, rounds)))
 
     def refit() -> None:
-        g32.fit(obj, trials[:3])
+        g32m.fit(obj, trials[:3])
 
-    pf = best_s(lambda: g32.partial_fit(obj, trials[3]), max(10, int(40 * q)), setup=refit)
-    rows.append(("partial_fit of one trial", pf, None))
-    pf_refit = best_s(lambda: g32.partial_fit(obj, trials[3], refit_scaler=True),
+    pf = best_s(lambda: g32m.partial_fit(obj, trials[3]), max(10, int(40 * q)), setup=refit)
+    rows.append(("partial_fit of one trial (default)", pf, None))
+    pf_plain = best_s(lambda: g32.partial_fit(obj, trials[3]), max(10, int(40 * q)),
+                      setup=lambda: g32.fit(obj, trials[:3]))
+    rows.append(("  partial_fit, unmirrored (paper)", pf_plain, None))
+    pf_refit = best_s(lambda: g32m.partial_fit(obj, trials[3], refit_scaler=True),
                       max(10, int(40 * q)), setup=refit)
     rows.append(("  partial_fit, refit_scaler=True", pf_refit, None))
-    g64 = gsp[np.float64]
-    pf64 = best_s(lambda: g64.partial_fit(obj, trials[3]), max(10, int(40 * q)),
-                    setup=lambda: g64.fit(obj, trials[:3]))
+    pf64 = best_s(lambda: g64m.partial_fit(obj, trials[3]), max(10, int(40 * q)),
+                  setup=lambda: g64m.fit(obj, trials[:3]))
     rows.append(("  partial_fit, float64", pf64, None))
+    g64 = gsp[np.float64]
     t64_step = per_call_s(lambda: g64.step(U[5]), calls, rounds)
     rows.append(("  one online step, float64 (csr)", t64_step, None))
 
@@ -223,8 +236,9 @@ def main() -> int:
         ratio[name.strip()] = r
         print(f"{name:38s} {fmt_t(ours):>12s} {fmt_t(theirs) if theirs else '—':>12s} "
               f"{(f'{r:7.3f}' if theirs else '     —')}")
-    per_step_run = rows[4][1] / U.shape[0]
-    per_step_rpy = rows[4][2] / U.shape[0]  # type: ignore[operator]
+    run_row = next(r for r in rows if r[0] == "14-step run (reservoir)")
+    per_step_run = run_row[1] / U.shape[0]
+    per_step_rpy = run_row[2] / U.shape[0]  # type: ignore[operator]
     print(f"  (14-step run per step: {fmt_t(per_step_run).strip()} vs "
           f"{fmt_t(per_step_rpy).strip()})")
     layout = esn32._perm

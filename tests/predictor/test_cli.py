@@ -41,7 +41,9 @@ def test_train_saves_a_model_that_predicts(tmp_path, dataset, small_params, caps
                                       "--json"])
     assert code == 0
     assert list(payload["objects"]) == ["sandwich"]
-    assert payload["objects"]["sandwich"]["n_pairs"] == 4 * 13
+    # 4 trials x 13 one-step-ahead pairs, each trial also mirrored (the default)
+    assert payload["params"]["mirror_fingers"] is True
+    assert payload["objects"]["sandwich"]["n_pairs"] == 2 * 4 * 13
     model = GraspStatePredictor.load(tmp_path / "m")
     assert model.objects() == ["sandwich"] and model.esn_.W_.shape == (80, 80)
     trial = Dataset(dataset).load("sandwich", "trial_01")

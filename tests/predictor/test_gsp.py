@@ -9,10 +9,11 @@ import pytest
 
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import FeatureScaler, raw_step_features, trial_states
-from graspstate.predictor.gsp import GraspStatePredictor, next_step_pairs
+from graspstate.predictor.gsp import GraspStatePredictor, mirrored, next_step_pairs
 from graspstate.predictor.ridge import RidgeReadout
 
-SMALL = {"n_units": 100}
+SMALL = {"n_units": 100}                             # mirrored fingers: the default
+PLAIN = {"n_units": 100, "mirror_fingers": False}    # the paper's training, recorded trials only
 
 
 @pytest.fixture
@@ -21,18 +22,23 @@ def trials(make_trial):
             for i in range(4)]
 
 
-def test_readout_is_trained_on_next_step_labels(trials):
-    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
-    # rebuild the training set by hand: x_t with the label of step t + 1, t = 0..K-2
-    scaler = gsp.scaler("cup")
-    X, y = [], []
-    for t in trials[:2]:
-        states = gsp.esn_.run(scaler.transform(raw_step_features(t)))
-        X.append(states[:-1])
-        y.append(trial_states(t)[1:])
+@pytest.mark.parametrize("mirror", [False, True])
+def test_readout_is_trained_on_next_step_labels(trials, mirror):
+    gsp = GraspStatePredictor(n_units=100, mirror_fingers=mirror).fit("cup", trials[:2])
+    # rebuild the training set by hand: x_t with the label of step t + 1, t = 0..K-2, for
+    # each trial and, with mirrored fingers, for each trial with u_L and u_R swapped
+    raws = [raw_step_features(t) for t in trials[:2]]
+    labels = [trial_states(t) for t in trials[:2]]
+    if mirror:
+        raws += [r[:, [1, 0, 2]] for r in raws]
+        labels += labels
+    scaler = FeatureScaler().fit(raws)
+    np.testing.assert_array_equal(gsp.scaler("cup").high_, scaler.high_)
+    X = [gsp.esn_.run(scaler.transform(r))[:-1] for r in raws]
+    y = [s[1:] for s in labels]
     ref = RidgeReadout(gsp.ridge, gsp.encoding).fit(np.vstack(X), np.concatenate(y))
     np.testing.assert_allclose(gsp.readout("cup").coef_, ref.coef_, atol=1e-12)
-    assert gsp.readout("cup").n_samples_seen_ == 2 * 13
+    assert gsp.readout("cup").n_samples_seen_ == (4 if mirror else 2) * 13
 
 
 @pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
@@ -47,18 +53,21 @@ def test_fits_training_trials_and_predicts_held_out(trials, encoding):
     assert np.mean(truth == pred) >= 0.75
 
 
+@pytest.mark.parametrize("mirror", [False, True])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_partial_fit_keeps_the_scaler_and_equals_fit_with_it(trials, dtype):
-    inc = GraspStatePredictor(**SMALL, dtype=dtype)
+def test_partial_fit_keeps_the_scaler_and_equals_fit_with_it(trials, dtype, mirror):
+    params = {"n_units": 100, "mirror_fingers": mirror, "dtype": dtype}
+    inc = GraspStatePredictor(**params)
     for t in trials:
         inc.partial_fit("cup", t)
-    first = FeatureScaler().fit([raw_step_features(trials[0])])
+    raw0 = raw_step_features(trials[0])
+    first = FeatureScaler().fit([raw0, mirrored(raw0)] if mirror else [raw0])
     np.testing.assert_array_equal(inc.scaler("cup").high_, first.high_)
-    batch = GraspStatePredictor(**SMALL, dtype=dtype).fit("cup", trials, scaler=first)
+    batch = GraspStatePredictor(**params).fit("cup", trials, scaler=first)
     np.testing.assert_allclose(inc.readout("cup").coef_, batch.readout("cup").coef_, atol=1e-9)
     np.testing.assert_allclose(inc.readout("cup").intercept_, batch.readout("cup").intercept_,
                                atol=1e-9)
-    assert inc.readout("cup").n_samples_seen_ == 4 * 13
+    assert inc.readout("cup").n_samples_seen_ == (8 if mirror else 4) * 13
 
 
 def test_partial_fit_refitting_the_scaler_equals_fit(trials, make_trial):
@@ -170,6 +179,21 @@ def test_incompatible_version_fails_clearly(tmp_path, trials):
         GraspStatePredictor.load(tmp_path)
 
 
+def test_a_model_saved_before_mirror_fingers_existed_loads_unmirrored(tmp_path, trials):
+    """Such a model was trained on the recorded trials only; a later partial_fit must do the
+    same, so a missing key reads as false (not the new default)."""
+    GraspStatePredictor(**PLAIN).fit("cup", trials[:3]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["params"]["mirror_fingers"]
+    meta_path.write_text(json.dumps(meta))
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.mirror_fingers is False
+    back.partial_fit("cup", trials[3])
+    ref = GraspStatePredictor(**PLAIN).fit("cup", trials, scaler=back.scaler("cup"))
+    np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)
+
+
 def test_from_params_uses_the_file_values():
     gsp = GraspStatePredictor.from_params({**GraspStatePredictor().params(), "n_units": 50,
                                            "sparsity_meaning": "connectivity"})
@@ -198,9 +222,10 @@ def _mirror_trial(t):
 
 
 def test_mirror_fingers_equals_fitting_on_the_swapped_trials_too(trials):
-    mirror = GraspStatePredictor(**SMALL, mirror_fingers=True).fit("cup", trials[:3])
+    assert GraspStatePredictor().mirror_fingers is True  # the default
+    mirror = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
     swapped = [_mirror_trial(t) for t in trials[:3]]
-    by_hand = GraspStatePredictor(**SMALL).fit("cup", [*trials[:3], *swapped])
+    by_hand = GraspStatePredictor(**PLAIN).fit("cup", [*trials[:3], *swapped])
     np.testing.assert_array_equal(mirror.scaler("cup").low_, by_hand.scaler("cup").low_)
     np.testing.assert_array_equal(mirror.scaler("cup").high_, by_hand.scaler("cup").high_)
     np.testing.assert_allclose(mirror.readout("cup").coef_, by_hand.readout("cup").coef_,
@@ -210,7 +235,7 @@ def test_mirror_fingers_equals_fitting_on_the_swapped_trials_too(trials):
     # the scaler treats both fingers alike, and a mirrored trial is no longer unseen
     np.testing.assert_array_equal(mirror.scaler("cup").high_[:2],
                                   mirror.scaler("cup").high_[1::-1])
-    plain = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    plain = GraspStatePredictor(**PLAIN).fit("cup", trials[:3])
     assert not np.allclose(plain.readout("cup").coef_, mirror.readout("cup").coef_)
 
 
@@ -219,11 +244,11 @@ def test_training_first_contact_counts_each_trial_and_with_mirrors_its_mirror(tm
     from graspstate.features import first_contact_finger, raw_step_features
 
     fingers = [first_contact_finger(raw_step_features(t)) for t in trials[:3]]
-    plain = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    plain = GraspStatePredictor(**PLAIN).fit("cup", trials[:3])
     expected = {f: fingers.count(f) for f in ("left", "right", "both")}
     assert plain.training_first_contact("cup") == expected
     swapped = [_mirror_trial(t) for t in trials[:3]]
-    both = GraspStatePredictor(**SMALL).fit("cup", [*trials[:3], *swapped])
+    both = GraspStatePredictor(**PLAIN).fit("cup", [*trials[:3], *swapped])
     mirror = GraspStatePredictor(**SMALL, mirror_fingers=True).fit("cup", trials[:3])
     assert mirror.training_first_contact("cup") == both.training_first_contact("cup")
     assert mirror.training_first_contact("cup")["left"] == \

@@ -14,7 +14,7 @@ def test_paper_defaults():
     p = load_params(None)
     assert p == {"n_units": 628, "input_scaling": 0.671, "spectral_radius": 0.366,
                  "sparsity": 0.816, "sparsity_meaning": "fraction_zero", "leak_rate": 0.808,
-                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0, "mirror_fingers": False,
+                 "ridge": 0.0045, "encoding": "ordinal", "seed": 0, "mirror_fingers": True,
                  "input_connectivity": 1.0, "bias_scaling": 1.0}
 
 
@@ -34,8 +34,8 @@ def test_reservoir_settings_are_optional_and_range_checked(tmp_path):
 
 def test_mirror_fingers_is_optional_and_must_be_a_boolean(tmp_path):
     base = {k: v for k, v in load_params(None).items() if k != "mirror_fingers"}
-    assert check_params(base)["mirror_fingers"] is False
-    assert check_params(dict(base, mirror_fingers=True))["mirror_fingers"] is True
+    assert check_params(base)["mirror_fingers"] is True   # the package default
+    assert check_params(dict(base, mirror_fingers=False))["mirror_fingers"] is False
     with pytest.raises(InputError) as err:
         check_params(dict(base, mirror_fingers="yes"), file=tmp_path / "p.json")
     msg = str(err.value)

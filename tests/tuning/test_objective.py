@@ -31,7 +31,8 @@ SMALL = {**load_params(None), "n_units": 120, "input_scaling": 0.9, "spectral_ra
 
 def reference_rmse(trials_by_object, params):
     """Straight from the protocol: leave-one-trial-out per object, one ESN run per sequence,
-    scikit-learn's Ridge (intercept not penalised) on (x_t, s_{t+1}), pooled squared error."""
+    scikit-learn's Ridge (intercept not penalised) on (x_t, s_{t+1}), pooled squared error.
+    With ``mirror_fingers`` the training trials also enter with columns 0 and 1 swapped."""
     esn = EchoStateNetwork(n_units=params["n_units"], input_scaling=params["input_scaling"],
                            spectral_radius=params["spectral_radius"],
                            sparsity=params["sparsity"], leak_rate=params["leak_rate"],
@@ -39,10 +40,12 @@ def reference_rmse(trials_by_object, params):
     errors = []
     for seqs in trials_by_object.values():
         for k in range(len(seqs)):
-            train = [s for j, s in enumerate(seqs) if j != k]
-            scaler = FeatureScaler().fit(s.raw for s in train)
-            x = np.vstack([esn.run(scaler.transform(s.raw))[:-1] for s in train])
-            y = np.concatenate([s.states[1:] for s in train])
+            train = [(s.raw, s.states) for j, s in enumerate(seqs) if j != k]
+            if params["mirror_fingers"]:
+                train += [(raw[:, [1, 0, 2]], states) for raw, states in train]
+            scaler = FeatureScaler().fit(raw for raw, _ in train)
+            x = np.vstack([esn.run(scaler.transform(raw))[:-1] for raw, _ in train])
+            y = np.concatenate([states[1:] for _, states in train])
             model = Ridge(alpha=params["ridge"], solver="cholesky").fit(x, y)
             test = seqs[k]
             pred = model.predict(esn.run(scaler.transform(test.raw))[:-1])
@@ -51,9 +54,10 @@ def reference_rmse(trials_by_object, params):
     return math.sqrt(float(e @ e) / e.size)
 
 
+@pytest.mark.parametrize("mirror", [True, False])
 @pytest.mark.parametrize("sparsity", [0.816, 0.3])  # sparse and dense reservoir layouts
-def test_objective_matches_the_reference(tune_dataset, sparsity):
-    params = {**SMALL, "sparsity": sparsity}
+def test_objective_matches_the_reference(tune_dataset, sparsity, mirror):
+    params = {**SMALL, "sparsity": sparsity, "mirror_fingers": mirror}
     seqs = labelled_sequences(list(Dataset(tune_dataset).trials()))
     objective = PredictabilityObjective(seqs, radius="arpack")
     assert objective.n_folds == 4
@@ -180,7 +184,8 @@ def test_objective_equals_the_evaluation_modules_predictability_rmse(tune_datase
     ds = Dataset(tune_dataset)
     by_object = {o: [ds.load(o, t) for t in ds.trial_ids(o)] for o in ds.objects()}
     objective = build_objective(tune_dataset, radius="arpack")
-    for params in (SMALL, load_params(None), {**SMALL, "encoding": "onehot"}):
+    for params in (SMALL, load_params(None), {**SMALL, "encoding": "onehot"},
+                   {**SMALL, "mirror_fingers": False}):
         assert full_rmse(objective, params) == pytest.approx(
             predictability_rmse(by_object, params, dtype=np.float64), rel=1e-9)
 
@@ -198,20 +203,21 @@ def test_reservoirpy_on_the_same_matrices_gives_the_same_rmse(tune_dataset):
     for obj in sorted({s.object for s in seqs}):
         mine = [s for s in seqs if s.object == obj]
         for k in range(len(mine)):
-            train = [s for j, s in enumerate(mine) if j != k]
-            scaler = FeatureScaler().fit(s.raw for s in train)
+            train = [(s.raw, s.states) for j, s in enumerate(mine) if j != k]
+            train += [(raw[:, [1, 0, 2]], states) for raw, states in train]  # mirrors
+            scaler = FeatureScaler().fit(raw for raw, _ in train)
             res = Reservoir(units=esn.n_units_, lr=SMALL["leak_rate"], W=esn.W_,
                             Win=esn.W_in_, bias=esn.bias_, input_dim=3)
 
-            def run(seq, res=res, scaler=scaler):
+            def run(raw, res=res, scaler=scaler):
                 if res.initialized:
                     res.reset()
-                return res.run(scaler.transform(seq.raw))[:-1]
+                return res.run(scaler.transform(raw))[:-1]
 
-            x = np.vstack([run(s) for s in train])
-            y = np.concatenate([s.states[1:] for s in train]).astype(float)[:, None]
+            x = np.vstack([run(raw) for raw, _ in train])
+            y = np.concatenate([states[1:] for _, states in train]).astype(float)[:, None]
             readout = RpyRidge(ridge=SMALL["ridge"]).fit(x, y)
-            errors.append(readout.predict(run(mine[k]))[:, 0] - mine[k].states[1:])
+            errors.append(readout.predict(run(mine[k].raw))[:, 0] - mine[k].states[1:])
     e = np.concatenate(errors)
     want = math.sqrt(float(e @ e) / e.size)
     assert full_rmse(build_objective(tune_dataset), SMALL) == pytest.approx(want, rel=1e-9)

@@ -144,3 +144,20 @@ def test_a_result_for_a_trial_failed_by_another_worker_is_dropped():
     _tell(study, trial, TrialState.COMPLETE, 0.5)  # no error: the worker goes on
     assert study.trials[0].state == TrialState.FAIL
     assert study.trials[1].value == 1.0
+
+
+def test_mirror_setting_is_part_of_what_a_study_searches(tmp_path):
+    """A study made before ``mirror_fingers`` existed scored unmirrored training: a run with
+    ``mirror_fingers: false`` joins it, one with the new default (true) does not."""
+    from dataclasses import replace
+
+    journal = tmp_path / "j.journal"
+    old = _request(tmp_path, journal, n_trials=1, workers=1)
+    old = replace(old, base_params={k: v for k, v in old.base_params.items()
+                                    if k != "mirror_fingers"})
+    prepare_study(old, {"objects": ["a"]})
+    plain = replace(old, base_params=dict(old.base_params, mirror_fingers=False))
+    prepare_study(plain, {"objects": ["a"]})
+    with pytest.raises(InputError, match="different fixed"):
+        prepare_study(replace(old, base_params=dict(old.base_params, mirror_fingers=True)),
+                      {"objects": ["a"]})

@@ -277,12 +277,12 @@ def predictability_rmse(trials_by_object: Mapping[str, Sequence[Any]],
     """The tuning objective: RMSE of the *ordinal* readout output ŷ_t against s_{t+1}
     over every test pair of the predictability protocol, all objects pooled.
 
-    ``sqrt(mean((ŷ_t − s_{t+1})²))``; the readout is trained with the ordinal encoding and
-    without mirrored fingers whatever ``params`` says (the paper's objective, which
-    :mod:`graspstate.tuning.objective` computes). Pass :func:`prepare`'s output to skip feature
-    extraction when calling this many times.
+    ``sqrt(mean((ŷ_t − s_{t+1})²))``; the readout is trained with the ordinal encoding
+    whatever ``params`` says (the paper's objective), with or without mirrored fingers as
+    ``params`` says (what :mod:`graspstate.tuning.objective` computes). Pass
+    :func:`prepare`'s output to skip feature extraction when calling this many times.
     """
-    checked = dict(check_params(dict(params)), encoding="ordinal", mirror_fingers=False)
+    checked = dict(check_params(dict(params)), encoding="ordinal")
     data = _as_prepared(trials_by_object)
     gsp = _predictor(checked, dtype)
     sq_sum, count = 0.0, 0

@@ -18,13 +18,16 @@ trial runs through the reservoir and its states join the readout's sufficient st
 is refitted and, if its bounds move, every stored trial is re-run (equal to a plain batch
 :meth:`~GraspStatePredictor.fit`).
 
-Mirrored fingers (``mirror_fingers=True``, off by default as in the paper): the two fingers
-of the gripper are alike, so a trial with its left and right fingertip features swapped,
-``(u_R, u_L, f)``, is a trial of the same object with the same labels, placed the other way
-round. Each readout (and scaler) is then fitted on every trial and its mirror: the training
-set doubles without another human label, and an object placed so that the usually later
-finger touches first is no longer outside what the readout has seen. The stored trials are
-the recorded ones; the mirrors are made when fitting.
+Mirrored fingers (``mirror_fingers=True``, the default; ``False`` trains exactly as the
+paper): the two fingers of a parallel gripper are alike, so a trial with its left and right
+fingertip features swapped, ``(u_R, u_L, f)``, is a trial of the same object with the same
+labels, placed the other way round. Each readout (and scaler) is then fitted on every trial
+and its mirror: the training set doubles without another human label, and an object placed
+so that the usually later finger touches first is no longer outside what the readout has
+seen. The stored trials are the recorded ones; the mirrors are made when fitting. It is the
+default because of what it measured on the simulated rig (docs/control.md): without it a
+closed-loop grasp whose first finger no training trial shared nearly always failed. Turn it
+off for a gripper whose two fingers differ (one fixed jaw, different pads or sensors).
 """
 
 from __future__ import annotations
@@ -104,7 +107,7 @@ class GraspStatePredictor:
                  spectral_radius: float = 0.366, sparsity: float = 0.816,
                  sparsity_meaning: str = "fraction_zero", leak_rate: float = 0.808,
                  ridge: float = 0.0045, encoding: str = "ordinal", seed: int = 0,
-                 mirror_fingers: bool = False, input_connectivity: float = 1.0,
+                 mirror_fingers: bool = True, input_connectivity: float = 1.0,
                  bias_scaling: float = 1.0, dtype: Any = np.float32,
                  esn: EchoStateNetwork | None = None) -> None:
         self.n_units = n_units

@@ -34,7 +34,7 @@ from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import FeatureScaler
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.gsp import DTYPES, GraspStatePredictor, ObjectReadout
-from graspstate.predictor.params import GSP_KEYS, check_params
+from graspstate.predictor.params import GSP_KEYS, PRE_KEY_DEFAULTS, check_params
 from graspstate.predictor.ridge import RidgeReadout
 
 MODEL_FORMAT = "graspstate-gsp-model"
@@ -98,7 +98,8 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
             f"{meta_path}: format_version={version!r}: this graspstate {__version__} reads GSP "
             f"models of format_version {MODEL_FORMAT_VERSION} (written by graspstate "
             f"{meta.get('package_version', '?')}); retrain with 'graspstate train'")
-    params = check_params(meta.get("params", {}), file=meta_path)
+    # a model saved before an optional key existed was trained with that key's old behaviour
+    params = check_params({**PRE_KEY_DEFAULTS, **meta.get("params", {})}, file=meta_path)
     esn_meta = meta.get("esn", {})
     dt_name = np.dtype(dtype).name if dtype is not None else esn_meta.get("dtype", "float64")
     if dt_name not in DTYPES:

@@ -11,9 +11,9 @@
 ``"fraction_zero"`` (W has ``1 − sparsity`` non-zeros) or ``"connectivity"`` (W has
 ``sparsity`` non-zeros). Optional:
 
-- ``"mirror_fingers"`` (default ``false``, the paper's training): also train every readout on
-  each trial with its left and right fingertips swapped (see
-  :class:`~graspstate.predictor.gsp.GraspStatePredictor`);
+- ``"mirror_fingers"`` (default ``true``; ``false`` is the paper's training exactly): also
+  train every readout on each trial with its left and right fingertips swapped (see
+  :mod:`graspstate.predictor.gsp` for why and what it measured);
 - ``"input_connectivity"`` (default 1.0: every unit sees every input) and ``"bias_scaling"``
   (default 1.0: a ±1 bias per unit), the two reservoir settings the paper does not list (see
   :mod:`graspstate.predictor.esn`). ReservoirPy 0.4's ``Reservoir`` defaults are 0.1 and no
@@ -36,8 +36,12 @@ PARAMS_FORMAT = "graspstate-gsp-params"
 PARAMS_FORMAT_VERSION = 1
 PARAM_KEYS = ("n_units", "input_scaling", "spectral_radius", "sparsity", "sparsity_meaning",
               "leak_rate", "ridge", "encoding", "seed")
-OPTIONAL_PARAMS: dict[str, Any] = {"mirror_fingers": False, "input_connectivity": 1.0,
+OPTIONAL_PARAMS: dict[str, Any] = {"mirror_fingers": True, "input_connectivity": 1.0,
                                    "bias_scaling": 1.0}
+# What a saved model or a tuning study made before an optional key existed did: such a model
+# was trained (and such a study scored) without mirrored fingers.
+PRE_KEY_DEFAULTS: dict[str, Any] = {"mirror_fingers": False, "input_connectivity": 1.0,
+                                    "bias_scaling": 1.0}
 GSP_KEYS = PARAM_KEYS + tuple(OPTIONAL_PARAMS)
 
 

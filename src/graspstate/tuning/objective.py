@@ -9,7 +9,11 @@ its other groups and tests on group k. Per object and fold:
 - reservoir states ``x_t`` of the same ESN for every sequence, from ``x_{-1} = 0``;
 - one step ahead: the readout maps ``x_t`` to the *next* step's state ``s_{t+1}``
   (``t = 0 .. K-2``), ordinal target ``y = s`` (``encoding="ordinal"``);
-- ridge regression in the dual form (N = 3 trials x 13 steps ≪ n units), intercept free.
+- ridge regression in the dual form (N = 3 trials x 13 steps ≪ n units), intercept free;
+- with ``params["mirror_fingers"]`` (the predictor's default) every training trial also
+  enters with its fingertips swapped, scaler included, exactly as
+  :class:`~graspstate.predictor.gsp.GraspStatePredictor` trains; test trials are the
+  recorded ones.
 
 The error of a test step is ``ŷ_t - s_{t+1}`` with ``ŷ`` the raw readout output (the
 "waveform" the paper tracks, before rounding); the objective pools every test step of every
@@ -47,6 +51,7 @@ from graspstate.predictor.esn import (
     connectivity_from_sparsity,
     random_recurrent,
 )
+from graspstate.predictor.gsp import mirrored
 from graspstate.predictor.params import OPTIONAL_PARAMS
 
 N_FOLDS = 4
@@ -149,11 +154,20 @@ class PredictabilityObjective:
         groups = {o: np.array_split(np.asarray(idx), min(n_folds, len(idx)))
                   for o, idx in self.objects_.items()}
         self.n_folds = max(len(g) for g in groups.values())
-        self._folds = [self._fold(groups, k) for k in range(self.n_folds)]
+        self._groups = groups
+        self._folds: dict[bool, list[_FoldData]] = {}
         self._esn_key: tuple[Any, ...] | None = None
         self._esn: EchoStateNetwork | None = None
 
-    def _fold(self, groups: dict[str, list[np.ndarray]], k: int) -> _FoldData:
+    def folds(self, mirror_fingers: bool) -> list[_FoldData]:
+        """Every fold's data, built on first use for each training variant."""
+        if mirror_fingers not in self._folds:
+            self._folds[mirror_fingers] = [self._fold(self._groups, k, mirror_fingers)
+                                           for k in range(self.n_folds)]
+        return self._folds[mirror_fingers]
+
+    def _fold(self, groups: dict[str, list[np.ndarray]], k: int,
+              mirror_fingers: bool) -> _FoldData:
         rows: list[np.ndarray] = []
         per_object: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         k_max = max(s.raw.shape[0] for s in self.sequences)
@@ -162,17 +176,19 @@ class PredictabilityObjective:
                 continue
             test_idx = gs[k]
             train_idx = np.concatenate([g for j, g in enumerate(gs) if j != k])
-            scaler = FeatureScaler().fit(self.sequences[i].raw for i in train_idx)
+            train = [(self.sequences[i].raw, self.sequences[i].states) for i in train_idx]
+            if mirror_fingers:  # recorded trials first, then their mirrors (as the GSP)
+                train += [(mirrored(raw), states) for raw, states in train]
+            test = [(self.sequences[i].raw, self.sequences[i].states) for i in test_idx]
+            scaler = FeatureScaler().fit(raw for raw, _ in train)
             pairs = []
-            for part in (train_idx, test_idx):
+            for part in (train, test):
                 flat, target = [], []
-                for i in part:
-                    seq = self.sequences[i]
+                for raw, states in part:
                     b = len(rows)
-                    rows.append(scaler.transform(seq.raw))
-                    n_steps = seq.raw.shape[0]
-                    flat.append(b * k_max + np.arange(n_steps - 1))
-                    target.append(seq.states[1:].astype(np.float64))
+                    rows.append(scaler.transform(raw))
+                    flat.append(b * k_max + np.arange(raw.shape[0] - 1))
+                    target.append(states[1:].astype(np.float64))
                 pairs += [np.concatenate(flat), np.concatenate(target)]
             per_object.append((pairs[0], pairs[1], pairs[2], pairs[3]))
         inputs = np.zeros((len(rows), k_max, N_FEATURES))
@@ -201,9 +217,11 @@ class PredictabilityObjective:
         """(Σ e², number of test steps) of fold ``fold`` over every object.
 
         The readout is the ordinal one whatever ``params["encoding"]`` says, as in
-        :func:`graspstate.evaluation.gsp.predictability_rmse`.
+        :func:`graspstate.evaluation.gsp.predictability_rmse`; ``params["mirror_fingers"]``
+        (default: the predictor's) says whether training trials enter mirrored too.
         """
-        data = self._folds[fold]
+        mirror = bool(params.get("mirror_fingers", OPTIONAL_PARAMS["mirror_fingers"]))
+        data = self.folds(mirror)[fold]
         esn = self.reservoir(params)
         states = esn.run_batch(data.inputs).reshape(-1, esn.n_units_).astype(np.float64)
         sse, count = 0.0, 0

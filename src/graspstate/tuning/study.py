@@ -39,7 +39,7 @@ from optuna.storages import BaseStorage
 from optuna.trial import TrialState
 
 from graspstate.errors import InputError
-from graspstate.predictor.params import OPTIONAL_PARAMS
+from graspstate.predictor.params import PRE_KEY_DEFAULTS
 from graspstate.tuning.space import SEARCHED_KEYS, params_from_trial, space_to_json, suggest_params
 from graspstate.tuning.storage import StudyStorage, describe, open_storage
 
@@ -266,10 +266,11 @@ class TuneRequest:
 
 
 def fixed_params(base_params: Mapping[str, Any]) -> dict[str, Any]:
-    """The unsearched keys a study records; an optional key left at its default is not
-    recorded, so a study made before that key existed is still joined."""
+    """The unsearched keys a study records; an optional key at the value that studies made
+    before it existed implied (``PRE_KEY_DEFAULTS``) is not recorded, so such a study is
+    still joined by a run that does the same, and by no other."""
     return {k: v for k, v in base_params.items() if k not in SEARCHED_KEYS
-            and not (k in OPTIONAL_PARAMS and v == OPTIONAL_PARAMS[k])}
+            and not (k in PRE_KEY_DEFAULTS and v == PRE_KEY_DEFAULTS[k])}
 
 
 def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optuna.Study:
