@@ -45,7 +45,7 @@ import optuna  # noqa: E402
 
 from graspstate.features import FeatureScaler  # noqa: E402
 from graspstate.predictor.esn import connectivity_from_sparsity  # noqa: E402
-from graspstate.predictor.params import load_params  # noqa: E402
+from graspstate.predictor.params import OPTIONAL_PARAMS, load_params  # noqa: E402
 from graspstate.tuning.objective import (  # noqa: E402
     PredictabilityObjective,
     build_objective,
@@ -95,19 +95,22 @@ class ReservoirPyObjective:
             groups = np.array_split(np.asarray(idx), min(self.ours.n_folds, len(idx)))
             if fold >= len(groups):
                 continue
-            train = np.concatenate([g for j, g in enumerate(groups) if j != fold])
-            scaler = FeatureScaler().fit(seqs[i].raw for i in train)
+            train_idx = np.concatenate([g for j, g in enumerate(groups) if j != fold])
+            train = [(seqs[i].raw, seqs[i].states) for i in train_idx]
+            if params.get("mirror_fingers", OPTIONAL_PARAMS["mirror_fingers"]):
+                train += [(raw[:, [1, 0, 2]], st) for raw, st in train]  # fingertips swapped
+            scaler = FeatureScaler().fit(raw for raw, _ in train)
 
-            def states(i: int, scaler: FeatureScaler = scaler) -> np.ndarray:
+            def states(raw: np.ndarray, scaler: FeatureScaler = scaler) -> np.ndarray:
                 if reservoir.initialized:
                     reservoir.reset()
-                return reservoir.run(scaler.transform(seqs[i].raw))
+                return reservoir.run(scaler.transform(raw))
 
-            x = np.vstack([states(i)[:-1] for i in train])
-            y = np.concatenate([seqs[i].states[1:] for i in train]).astype(float)[:, None]
+            x = np.vstack([states(raw)[:-1] for raw, _ in train])
+            y = np.concatenate([st[1:] for _, st in train]).astype(float)[:, None]
             readout = Ridge(ridge=float(params["ridge"])).fit(x, y)
             for i in groups[fold]:
-                err = readout.predict(states(i)[:-1])[:, 0] - seqs[i].states[1:]
+                err = readout.predict(states(seqs[i].raw)[:-1])[:, 0] - seqs[i].states[1:]
                 sse += float(err @ err)
                 count += err.size
         return sse, count
