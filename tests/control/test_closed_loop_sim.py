@@ -156,6 +156,7 @@ def test_cli_control_then_report_from_stored_runs(trained, tmp_path: Path, capsy
         assert row["first_contact_finger"] == finger
         assert row["first_contact_in_training"] is (None if finger is None
                                                     else counts[finger] > 0)
+        assert row["training_mirrored"] is True  # the default training
     code = main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
                  "--json"])
     assert code == 0
@@ -209,11 +210,13 @@ def test_no_lift_when_no_level_was_predicted_appropriate(trained) -> None:
     assert transport["attempted"] is False and transport["success"] is False
 
 
-def _row(trial_id: str, held: bool, finger: str | None, seen: bool | None) -> dict:
+def _row(trial_id: str, held: bool, finger: str | None, seen: bool | None,
+         mirrored: bool = False) -> dict:
     return {"object": OBJ, "trial_id": trial_id, "chosen_force_N": 0.5,
             "gt_appropriate_N": [0.3, 0.8], "transport": {}, "transport_success": held,
             "in_appropriate_interval": held, "stop_reason": "excessive_next",
-            "first_contact_finger": finger, "first_contact_in_training": seen}
+            "first_contact_finger": finger, "first_contact_in_training": seen,
+            "training_mirrored": mirrored}
 
 
 def test_report_text_points_at_an_unseen_first_finger_only_when_the_trial_failed() -> None:
@@ -228,12 +231,14 @@ def test_report_text_points_at_an_unseen_first_finger_only_when_the_trial_failed
              "held_and_carried_ci95": [0.05, 0.7], "paper": {}}
     report = {"trials": [_row("a", False, "left", False), _row("b", True, "left", False),
                          _row("c", False, "right", True), _row("d", False, None, None),
-                         _row("e", False, "both", False)],
+                         _row("e", False, "both", False), _row("f", False, "both", False, True)],
               "per_object": {OBJ: score}, "overall": score}
     buf = io.StringIO()
     _render(Console(file=buf, width=400), report)
     hints = [line for line in buf.getvalue().splitlines() if "extrapolated" in line]
-    assert len(hints) == 2
+    assert len(hints) == 3
     assert hints[0].startswith(f"{OBJ} a: the left fingertip touched first, which no")
     assert hints[1].startswith(f"{OBJ} e: both fingertips touched at once, which no")
-    assert all("mirror_fingers" in h for h in hints)
+    assert all("mirror_fingers" in h for h in hints[:2])
+    # already trained with mirrored fingers: only another training trial can cover it
+    assert "mirror_fingers" not in hints[2] and "placed that way covers it" in hints[2]

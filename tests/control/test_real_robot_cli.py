@@ -106,6 +106,7 @@ def test_real_robot_grasp_is_recorded(fake_robot, make_trial, tmp_path: Path, ca
     assert out["first_contact_finger"] == finger
     assert out["first_contact_in_training"] is (
         None if finger is None else model.training_first_contact("rice_ball")[finger] > 0)
+    assert out["training_mirrored"] is True
     np.testing.assert_allclose(trial.force_N[-1], efforts[-1], atol=1e-9)
 
 

@@ -213,7 +213,8 @@ def _first_contact(trial: Any, model: Any, obj: str) -> dict[str, Any]:
     entry = {"object": obj, "first_contact_finger":
              None if trial is None else first_contact_finger(raw_step_features(trial))}
     mark_unseen_first_contact([entry], model)
-    return {k: entry[k] for k in ("first_contact_finger", "first_contact_in_training")}
+    return {k: entry[k] for k in ("first_contact_finger", "first_contact_in_training",
+                                  "training_mirrored")}
 
 
 def _run_stability(args: argparse.Namespace, out: Output) -> int:
@@ -273,11 +274,12 @@ def _render(console: Console, report: dict[str, Any]) -> None:
     for r in report["trials"]:
         held = r["in_appropriate_interval"] and r["transport_success"]
         if not held and r.get("first_contact_in_training") is False:
+            remedy = ("a training trial placed that way covers it" if r.get("training_mirrored")
+                      else "a training trial placed that way, or \"mirror_fingers\": true in "
+                           "a --params file, covers it")
             console.print(f"{r['object']} {r['trial_id']}: "
                           f"{first_touch(r['first_contact_finger'])}, which no training trial "
-                          f"of {r['object']} did, so the readout extrapolated (a training "
-                          "trial placed that way, or \"mirror_fingers\": true in a --params "
-                          "file, covers it)")
+                          f"of {r['object']} did, so the readout extrapolated ({remedy})")
     if report.get("figure"):
         console.print(f"figure: {report['figure']}")
 

@@ -336,9 +336,14 @@ def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
 def mark_unseen_first_contact(entries: Sequence[dict[str, Any]], predictor: Any) -> None:
     """Add ``first_contact_in_training`` to each report row: did some training trial of the
     object (its readout's, mirrors included) touch with the same finger first? None when
-    the predictor keeps no training features or the run made no contact."""
+    the predictor keeps no training features or the run made no contact. Also
+    ``training_mirrored``: whether the readout was trained with mirrored fingers (None when
+    the predictor does not say)."""
     counts = getattr(predictor, "training_first_contact", None)
+    mirrored_training = getattr(predictor, "mirror_fingers", None)
     for e in entries:
+        e["training_mirrored"] = (None if mirrored_training is None
+                                  else bool(mirrored_training))
         finger = e.get("first_contact_finger")
         if counts is None or finger is None:
             e["first_contact_in_training"] = None
