@@ -50,6 +50,20 @@ def test_train_saves_a_model_that_predicts(tmp_path, dataset, small_params, caps
     assert model.predict(trial).shape == (14,)
 
 
+def test_train_text_says_whether_the_pairs_include_mirrors(tmp_path, dataset, small_params,
+                                                          capsys):
+    assert main(["train", str(dataset), "--out", str(tmp_path / "m"), "--params",
+                 str(small_params), "--objects", "sandwich"]) == 0
+    text = capsys.readouterr().out
+    assert "mirrored fingers" in text and "104" in text and "swapped" in text
+    plain = tmp_path / "plain.json"
+    save_params(plain, dict(load_params(small_params), mirror_fingers=False))
+    assert main(["train", str(dataset), "--out", str(tmp_path / "m2"), "--params",
+                 str(plain), "--objects", "sandwich"]) == 0
+    text = capsys.readouterr().out
+    assert "mirrored" not in text and "swapped" not in text and "52" in text
+
+
 def test_evaluate_predictability_json(dataset, small_params, capsys):
     code, res = run_json(capsys, ["evaluate", "gsp", str(dataset), "--params",
                                   str(small_params), "--json"])

@@ -101,8 +101,9 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
                "objects": report}
 
     def render(console) -> None:  # type: ignore[no-untyped-def]
+        mirrored = ", mirrored fingers" if params["mirror_fingers"] else ""
         table = Table(title=f"GSP trained → {args.out} (n={params['n_units']}, "
-                            f"{params['encoding']}, ridge {params['ridge']})")
+                            f"{params['encoding']}, ridge {params['ridge']}{mirrored})")
         for col in ("object", "trials", "pairs", "labels", "train acc", "train IoU@A"):
             table.add_column(col, no_wrap=True)
         for obj, r in report.items():
@@ -110,6 +111,10 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
                           ", ".join(f"{k}×{v}" for k, v in r["label_sources"].items()),
                           fmt(r["train"]["accuracy"]), fmt(r["train"]["iou_appropriate"]))
         console.print(table)
+        if params["mirror_fingers"]:
+            console.print("pairs count each trial twice: as recorded and with its fingertips "
+                          "swapped (\"mirror_fingers\": false in a --params file trains on "
+                          "the recorded trials only, as the paper)")
 
     out.emit(payload, render)
     return 0
