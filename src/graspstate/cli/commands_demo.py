@@ -204,12 +204,10 @@ def _render(console: Any, r: dict[str, Any]) -> None:
     rows = [*st["per_object"].items(), ("all objects", st["overall"])]
     for obj, s in rows:
         p = s.get("paper") or {}
-        trials = [x for x in st["trials"] if obj == "all objects" or x["object"] == obj]
-        held = sum(bool(x["in_appropriate_interval"]) for x in trials)
-        ok = sum(bool(x["transport_success"]) for x in trials)
         t.add_row(obj, *(f"{fmt(s[m])} [{fmt(p.get(m))}]"
                          for m in ("accuracy", "f1", "iou_appropriate")),
-                  f"{held}/{len(trials)}", f"{ok}/{len(trials)}")
+                  f"{s['in_appropriate_interval']}/{s['trials']}",
+                  f"{s['transport_success']}/{s['trials']}")
     console.print(t)
     console.print(held_and_carried_line(st["overall"]))
     t = Table(title="Chosen grip force per closed-loop trial")

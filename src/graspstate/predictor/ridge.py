@@ -168,8 +168,9 @@ class RidgeReadout:
                 grown[0][:n_old] = st["X"]
                 grown[1][:n_old] = st["Y"]
                 grown[2][:n_old, :n_old] = st["G"]
+            else:
+                st["x_sum"] = np.zeros(X.shape[1])
             bufs = st["buffers"] = grown
-            st["x_sum"] = np.zeros(X.shape[1]) if st["x_sum"] is None else st["x_sum"]
         xb, yb, gb = bufs
         xb[n_old:n_new] = X
         yb[n_old:n_new] = Y
