@@ -219,6 +219,15 @@ def main() -> int:
     pf_plain = best_s(lambda: g32.partial_fit(obj, trials[3]), max(10, int(40 * q)),
                       setup=lambda: g32.fit(obj, trials[:3]))
     rows.append(("  partial_fit, unmirrored (paper)", pf_plain, None))
+    # the readout's Cholesky factor is extended, not recomputed: the cost grows as N² with
+    # the stored samples, not N³ (N = 260 after ten mirrored trials)
+    from graspstate.sim.trials import simulate_trial, trial_seed
+
+    more = [simulate_trial(obj, seed=trial_seed(1, obj, i), trial_id=f"extra_{i:02d}",
+                           render=False) for i in range(11)]
+    pf_11 = best_s(lambda: g32m.partial_fit(obj, more[10]), max(10, int(40 * q)),
+                   setup=lambda: g32m.fit(obj, more[:10]))
+    rows.append(("  partial_fit of the 11th trial", pf_11, None))
     pf_refit = best_s(lambda: g32m.partial_fit(obj, trials[3], refit_scaler=True),
                       max(10, int(40 * q)), setup=refit)
     rows.append(("  partial_fit, refit_scaler=True", pf_refit, None))

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspstate.predictor.ridge import RidgeReadout, decode_scores, encode_states
+from graspstate.predictor.ridge import (
+    RidgeReadout,
+    decode_scores,
+    encode_states,
+    extend_cholesky,
+    ridge_dual,
+    ridge_dual_factored,
+)
 
 sklearn_linear = pytest.importorskip("sklearn.linear_model")
 
@@ -51,6 +58,42 @@ def test_partial_fit_in_dual_regime_equals_fit():
         inc.partial_fit(X[chunk], s[chunk])
     assert inc.solver_ == "dual"
     np.testing.assert_allclose(inc.coef_, batch.coef_, atol=1e-9)
+
+
+def test_extended_cholesky_factor_equals_lapack_on_the_whole_matrix():
+    X, _ = data(40, 300, seed=3)
+    a = X @ X.T + 0.0045 * np.eye(40)
+    factor = None
+    for lo, hi in ((0, 13), (13, 26), (26, 40)):
+        cross = X[:lo] @ X[lo:hi].T
+        block = X[lo:hi] @ X[lo:hi].T + 0.0045 * np.eye(hi - lo)
+        factor = extend_cholesky(factor if lo else np.zeros((0, 0)), cross, block)
+    np.testing.assert_allclose(factor, np.linalg.cholesky(a), rtol=0, atol=1e-10)
+    assert factor.flags.f_contiguous
+
+
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+def test_bordered_dual_equals_the_centred_dual(encoding):
+    X, s = data(40, 300, seed=4)
+    Y = encode_states(s, encoding)
+    factor = np.linalg.cholesky(X @ X.T + 0.0045 * np.eye(40))
+    w, c = ridge_dual_factored(X, Y, np.asfortranarray(factor))
+    w_ref, c_ref = ridge_dual(X, Y, 0.0045)
+    np.testing.assert_allclose(w, w_ref, atol=1e-10)
+    np.testing.assert_allclose(c, c_ref, atol=1e-10)
+
+
+def test_not_positive_definite_falls_back_to_least_squares():
+    # ridge 0 and a repeated trial: X Xᵀ is singular, the factor cannot be extended; the
+    # readout is then the minimum-norm least-squares one, as a pseudo-inverse gives it
+    X, s = data(20, 300, seed=5)
+    inc = RidgeReadout(ridge=0.0).partial_fit(X, s).partial_fit(X, s)
+    assert inc.solver_ == "dual" and inc._stats["factored"] is False
+    Xa, ya = np.vstack([X, X]), np.r_[s, s].astype(float)
+    xc, yc = Xa - Xa.mean(0), ya - ya.mean()
+    w = np.linalg.pinv(xc) @ yc
+    np.testing.assert_allclose(inc.coef_[:, 0], w, atol=1e-8)
+    np.testing.assert_allclose(inc.intercept_[0], ya.mean() - Xa.mean(0) @ w, atol=1e-8)
 
 
 def test_decoding():

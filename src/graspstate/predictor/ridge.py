@@ -11,10 +11,18 @@ Yc = Y − 1ȳᵀ, the readout minimises ``‖Yc − Xc W‖² + λ‖W‖²``:
 14-step trials has N ≈ 40 ≪ n = 628).
 
 Sufficient statistics for :meth:`RidgeReadout.partial_fit`: in the dual regime the
-samples themselves and their Gram matrix G = X Xᵀ (grown block by block); the centred
-Gram is ``Kc = G − r1ᵀ − 1rᵀ + s`` with ``r = G1/N`` and ``s = 1ᵀG1/N²``. Once N exceeds n
-the statistics switch to the primal ones, Σ xxᵀ, Σ xyᵀ, Σ x, Σ y and N, with
-``Xcᵀ Xc = Σxxᵀ − N x̄x̄ᵀ`` and ``Xcᵀ Yc = Σxyᵀ − N x̄ȳᵀ``.
+samples themselves and the lower Cholesky factor L of ``A = X Xᵀ + λ I_N``. The intercept
+is then handled by the bordered system instead of centring (centring changes every entry
+of the Gram matrix when a sample is added, a bordered factor only grows): with ``w = Xᵀα``,
+the optimum satisfies ``A α = Y − 1cᵀ`` and ``1ᵀα = 0``, so
+
+    c = (1ᵀ A⁻¹ Y) / (1ᵀ A⁻¹ 1),    α = A⁻¹ Y − (A⁻¹ 1) cᵀ
+
+(the same W and c as the centred dual form above). Adding k samples X₂ to X₁ extends L
+block by block, ``L₂₁ = (L₁₁⁻¹ X₁ X₂ᵀ)ᵀ`` and ``L₂₂ = chol(X₂ X₂ᵀ + λ I_k − L₂₁ L₂₁ᵀ)``, in
+O(N² k) instead of refactoring in O(N³). Once N exceeds n the statistics switch to the
+primal ones, Σ xxᵀ, Σ xyᵀ, Σ x, Σ y and N, with ``Xcᵀ Xc = Σxxᵀ − N x̄x̄ᵀ`` and
+``Xcᵀ Yc = Σxyᵀ − N x̄ȳᵀ``.
 
 Target encodings of the grasp state s ∈ {0, 1, 2}:
 
@@ -72,6 +80,50 @@ def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float,
     # (X - x̄)ᵀ α without materialising the centred copy of X
     w = X.T @ alpha - np.outer(x_mean, alpha.sum(axis=0))
     return w, y_mean - x_mean @ w
+
+
+def extend_cholesky(factor: np.ndarray | None, cross: np.ndarray, block: np.ndarray
+                    ) -> np.ndarray | None:
+    """Lower Cholesky factor of ``[[A₁₁, B], [Bᵀ, C]]`` from ``factor`` = chol(A₁₁).
+
+    ``cross`` = B (N₁, k), ``block`` = C (k, k); ``factor`` None or (0, 0) starts afresh.
+    Returns a Fortran-ordered (N₁ + k, N₁ + k) lower factor, or None when the extended
+    matrix is not numerically positive definite (then the caller solves another way).
+    """
+    n_old, k = cross.shape
+    out = np.zeros((n_old + k, n_old + k), order="F")
+    if n_old:
+        z, info = scipy.linalg.lapack.dtrtrs(factor, cross, lower=1)
+        if info != 0:
+            return None
+        out[:n_old, :n_old] = factor
+        out[n_old:, :n_old] = z.T
+        block = block - z.T @ z
+    l22, info = scipy.linalg.lapack.dpotrf(block, lower=1, clean=1)
+    if info != 0:
+        return None
+    out[n_old:, n_old:] = l22
+    return out
+
+
+def ridge_dual_factored(X: np.ndarray, Y: np.ndarray, factor: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(W, c) by the bordered dual system, ``factor`` = chol(X Xᵀ + λ I) (lower).
+
+    ``c = (1ᵀ A⁻¹ Y) / (1ᵀ A⁻¹ 1)``, ``α = A⁻¹ Y − (A⁻¹ 1) cᵀ``, ``W = Xᵀ α``: equal to
+    :func:`ridge_dual`.
+    """
+    n_samples, m = Y.shape
+    rhs = np.empty((n_samples, m + 1), order="F")
+    rhs[:, :m] = Y
+    rhs[:, m] = 1.0
+    sol, info = scipy.linalg.lapack.dpotrs(factor, rhs, lower=1)
+    if info != 0:
+        raise ValueError(f"dpotrs failed with info = {info}")
+    a_y, a_1 = sol[:, :m], sol[:, m]
+    c = a_y.sum(axis=0) / a_1.sum()
+    alpha = a_y - np.outer(a_1, c)
+    return X.T @ alpha, c
 
 
 def ridge_primal(sxx: np.ndarray, sxy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
@@ -144,10 +196,11 @@ class RidgeReadout:
         return self
 
     def _reset(self) -> None:
-        # dual regime: X, Y, G are views of the first n rows of buffers grown by doubling,
-        # so adding a trial copies only its own rows (not every stored sample again)
+        # dual regime: X, Y are views of the first n rows of buffers grown by doubling,
+        # so adding a trial copies only its own rows (not every stored sample again);
+        # L is the Cholesky factor of X Xᵀ + λI, None once it could not be extended
         self._stats: dict[str, Any] = {"mode": "dual", "n": 0, "n_features": None,
-                                       "X": None, "Y": None, "G": None, "x_sum": None,
+                                       "X": None, "Y": None, "L": None, "factored": True,
                                        "buffers": None}
         for name in ("coef_", "intercept_", "n_samples_seen_", "solver_"):
             if hasattr(self, name):
@@ -162,24 +215,22 @@ class RidgeReadout:
             # room for as many samples again (a few more trials), never past n_features:
             # beyond it the statistics turn primal
             cap = max(n_new, min(2 * n_new, X.shape[1]))
-            grown = (np.empty((cap, X.shape[1])), np.empty((cap, Y.shape[1])),
-                     np.empty((cap, cap)))
+            grown = (np.empty((cap, X.shape[1])), np.empty((cap, Y.shape[1])))
             if bufs is not None:
                 grown[0][:n_old] = st["X"]
                 grown[1][:n_old] = st["Y"]
-                grown[2][:n_old, :n_old] = st["G"]
-            else:
-                st["x_sum"] = np.zeros(X.shape[1])
             bufs = st["buffers"] = grown
-        xb, yb, gb = bufs
+        xb, yb = bufs
+        if st["factored"]:
+            # cross.T is (n_old, k) and Fortran-ordered, as LAPACK wants it
+            cross = X @ xb[:n_old].T
+            block = X @ X.T
+            block[np.diag_indices_from(block)] += float(self.ridge)
+            st["L"] = extend_cholesky(st["L"], cross.T, block)
+            st["factored"] = st["L"] is not None
         xb[n_old:n_new] = X
         yb[n_old:n_new] = Y
-        cross = X @ xb[:n_old].T
-        gb[n_old:n_new, :n_old] = cross
-        gb[:n_old, n_old:n_new] = cross.T
-        gb[n_old:n_new, n_old:n_new] = X @ X.T
-        st["x_sum"] += X.sum(axis=0)
-        st["X"], st["Y"], st["G"] = xb[:n_new], yb[:n_new], gb[:n_new, :n_new]
+        st["X"], st["Y"] = xb[:n_new], yb[:n_new]
         st["n"] = n_new
 
     def _to_primal(self) -> None:
@@ -188,8 +239,8 @@ class RidgeReadout:
         m = 1 if self.encoding == "ordinal" else N_STATES
         X, Y = st["X"], st["Y"]
         st.update(mode="primal", sxx=np.zeros((n_feat, n_feat)), sxy=np.zeros((n_feat, m)),
-                  sx=np.zeros(n_feat), sy=np.zeros(m), X=None, Y=None, G=None, x_sum=None,
-                  buffers=None)
+                  sx=np.zeros(n_feat), sy=np.zeros(m), X=None, Y=None, L=None,
+                  factored=False, buffers=None)
         if X is not None:
             st["sxx"] += X.T @ X
             st["sxy"] += X.T @ Y
@@ -198,8 +249,10 @@ class RidgeReadout:
 
     def _solve(self) -> None:
         st = self._stats
-        if st["mode"] == "dual":
-            w, c = ridge_dual(st["X"], st["Y"], float(self.ridge), st["G"], st["x_sum"])
+        if st["mode"] == "dual" and st["factored"]:
+            w, c = ridge_dual_factored(st["X"], st["Y"], st["L"])
+        elif st["mode"] == "dual":  # not positive definite (ridge 0, repeated samples)
+            w, c = ridge_dual(st["X"], st["Y"], float(self.ridge))
         else:
             w, c = ridge_primal(st["sxx"], st["sxy"], st["sx"], st["sy"], st["n"],
                                 float(self.ridge))
