@@ -8,6 +8,7 @@ from graspstate.metrics import (
     confusion,
     iou_appropriate,
     macro_f1,
+    mean,
     score,
     wilson_interval,
 )
@@ -59,3 +60,17 @@ def test_wilson_interval_by_hand_and_bad_counts():
         wilson_interval(10, 9)
     with pytest.raises(ValueError, match="confidence must lie in"):
         wilson_interval(1, 2, confidence=1.0)
+
+
+def test_mean_of_fold_scores_is_the_correctly_rounded_one():
+    from fractions import Fraction
+
+    folds = [1.0, 1.0, 0.8, 0.8]  # IoUs of four folds, two of them one step off
+    assert float(np.mean(folds)) < 0.9  # the running sum lands one ulp low
+    assert mean(folds) == float(sum(map(Fraction, folds)) / 4) == 0.9
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = list(rng.integers(1, 14, 4) / 13)
+        assert mean(v) == float(sum(map(Fraction, v)) / len(v))
+    with pytest.raises(ValueError, match="no values"):
+        mean([])

@@ -10,6 +10,9 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
+
 import numpy as np
 
 from graspstate.states import APPROPRIATE, N_STATES
@@ -62,6 +65,19 @@ def score(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
     """The paper's three figures for one sequence (or several concatenated)."""
     return {"accuracy": accuracy(y_true, y_pred), "f1": macro_f1(y_true, y_pred),
             "iou_appropriate": iou_appropriate(y_true, y_pred)}
+
+
+def mean(values: Iterable[float]) -> float:
+    """Arithmetic mean over a correctly rounded sum (``math.fsum``).
+
+    Averages of fold scores are ratios of small integers; a plain running sum can land one
+    ulp below the exact value (the mean of 0.8, 0.8, 1, 1 would print as
+    0.8999999999999999), which a ``>= 0.9`` check then misreads.
+    """
+    vals = [float(v) for v in values]
+    if not vals:
+        raise ValueError("mean of no values")
+    return math.fsum(vals) / len(vals)
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

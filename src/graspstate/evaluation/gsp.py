@@ -27,7 +27,7 @@ from graspstate.data.trial import Trial
 from graspstate.evaluation.baselines import BASELINES
 from graspstate.evaluation.folds import Split, combination_splits, kfold_splits
 from graspstate.features import FeatureScaler, step_last_indices
-from graspstate.metrics import score
+from graspstate.metrics import mean, score
 from graspstate.predictor.gsp import GraspStatePredictor, labelled_steps
 from graspstate.predictor.params import check_params
 from graspstate.predictor.ridge import decode_scores
@@ -161,12 +161,12 @@ def split_predictions(gsp: GraspStatePredictor, obj: str, train: Sequence[Labell
 
 def _mean_scores(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
     per_trial = [score(truth, pred) for truth, pred in pairs]
-    return {m: float(np.mean([s[m] for s in per_trial])) for m in METRICS}
+    return {m: mean(s[m] for s in per_trial) for m in METRICS}
 
 
 def _summary(split_scores: Sequence[dict[str, float]]) -> dict[str, Any]:
     arr = {m: np.array([s[m] for s in split_scores]) for m in METRICS}
-    out: dict[str, Any] = {m: float(arr[m].mean()) for m in METRICS}
+    out: dict[str, Any] = {m: mean(arr[m]) for m in METRICS}
     out["std"] = {m: float(arr[m].std()) for m in METRICS}
     out["min"] = {m: float(arr[m].min()) for m in METRICS}
     out["n_splits"] = len(split_scores)
@@ -231,11 +231,9 @@ def _across_objects(per_object: Mapping[str, Mapping[str, Any]], baselines: bool
                     ) -> dict[str, Any]:
     if not per_object:
         return {}
-    out: dict[str, Any] = {m: float(np.mean([r[m] for r in per_object.values()]))
-                           for m in METRICS}
+    out: dict[str, Any] = {m: mean(r[m] for r in per_object.values()) for m in METRICS}
     if baselines:
-        out["baselines"] = {b: {m: float(np.mean([r["baselines"][b][m]
-                                                  for r in per_object.values()]))
+        out["baselines"] = {b: {m: mean(r["baselines"][b][m] for r in per_object.values())
                                 for m in METRICS} for b in BASELINES}
     return out
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from graspstate import metrics
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -159,7 +160,7 @@ def _score(jobs: list[_Job], outcomes: dict[str, Outcome], backend: Backend,
                 "accuracy": accuracy(t, p), "f1": macro_f1(t, np.where(p < 0, (t + 1) % 3, p)),
                 "folds": len(folds), "targets_per_fold": n_targets // max(len(folds), 1),
                 "steps": int(t.size), "failed": n_failed}
-    mean = {str(k): {m: float(np.mean([per_object[o][str(k)][m] for o in objects]))
+    mean = {str(k): {m: metrics.mean(per_object[o][str(k)][m] for o in objects)
                      for m in ("accuracy", "f1")} for k in shots}
     return {"backend": backend.name, "model": backend.model, "prompt_version": PROMPT_VERSION,
             "shots": list(shots), "per_object": per_object, "mean": mean,
