@@ -112,6 +112,33 @@ def test_fault_injection_on_the_simulated_robot(trained) -> None:
         assert all(b > a for a, b in zip(rec.commands, rec.commands[1:], strict=False))
 
 
+def test_a_fault_mid_step_scores_the_last_prediction_against_that_step(trained, monkeypatch
+                                                                       ) -> None:
+    # the sensor drops out during step 6: step 6 was commanded but gave no prediction, so
+    # the last prediction (made at step 5) is for step 6, not for the step after it
+    from graspstate.evaluation import stability
+
+    sps = sim_adjuster().samples_per_step
+
+    class UnpluggedDuringStep6(SimRobot):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self.tactile = DropoutSensor(self.tactile, sps * 6 + 5, ConnectionError("gone"))
+
+    monkeypatch.setattr(stability, "SimRobot", UnpluggedDuringStep6)
+    _, model = trained
+    trial = stability.run_closed_loop_sim(model, OBJ, 12345, trial_id="cl-fault")
+    control, gt = trial.extra["control"], trial.extra["ground_truth"]
+    assert control["stop_reason"] == "sensor_fault"
+    assert len(control["commands_N"]) == 7 and len(control["steps"]) == 6
+    assert gt["next_step"]["force_N"] == pytest.approx(control["commands_N"][6])
+    entry = stability.trial_entry(trial)
+    assert len(entry["_truth"]) == len(entry["_pred"]) == 6
+    assert entry["_truth"][:5].tolist() == gt["states"][1:6]
+    # the full step 6 in the replay reaches the state the partial step 6 already shows
+    assert entry["_truth"][5] == gt["states"][6]
+
+
 def test_lower_maximum_is_never_exceeded_on_the_sim(trained) -> None:
     _, model = trained
     robot = SimRobot(OBJ, seed=777)

@@ -268,8 +268,10 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     t_grasp = None if gt["t_grasp_s"] is None else float(gt["t_grasp_s"]) - shift
     t_deform = None if gt["t_deform_s"] is None else float(gt["t_deform_s"]) - shift
     states = ground_truth_states(trial, t_grasp, t_deform)
-    next_state, replay_gt = next_step_truth(get_object(object_name), seed, result.commands_N,
-                                            adjuster)
+    # the steps that gave a prediction: a fault during step k leaves its command in
+    # commands_N without a record, and the last prediction (made at step k − 1) is for step k
+    executed = result.commands_N[:len(result.steps)]
+    next_state, replay_gt = next_step_truth(get_object(object_name), seed, executed, adjuster)
     truth = {**gt, "t_grasp_s": t_grasp, "t_deform_s": t_deform,
              "grasp_step": _first(states, APPROPRIATE, above=True),
              "deform_step": _first(states, 2, above=False),
@@ -278,7 +280,7 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
              "next_step_state": next_state,
              "next_step": {"method": "replay of the same seed and commands, one step further",
                            "force_N": None if next_state is None else
-                           float(adjuster.force_steps_N[len(result.commands_N)]),
+                           float(adjuster.force_steps_N[len(executed)]),
                            "replay_t_grasp_s": None if replay_gt is None else
                            replay_gt["t_grasp_s"],
                            "replay_t_deform_s": None if replay_gt is None else
