@@ -74,3 +74,16 @@ def test_mean_of_fold_scores_is_the_correctly_rounded_one():
         assert mean(v) == float(sum(map(Fraction, v)) / len(v))
     with pytest.raises(ValueError, match="no values"):
         mean([])
+
+
+def test_labels_that_are_not_states_are_refused_where_they_would_be_miscounted():
+    # as index t * 3 + p, truth 2 / prediction -1 would land in the cell truth 1 / pred 2
+    with pytest.raises(ValueError, match=r"y_pred must be states 0\.\.2, got -1"):
+        macro_f1([0, 1, 2], [0, 1, -1])
+    with pytest.raises(ValueError, match=r"y_true must be states 0\.\.2, got 3"):
+        confusion([0, 3], [0, 1])
+    with pytest.raises(ValueError, match=r"integer states, got 0\.6"):
+        accuracy([0, 1], [0.6, 1.4])
+    # a failed prediction (-1) still counts as wrong where no class index is formed
+    assert accuracy([0, 1, 2], [0, 1, -1]) == pytest.approx(2 / 3)
+    assert accuracy(np.array([0.0, 1.0]), np.array([0, 1])) == 1.0

@@ -18,19 +18,35 @@ import numpy as np
 from graspstate.states import APPROPRIATE, N_STATES
 
 
+def _labels(y: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(y).ravel()
+    if arr.dtype.kind not in "iub":
+        as_float = arr.astype(np.float64)
+        if not np.all(np.isfinite(as_float)) or np.any(as_float != np.rint(as_float)):
+            bad = arr[~(np.isfinite(as_float) & (as_float == np.rint(as_float)))][0]
+            raise ValueError(f"{name} must hold integer states, got {bad}")
+    return arr.astype(np.int64)
+
+
 def _pair(y_true: np.ndarray, y_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    t = np.asarray(y_true).ravel()
-    p = np.asarray(y_pred).ravel()
+    t = _labels(y_true, "y_true")
+    p = _labels(y_pred, "y_pred")
     if t.shape != p.shape:
         raise ValueError(f"y_true and y_pred differ in length: {t.shape[0]} != {p.shape[0]}")
     if t.size == 0:
         raise ValueError("metrics need at least one step")
-    return t.astype(np.int64), p.astype(np.int64)
+    return t, p
 
 
 def confusion(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int = N_STATES) -> np.ndarray:
-    """Confusion matrix C[i, j] = number of steps with truth i predicted as j."""
+    """Confusion matrix C[i, j] = number of steps with truth i predicted as j (both must be
+    states 0..n_classes − 1; accuracy and IoU also take other integers, e.g. −1 for a
+    prediction that failed, as wrong)."""
     t, p = _pair(y_true, y_pred)
+    for name, arr in (("y_true", t), ("y_pred", p)):
+        out = (arr < 0) | (arr >= n_classes)
+        if out.any():
+            raise ValueError(f"{name} must be states 0..{n_classes - 1}, got {int(arr[out][0])}")
     return np.bincount(t * n_classes + p, minlength=n_classes * n_classes).reshape(
         n_classes, n_classes)
 
