@@ -305,9 +305,15 @@ def _run_import_rosbag(args: argparse.Namespace, out: Output) -> int:
     try:
         trials = read_rosbag(args.bag, topics, object_name=args.object,
                              trial_id=args.trial_id, camera_dir=scratch)
+        created = not (args.dataset / "dataset.json").exists()
         ds = Dataset.create(args.dataset)
-        ds.add_trials(trials, sources=[f"{args.bag}#{t.trial_id}" for t in trials],
-                      move_camera=True)
+        try:
+            ds.add_trials(trials, sources=[f"{args.bag}#{t.trial_id}" for t in trials],
+                          move_camera=True)
+        except BaseException:
+            if created:  # leave no empty dataset behind, as import csv / xela do
+                shutil.rmtree(args.dataset, ignore_errors=True)
+            raise
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     payload = {"dataset": str(args.dataset), "bag": str(args.bag), "imported": len(trials),

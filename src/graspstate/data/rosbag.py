@@ -9,7 +9,10 @@ A topics file (JSON) says which topic carries what::
      "steps":   {"topic": "/force_step"},
      "camera":  {"topic": "/hand_camera/image_raw"},   # optional
      "force_steps_N": [0.1, 0.2, ..., 1.4],            # optional, default 0.1..1.4
-     "time": "bag"}                                    # or "header"
+     "time": "bag",                                    # or "header"
+     "final_step_max_duration": 1.5,                   # optional, see below; null = off
+     "release_force_fraction": 0.5,                    # optional, see below; null = off
+     "header_offset_tolerance_s": 0.2}                 # optional, see below
 
 - ``tactile``: ``xela_server_ros/SensStream`` (ROS 1) or ``xela_server_ros2/msg/SensStream``
   (ROS 2), the message XELA's ROS node publishes on ``/xServTopic``: ``SensorFull[] sensors``,
@@ -23,15 +26,38 @@ A topics file (JSON) says which topic carries what::
   ``"wrench.force.x"``/``y``/``z``); ``"scale"`` multiplies, ``"abs": true`` takes |f|.
 - ``steps``: force-step markers. An integer message (``std_msgs/Int8..Int64``,
   ``UInt8..UInt64``) is the step index; a ``Float32``/``Float64`` is the commanded force,
-  mapped to the nearest force step (within half a step). A marker lower than the previous
-  one starts a new trial, so one bag may hold several ramps.
+  mapped to the nearest force step (within half a step). A marker off the ladder -- a
+  negative index, or a commanded force more than half a step below the first force step or
+  above the last (e.g. the 0 N release command after a ramp) -- means "no step": it ends
+  the current ramp, and tactile samples until the next marker on the ladder are dropped. A
+  commanded force between two rungs but near neither is an error. A marker lower than the
+  previous one starts a new trial, so one bag may hold several ramps.
 - ``camera``: ``sensor_msgs/Image`` (``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``, ``mono8``) or
-  ``sensor_msgs/CompressedImage`` (JPEG or PNG), written to the trial's ``camera.mp4``.
+  ``sensor_msgs/CompressedImage`` (JPEG or PNG), written to the trial's ``camera.mp4``. A
+  configured camera topic with no frame inside a ramp is an error (leave ``camera`` out to
+  import without video).
 
 Each tactile message is one sample. Its force is the newest force message at or before it
 and its step the newest marker at or before it (samples before the first marker or force are
-dropped). Times are the bag's receive times (``"time": "header"`` uses ``header.stamp``
-where the message has one), shifted so that each trial starts at 0 s; camera frame times
+dropped). Every step but the last of a ramp ends at the next marker. XELA publishes
+continuously, so the last step is ended, at the earliest of:
+
+- an off-ladder marker (the release command), or the end of the bag;
+- ``final_step_max_duration`` (default :data:`FINAL_STEP_MAX_DURATION`, 1.5) times the
+  ramp's median step duration after the last step's first sample (only when the ramp has at
+  least two steps before it is cut; step durations are measured between the first samples
+  of consecutive steps);
+- the first sample at which the measured force, having reached ``release_force_fraction``
+  (default :data:`RELEASE_FORCE_FRACTION`, 0.5) times the first force step
+  (``force_steps_N[0]``) during the last step, falls below it again (the gripper opened).
+
+Times are the bag's receive times. ``"time": "header"`` uses ``header.stamp`` where the
+message has one (camera images, ``WrenchStamped``); XELA's ``SensStream`` and the
+``std_msgs`` messages have none and stay on receive time, so each stamped topic's median
+``header.stamp`` minus receive time must lie within ``header_offset_tolerance_s`` (default
+:data:`HEADER_OFFSET_TOLERANCE_S`, 0.2 s, which allows for camera and transport latency);
+a larger offset (unsynchronised clocks, or stamps left at 0) is an error naming the topic
+and the offset. Times are shifted so that each trial starts at 0 s; camera frame times
 share that shift.
 """
 
@@ -53,6 +79,12 @@ from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial, check_name
 from graspstate.errors import InputError
 
 TOPICS_FORMAT_VERSION = 1
+#: The last step of a ramp ends at most this many median step durations after it starts.
+FINAL_STEP_MAX_DURATION = 1.5
+#: ... or when the measured force falls below this fraction of the first force step.
+RELEASE_FORCE_FRACTION = 0.5
+#: Largest accepted |median(header.stamp - receive time)| of a topic with ``"time": "header"``.
+HEADER_OFFSET_TOLERANCE_S = 0.2
 
 _TAXEL = "uint16 x\nuint16 y\nuint16 z\n"
 _FORCES = "float32 x\nfloat32 y\nfloat32 z\n"
@@ -111,6 +143,9 @@ class TopicMap:
     time_source: str
     object: str | None
     trial_id: str | None
+    final_step_max_duration: float | None = FINAL_STEP_MAX_DURATION
+    release_force_fraction: float | None = RELEASE_FORCE_FRACTION
+    header_offset_tolerance_s: float = HEADER_OFFSET_TOLERANCE_S
 
     @classmethod
     def from_json(cls, doc: Any, *, file: str | Path | None = None) -> TopicMap:
@@ -175,13 +210,30 @@ class TopicMap:
         tid = doc.get("trial_id")
         if tid is not None:
             check_name(tid, file, "trial_id")
+
+        def number(key: str, default: float, low: float, nullable: bool) -> float | None:
+            value = doc.get(key, default)
+            if value is None and nullable:
+                return None
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or value < low:
+                raise InputError(f"must be a number >= {low:g}" + (" or null" if nullable
+                                                                   else ""),
+                                 file=file, field=key, value=value, has_value=True)
+            return float(value)
+
+        max_duration = number("final_step_max_duration", FINAL_STEP_MAX_DURATION, 1.0, True)
+        fraction = number("release_force_fraction", RELEASE_FORCE_FRACTION, 0.0, True)
+        tolerance = number("header_offset_tolerance_s", HEADER_OFFSET_TOLERANCE_S, 0.0, False)
+        assert tolerance is not None
         return cls(tactile_topic=tactile["topic"], left_sensor=sensors[0],
                    right_sensor=sensors[1], force_topic=force["topic"], force_field=force_field,
                    force_scale=float(scale), force_abs=bool(force.get("abs", False)),
                    steps_topic=steps["topic"],
                    camera_topic=camera["topic"] if camera else None,
                    force_steps_N=tuple(float(f) for f in steps_n), time_source=time_source,
-                   object=obj, trial_id=tid)
+                   object=obj, trial_id=tid, final_step_max_duration=max_duration,
+                   release_force_fraction=fraction, header_offset_tolerance_s=tolerance)
 
     @classmethod
     def load(cls, path: str | Path) -> TopicMap:
@@ -196,17 +248,39 @@ class TopicMap:
 
 
 # ----------------------------------------------------------------- decoding
+def _header_ns(msg: Any) -> int | None:
+    """``header.stamp`` in ns, or None when the message has no header."""
+    header = getattr(msg, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is None:
+        return None
+    sec = getattr(stamp, "sec", None)
+    nsec = getattr(stamp, "nanosec", None)
+    if sec is None:  # ROS 1 style
+        sec, nsec = getattr(stamp, "secs", 0), getattr(stamp, "nsecs", 0)
+    return int(sec) * 1_000_000_000 + int(nsec or 0)
+
+
 def _stamp_ns(msg: Any, bag_ns: int, source: str) -> int:
-    if source == "header":
-        header = getattr(msg, "header", None)
-        stamp = getattr(header, "stamp", None)
-        if stamp is not None:
-            sec = getattr(stamp, "sec", None)
-            nsec = getattr(stamp, "nanosec", None)
-            if sec is None:  # ROS 1 style
-                sec, nsec = getattr(stamp, "secs", 0), getattr(stamp, "nsecs", 0)
-            return int(sec) * 1_000_000_000 + int(nsec or 0)
-    return int(bag_ns)
+    stamp = _header_ns(msg) if source == "header" else None
+    return int(bag_ns) if stamp is None else stamp
+
+
+def _check_header_offset(offsets_ns: Sequence[int], topic: str, role: str,
+                         topics: TopicMap, where: str) -> None:
+    """Refuse a header-stamped topic whose stamps are off the bag's receive-time clock."""
+    if not offsets_ns:
+        return
+    median_s = float(np.median(np.asarray(offsets_ns, dtype=np.int64))) / 1e9
+    tol = topics.header_offset_tolerance_s
+    if abs(median_s) > tol:
+        raise InputError(
+            f"with \"time\": \"header\" this topic's header.stamp is {median_s:+.3f} s from "
+            f"the bag's receive time (median over {len(offsets_ns)} messages; tolerance "
+            f"header_offset_tolerance_s={tol:g} s), but the tactile stream has no header and "
+            "stays on receive time: the clocks disagree (unsynchronised machines, or stamps "
+            "not filled in); sync the clocks or use \"time\": \"bag\"",
+            file=where, field=f"{role}.topic", value=topic)
 
 
 def xela_fingertips(msg: Any, left: int, right: int, *, where: str) -> np.ndarray:
@@ -247,17 +321,27 @@ def force_value(msg: Any, msgtype: str, field: str | None, *, where: str) -> flo
                      file=where, field="force.msgtype", value=msgtype)
 
 
-def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where: str) -> int:
+def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where: str,
+               topic: str = "steps") -> int | None:
+    """The force-step index of a marker, or None for a marker off the ladder ("no step")."""
     if msgtype in INT_TYPES:
-        return int(msg.data)
+        k = int(msg.data)
+        return k if k >= 0 else None
     if msgtype in FLOAT_TYPES:
         value = float(msg.data)
         steps = np.asarray(force_steps_N)
-        k = int(np.argmin(np.abs(steps - value)))
         half = (float(np.min(np.diff(steps))) / 2) if steps.size > 1 else abs(steps[0]) / 2
-        if not math.isfinite(value) or abs(steps[k] - value) > half + 1e-9:
-            raise InputError("commanded force is not near any force step", file=where,
+        if not math.isfinite(value):
+            raise InputError(f"commanded force on {topic} is not finite", file=where,
                              field="steps.data", value=value)
+        if value < steps.min() - half - 1e-9 or value > steps.max() + half + 1e-9:
+            return None  # below the first step or above the last: a release / other command
+        k = int(np.argmin(np.abs(steps - value)))
+        if abs(steps[k] - value) > half + 1e-9:
+            raise InputError(f"commanded force on {topic} is between force steps but not "
+                             f"within half a step of any (force_steps_N "
+                             f"{[float(f) for f in steps]})", file=where, field="steps.data",
+                             value=value)
         return k
     raise InputError("step markers must be std_msgs integers or Float32/Float64", file=where,
                      field="steps.msgtype", value=msgtype)
@@ -356,6 +440,8 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
         if not segments:
             raise InputError("no tactile sample after both a force reading and a step marker",
                              file=bag, field="tactile.topic", value=topics.tactile_topic)
+        frame_ns = _camera_times(reader, conns[topics.camera_topic], topics, where) \
+            if topics.camera_topic else None
         trials = []
         cam_root = Path(camera_dir) if camera_dir is not None else Path(
             tempfile.mkdtemp(prefix="graspstate-rosbag-"))
@@ -365,6 +451,16 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
             if topics.camera_topic:
                 camera_path = _write_segment_video(reader, conns[topics.camera_topic], seg,
                                                    topics, cam_root / f"{obj}-{tid}.mp4", where)
+                if camera_path is None:
+                    assert frame_ns is not None
+                    span = (f"its {frame_ns.size} frames span {frame_ns[0] / 1e9:.3f}.."
+                            f"{frame_ns[-1] / 1e9:.3f} s" if frame_ns.size
+                            else "it has no messages")
+                    raise InputError(
+                        f"no camera frame inside trial {tid} ({seg.start_ns / 1e9:.3f}.."
+                        f"{seg.end_ns / 1e9:.3f} s on the {topics.time_source} clock; {span}); "
+                        "leave 'camera' out of the topics file to import without video",
+                        file=bag, field="camera.topic", value=topics.camera_topic)
             trials.append(_segment_trial(seg, obj, tid, topics, camera_path, bag))
         return trials
     finally:
@@ -393,26 +489,34 @@ def _norm_type(msgtype: str) -> str:
 
 def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> list[_Segment]:
     """Read the three streams, then give each tactile sample the newest force and step
-    marker at or before its time (on the chosen clock), and cut ramps where the step drops."""
+    marker at or before its time (on the chosen clock), cut ramps where the step drops or an
+    off-ladder marker arrives, and end each ramp's last step (see the module docstring)."""
     wanted = [conns[topics.tactile_topic], conns[topics.force_topic], conns[topics.steps_topic]]
     force_type = _norm_type(conns[topics.force_topic].msgtype)
     step_type = _norm_type(conns[topics.steps_topic].msgtype)
     forces: list[tuple[int, float]] = []
-    markers: list[tuple[int, int]] = []
+    markers: list[tuple[int, int | None]] = []
     samples: list[tuple[int, np.ndarray]] = []
+    offsets: dict[str, list[int]] = {}
     for conn, bag_ns, raw in reader.messages(connections=wanted):
         msg = reader.deserialize(raw, conn.msgtype)
-        t_ns = _stamp_ns(msg, bag_ns, topics.time_source)
+        stamp = _header_ns(msg) if topics.time_source == "header" else None
+        t_ns = int(bag_ns) if stamp is None else stamp
+        if stamp is not None:
+            offsets.setdefault(conn.topic, []).append(stamp - int(bag_ns))
         if conn.topic == topics.force_topic:
             value = force_value(msg, force_type, topics.force_field, where=where)
             value *= topics.force_scale
             forces.append((t_ns, abs(value) if topics.force_abs else value))
         elif conn.topic == topics.steps_topic:
             markers.append((t_ns, step_index(msg, step_type, topics.force_steps_N,
-                                             where=where)))
+                                             where=where, topic=conn.topic)))
         else:
             samples.append((t_ns, xela_fingertips(msg, topics.left_sensor, topics.right_sensor,
                                                   where=where)))
+    for role, topic in (("tactile", topics.tactile_topic), ("force", topics.force_topic),
+                        ("steps", topics.steps_topic)):
+        _check_header_offset(offsets.get(topic, []), topic, role, topics, where)
     if not forces or not markers or not samples:
         return []
     forces.sort(key=lambda e: e[0])
@@ -423,16 +527,26 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
     s_t = np.asarray([t for t, _ in samples], dtype=np.int64)
     fi = np.searchsorted(f_t, s_t, side="right") - 1   # newest force at or before
     mi = np.searchsorted(m_t, s_t, side="right") - 1   # newest marker at or before
+    # off-ladder markers up to each marker, to see one that no tactile sample fell after
+    off_before = np.cumsum([k is None for _, k in markers])
     segments: list[_Segment] = []
     current: _Segment | None = None
     prev_step: int | None = None
+    prev_m = -1
     for j, (t_ns, tac) in enumerate(samples):
         if fi[j] < 0 or mi[j] < 0:
             continue
-        step = markers[int(mi[j])][1]
-        if prev_step is not None and step < prev_step and current is not None:
-            segments.append(current)
+        m = int(mi[j])
+        step = markers[m][1]
+        released = prev_m >= 0 and off_before[m] != off_before[prev_m]
+        prev_m = m
+        if step is None or released or (prev_step is not None and step < prev_step):
+            if current is not None:
+                segments.append(current)
             current = None
+            prev_step = None
+        if step is None:
+            continue  # "no step": dropped until the next marker on the ladder
         prev_step = step
         if current is None:
             current = _Segment(t_ns, t_ns, [], [], [], [])
@@ -445,7 +559,34 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
         current.end_ns = t_ns
     if current is not None:
         segments.append(current)
-    return [s for s in segments if s.times_ns]
+    segments = [s for s in segments if s.times_ns]
+    for seg in segments:
+        _end_final_step(seg, topics)
+    return segments
+
+
+def _end_final_step(seg: _Segment, topics: TopicMap) -> None:
+    """Cut the samples after the ramp's last step is over (see the module docstring)."""
+    t = np.asarray(seg.times_ns, dtype=np.int64)
+    steps = np.asarray(seg.steps, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, steps[1:] != steps[:-1]])  # first sample of a step
+    last = int(starts[-1])
+    end = t.size
+    if topics.final_step_max_duration is not None and starts.size >= 2:
+        median_ns = float(np.median(np.diff(t[starts])))
+        limit = t[last] + topics.final_step_max_duration * median_ns
+        end = min(end, int(np.searchsorted(t, limit, side="right")))
+    if topics.release_force_fraction is not None:
+        threshold = topics.release_force_fraction * topics.force_steps_N[0]
+        f = np.asarray(seg.forces[last:end], dtype=np.float64)
+        reached = np.flatnonzero(f >= threshold)
+        if reached.size:
+            fell = np.flatnonzero(f[reached[0]:] < threshold)
+            if fell.size:
+                end = min(end, last + int(reached[0]) + int(fell[0]))
+    if end < t.size:
+        del seg.times_ns[end:], seg.forces[end:], seg.steps[end:], seg.tactile[end:]
+        seg.end_ns = seg.times_ns[-1]
 
 
 def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
@@ -465,6 +606,21 @@ def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
                                                "steps": topics.steps_topic,
                                                "camera": topics.camera_topic}}})
     return trial.validate(f"{bag}#{tid}")
+
+
+def _camera_times(reader: Any, conn: Any, topics: TopicMap, where: str) -> np.ndarray:
+    """Sorted frame times (ns, on the chosen clock); checks the header offset."""
+    times: list[int] = []
+    offsets: list[int] = []
+    for c, bag_ns, raw in reader.messages(connections=[conn]):
+        stamp = None
+        if topics.time_source == "header":
+            stamp = _header_ns(reader.deserialize(raw, c.msgtype))
+        if stamp is not None:
+            offsets.append(stamp - int(bag_ns))
+        times.append(int(bag_ns) if stamp is None else stamp)
+    _check_header_offset(offsets, conn.topic, "camera", topics, where)
+    return np.sort(np.asarray(times, dtype=np.int64))
 
 
 def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap, path: Path,

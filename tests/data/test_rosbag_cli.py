@@ -1,0 +1,37 @@
+"""``graspstate import rosbag``: a failed import leaves no new dataset folder behind."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from test_rosbag_segments import T0, BagWriter  # tests/data is on sys.path (rootdir mode)
+
+from graspstate.cli import main
+from graspstate.data.store import Dataset
+
+
+def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    bag = tmp_path / "r.bag"
+    w = BagWriter(bag)
+    w.idle(w.ramp(T0), 5)
+    w.close()
+    topics = tmp_path / "topics.json"
+    topics.write_text('{"object": "cup", "tactile": "/xServTopic", "force": "/grip_force", '
+                      '"steps": "/force_step"}')
+
+    def disk_full(self: Dataset, *a: object, **k: object) -> list[Path]:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Dataset, "add_trials", disk_full)
+    ds = tmp_path / "new_ds"
+    with pytest.raises(OSError):
+        main(["import", "rosbag", str(bag), "--dataset", str(ds), "--topics", str(topics)])
+    assert not ds.exists()
+    # an existing dataset is left alone
+    Dataset.create(tmp_path / "old_ds")
+    with pytest.raises(OSError):
+        main(["import", "rosbag", str(bag), "--dataset", str(tmp_path / "old_ds"),
+              "--topics", str(topics)])
+    assert (tmp_path / "old_ds" / "dataset.json").is_file()
