@@ -195,3 +195,25 @@ def test_failed_import_into_a_new_dataset_leaves_no_folder(tmp_path, src):
     _edit_csv(_signals(src, "trial_02"), lambda ls: _cell(ls, 3, "force_N", "nan"))
     assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "new"), "-q"]) == 2
     assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("name", ["signals.csv", "trial.json"])
+def test_non_utf8_file_names_the_file_and_byte_offset(tmp_path, src, capsys, name):
+    path = src / "rice_ball" / "trial_01" / name
+    data = path.read_bytes()
+    at = data.index(b"1")  # a digit in the header row or in a JSON value
+    path.write_bytes(data[:at] + b"\xb0" + data[at + 1:])  # Latin-1 degree sign
+    code = main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0
+    assert err == (f"error: {path}: byte_offset={at}: not UTF-8 text (byte 0xb0: invalid "
+                   "start byte); save the file as UTF-8")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_files_with_a_byte_order_mark_import(tmp_path, src):
+    for name in ("signals.csv", "trial.json"):
+        path = src / "rice_ball" / "trial_01" / name
+        path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    trials = import_csv(src, tmp_path / "ds")
+    assert [t.trial_id for t in trials] == ["trial_01", "trial_02"]

@@ -106,3 +106,82 @@ def test_written_files_get_ordinary_permissions(tmp_path, make_trial):
             assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask, p
         elif p.is_dir():
             assert stat.S_IMODE(p.stat().st_mode) == 0o777 & ~mask, p
+
+
+def test_copied_trial_folder_is_refused_not_loaded_under_the_wrong_id(tmp_path, make_trial):
+    import shutil
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(trial_id="trial_01", annotate=False)])
+    shutil.copytree(ds.trial_dir("rice_ball", "trial_01"), ds.trial_dir("rice_ball", "trial_02"))
+    meta = ds.trial_dir("rice_ball", "trial_02") / "trial.json"
+    with pytest.raises(InputError, match="does not match the folder name 'trial_02'") as exc:
+        ds.load("rice_ball", "trial_02")
+    assert exc.value.file == str(meta)
+    assert exc.value.field == "trial_id" and exc.value.value == "trial_01"
+    with pytest.raises(InputError, match="trial_id='trial_01'"):
+        ds.add_annotation("rice_ball", "trial_02", Annotation(1.0, 2.0, "supervisor:x:y", "m"))
+    assert ds.annotations("rice_ball", "trial_01") == []
+    # The object folder is checked too.
+    shutil.copytree(ds.root / "rice_ball", ds.root / "sushi")
+    with pytest.raises(InputError, match="object='rice_ball': does not match the folder name"):
+        ds.load("sushi", "trial_01")
+
+
+def _drop_key(key):
+    def edit(folder):
+        meta = folder / "trial.json"
+        doc = json.loads(meta.read_text())
+        del doc[key]
+        meta.write_text(json.dumps(doc))
+    return edit
+
+
+def _write(name, data):
+    return lambda folder: (folder / name).write_bytes(data)
+
+
+def _truncate_npz(folder):
+    path = folder / "samples.npz"
+    path.write_bytes(path.read_bytes()[:200])
+
+
+def _npy_not_npz(folder):
+    np.save(folder / "x.npy", np.zeros(3))
+    (folder / "x.npy").replace(folder / "samples.npz")
+
+
+BROKEN_TRIALS = [
+    ("missing tactile_units", _drop_key("tactile_units"), "trial.json",
+     "tactile_units: missing field"),
+    ("missing force_steps_N", _drop_key("force_steps_N"), "trial.json",
+     "force_steps_N: missing field"),
+    ("missing samples.npz", lambda f: (f / "samples.npz").unlink(), "samples.npz",
+     "missing file"),
+    ("garbage samples.npz", _write("samples.npz", b"not a zip file at all"), "samples.npz",
+     "corrupt or unreadable .npz"),
+    ("truncated samples.npz", _truncate_npz, "samples.npz", "corrupt or unreadable .npz"),
+    ("zip without npy inside", _write("samples.npz", b"PK\x05\x06" + b"\0" * 18),
+     "samples.npz", "missing array"),
+    ("single .npy as samples.npz", _npy_not_npz, "samples.npz", "not an .npz archive"),
+    ("non-UTF-8 trial.json", _write("trial.json", b'{"object": "r\xe9"}'), "trial.json",
+     "byte_offset=13: not UTF-8"),
+]
+
+
+@pytest.mark.parametrize(("name", "edit", "file", "message"), BROKEN_TRIALS,
+                         ids=[b[0] for b in BROKEN_TRIALS])
+def test_broken_trial_files_give_one_named_error_line(tmp_path, make_trial, capsys, name,
+                                                      edit, file, message):
+    from graspstate.cli import main
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    folder = ds.trial_dir("rice_ball", "trial_01")
+    edit(folder)
+    with pytest.raises(InputError, match=message) as exc:
+        ds.load("rice_ball", "trial_01")
+    assert exc.value.file == str(folder / file)
+    assert main(["dataset", "info", str(ds.root)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and err.count("\n") == 0 and file in err

@@ -5,7 +5,13 @@ import pytest
 
 from graspstate.cli import main
 from graspstate.data.store import Dataset
-from graspstate.data.xela import XELA_COLUMNS, read_xela_sensor_csv, xela_trial
+from graspstate.data.xela import (
+    XELA_COLUMNS,
+    read_episode_rate,
+    read_xela_log,
+    read_xela_sensor_csv,
+    xela_trial,
+)
 from graspstate.errors import InputError
 from graspstate.features import FeatureScaler, raw_step_features
 
@@ -36,29 +42,152 @@ def test_real_xela_recordings_import_and_give_finite_features(tmp_path, xela_sam
     assert max(r[:, :2].max() for r in raw) > 500
 
 
-def _write_log(path, n=40, time_col=None, seed=0):
+T0 = 1_700_000_000.0  # a logger's wall-clock (Unix) time
+
+
+def _write_log(path, n=40, time_col=None, seed=0, t0=T0):
     rng = np.random.default_rng(seed)
     data = 37400 + rng.normal(0, 2, (n, 48))
     header = list(XELA_COLUMNS)
     if time_col:
         header = [time_col, *header]
-        data = np.column_stack([100.0 + np.arange(n) * 0.025, data])
-    np.savetxt(path, data, delimiter=",", header=",".join(header), comments="")
+        data = np.column_stack([t0 + np.arange(n) * 0.025, data])
+    np.savetxt(path, data, delimiter=",", header=",".join(header), comments="", fmt="%.6f")
+    return path
+
+
+def _write_force(path, t, force, step=None):
+    cols, header = [t, force], "time_s,force_N"
+    if step is not None:
+        cols, header = [*cols, step], header + ",step"
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=header, comments="",
+               fmt="%.6f")
     return path
 
 
 def test_time_column_and_force_log(tmp_path):
+    # Both loggers stamp rows with the same absolute clock; the force log starts 1 s early.
     left = _write_log(tmp_path / "l.csv", time_col="timestamp")
     right = _write_log(tmp_path / "r.csv", time_col="timestamp", seed=1)
-    force = tmp_path / "force.csv"
-    t = np.arange(40) * 0.025
-    steps = np.minimum(np.arange(40) // 10, 3)
-    np.savetxt(force, np.column_stack([t, 0.1 * (steps + 1), steps]), delimiter=",",
-               header="time_s,force_N,step", comments="")
+    t = T0 - 1.0 + np.arange(80) * 0.025
+    steps = np.clip((np.arange(80) - 40) // 10, 0, 3)
+    force = _write_force(tmp_path / "force.csv", t, 0.1 * (steps + 1), steps)
     trial = xela_trial(left, right, object="cup", trial_id="t1", force_log=force,
                        force_steps_N=(0.1, 0.2, 0.3, 0.4))
     assert trial.time_s[0] == 0.0 and trial.n_steps == 4
+    np.testing.assert_array_equal(trial.step, np.arange(40) // 10)
     np.testing.assert_allclose(trial.force_N[trial.step == 2], 0.3)
+
+
+def test_force_log_on_another_clock_is_refused(tmp_path):
+    left = _write_log(tmp_path / "l.csv", time_col="timestamp")
+    right = _write_log(tmp_path / "r.csv", time_col="timestamp", seed=1)
+    t = np.arange(40) * 0.025  # relative seconds, not the loggers' clock
+    force = _write_force(tmp_path / "force.csv", t, np.full(40, 0.1))
+    with pytest.raises(InputError, match=r"force log spans .* tactile samples span 0\.\.0\.975"
+                       ) as exc:
+        xela_trial(left, right, object="cup", trial_id="t1", force_log=force,
+                   force_steps_N=(0.1, 0.2))
+    assert exc.value.file == str(force) and exc.value.field == "time_s"
+    # A force log that ends before the tactile logs do is refused too.
+    short = _write_force(tmp_path / "short.csv", T0 + t[:30], np.full(30, 0.1))
+    with pytest.raises(InputError, match="must cover the whole recording") as exc:
+        xela_trial(left, right, object="cup", trial_id="t1", force_log=short,
+                   force_steps_N=(0.1, 0.2))
+    assert exc.value.file == str(short) and exc.value.field == "time_s"
+
+
+def _ramp_force_log(path, gain=1.0, spike_at=None, untouched_rows=0):
+    """100 Hz force log of 4 commanded steps of 2.5 s, measured force = gain x command; the
+    first ``untouched_rows`` read ~0 N (the fingers still closing) and so do the rows after
+    the ramp (released)."""
+    t = np.arange(0, 10.5, 0.01)
+    cmd = np.asarray([0.1, 0.2, 0.3, 0.4])[np.minimum((t // 2.5).astype(int), 3)]
+    measured = gain * cmd + np.random.default_rng(3).normal(0, 0.002, t.size)
+    measured[:untouched_rows] = np.abs(measured[:untouched_rows] - gain * 0.1)
+    measured[t >= 10.0] = 0.003
+    if spike_at is not None:
+        measured[spike_at] += 0.15
+    return _write_force(path, t, measured)
+
+
+@pytest.mark.parametrize(("gain", "untouched_rows"),
+                         [(0.98, 0), (1.02, 0), (1.1, 0), (0.9, 0), (1.0, 60)])
+def test_force_log_without_steps_takes_the_nearest_commanded_step(tmp_path, gain,
+                                                                  untouched_rows):
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    force = _ramp_force_log(tmp_path / "force.csv", gain, untouched_rows=untouched_rows)
+    trial = xela_trial(left, right, object="cup", trial_id="t", rate_hz=40,
+                       force_log=force, force_steps_N=(0.1, 0.2, 0.3, 0.4))
+    assert trial.n_steps == 4
+    np.testing.assert_array_equal(trial.step, np.arange(400) // 100)
+
+
+def test_force_log_rows_off_the_steps_name_the_row_and_value(tmp_path):
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    steps = (0.1, 0.2, 0.3, 0.4)
+    spike = _ramp_force_log(tmp_path / "spike.csv", 0.98, spike_at=250)  # 0.196 -> ~0.35
+    with pytest.raises(InputError, match=r"contiguous and in order.*\(row 252\)") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=spike,
+                   force_steps_N=steps)
+    assert exc.value.file == str(spike) and exc.value.field == "force_N"
+    assert exc.value.value == pytest.approx(0.196 + 0.15, abs=0.01)
+    off = _ramp_force_log(tmp_path / "off.csv", 1.3)  # 0.4 x 1.3 = 0.52: no step near it
+    with pytest.raises(InputError, match=r"half a step.*\(row 752;") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=off,
+                   force_steps_N=steps)
+    assert exc.value.file == str(off) and exc.value.field == "force_N"
+    assert exc.value.value == pytest.approx(0.52, abs=0.01)
+
+
+def _episode(folder, n=40, seed=0):
+    folder.mkdir()
+    _write_log(folder / "xela_sensor1.csv", n=n, seed=seed)
+    _write_log(folder / "xela_sensor2.csv", n=n, seed=seed + 1)
+    (folder / "meta_data.csv").write_text("frequency_hz\n40\n")
+    return folder
+
+
+def test_one_force_log_for_several_episodes_is_refused(tmp_path, capsys):
+    eps = [_episode(tmp_path / f"ep{i}", seed=2 * i) for i in (1, 2)]
+    force = _write_force(tmp_path / "force.csv", np.arange(40) * 0.025, np.full(40, 0.1))
+    ds = tmp_path / "ds"
+    code = main(["import", "xela", *map(str, eps), "--object", "cup", "--dataset", str(ds),
+                 "--force-log", str(force), "--force-steps", "0.1,0.2", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0
+    assert "--force-log=" in err and "force.csv" in err and "2 episodes" in err
+    assert not ds.exists()
+    # One episode with its own force log is fine.
+    assert main(["import", "xela", str(eps[0]), "--object", "cup", "--dataset", str(ds),
+                 "--force-log", str(force), "--force-steps", "0.1,0.2", "-q"]) == 0
+
+
+def test_non_utf8_logs_name_the_file_and_byte_offset(tmp_path):
+    left = _write_log(tmp_path / "l.csv")
+    data = left.read_bytes()
+    at = data.index(b"\n") + 5
+    left.write_bytes(data[:at] + b"\xff" + data[at + 1:])
+    with pytest.raises(InputError, match=f"byte_offset={at}: not UTF-8") as exc:
+        read_xela_sensor_csv(left)
+    assert exc.value.file == str(left)
+    meta = tmp_path / "meta_data.csv"
+    meta.write_bytes(b"frequency_hz,operator\n40,J\xf6rg\n")  # Latin-1 o-umlaut at 26
+    with pytest.raises(InputError, match="byte_offset=26: not UTF-8") as exc:
+        read_episode_rate(meta)
+    assert exc.value.file == str(meta)
+
+
+def test_byte_order_mark_before_the_time_column_is_ignored(tmp_path):
+    left = _write_log(tmp_path / "l.csv", time_col="timestamp")
+    left.write_bytes(b"\xef\xbb\xbf" + left.read_bytes())
+    meta = tmp_path / "meta_data.csv"
+    meta.write_bytes(b"\xef\xbb\xbffrequency_hz\n40\n")
+    log = read_xela_log(left)
+    assert log.time_s is not None and log.time_s[-1] == pytest.approx(0.975)
+    assert read_episode_rate(meta) == 40.0
 
 
 def test_xela_errors_name_the_problem(tmp_path):

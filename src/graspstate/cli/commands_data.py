@@ -91,6 +91,10 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
     else:
         if not args.episodes:
             raise InputError("give episode folders or --left/--right", field="episodes")
+        if args.force_log is not None and len(args.episodes) > 1:
+            raise InputError(f"one force log cannot serve {len(args.episodes)} episodes; "
+                             "import each episode separately with its own --force-log",
+                             field="--force-log", value=str(args.force_log))
         for ep in args.episodes:
             meta = ep / "meta_data.csv"
             rate = args.rate_hz if args.rate_hz else (

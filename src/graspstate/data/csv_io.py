@@ -19,6 +19,7 @@ import numpy as np
 
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
 from graspstate.data.store import Dataset
+from graspstate.data.tabular import read_numeric_csv, read_text
 from graspstate.data.trial import (
     AXES,
     DEFAULT_FORCE_STEPS_N,
@@ -89,7 +90,7 @@ def read_trial_folder(folder: str | Path) -> Trial:
 
 
 def _read_meta(path: Path) -> dict[str, Any]:
-    text = path.read_text(encoding="utf-8")
+    text = read_text(path)
     if not text.strip():
         raise InputError("file is empty", file=path)
     try:
@@ -136,8 +137,6 @@ def _read_meta(path: Path) -> dict[str, Any]:
 
 
 def _read_signals(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
-    from graspstate.data.tabular import read_numeric_csv
-
     header, cols = read_numeric_csv(path, required=SIGNAL_COLUMNS)
     tactile_cols = [c for c in header if c.endswith(("_x", "_y", "_z"))]
     if len(tactile_cols) != 2 * N_TAXELS * 3:  # pragma: no cover - guarded by exact header

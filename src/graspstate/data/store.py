@@ -24,6 +24,8 @@ import os
 import re
 import shutil
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from graspstate.data.atomic import DIR_MODE, atomic_write_bytes, atomic_write_json, file_lock
+from graspstate.data.tabular import read_text
 from graspstate.data.trial import NAME_PATTERN, Annotation, Trial, check_annotation_times
 from graspstate.errors import FormatVersionError, InputError
 
@@ -39,6 +42,7 @@ TRIAL_FORMAT = "graspstate-trial"
 ANNOTATIONS_FORMAT = "graspstate-annotations"
 FORMAT_VERSION = 1
 SAMPLE_ARRAYS = ("time_s", "force_N", "step", "tactile")
+TRIAL_REQUIRED_KEYS = ("object", "trial_id", "tactile_units", "force_steps_N")
 
 
 def _natural_key(name: str) -> list[Any]:
@@ -112,15 +116,11 @@ class Dataset:
             raise InputError("not a graspstate trial", file=meta_path, field="format",
                              value=meta.get("format"), has_value=True)
         _check_version(meta_path, meta)
-        samples_path = folder / "samples.npz"
-        with np.load(samples_path, allow_pickle=False) as npz:
-            missing = [k for k in SAMPLE_ARRAYS if k not in npz.files]
-            if missing:
-                raise InputError("missing array", file=samples_path, field=missing[0])
-            arrays = {k: npz[k] for k in SAMPLE_ARRAYS}
+        _check_trial_meta(meta_path, meta, obj, trial_id)
+        arrays = _read_samples(folder / "samples.npz")
         camera = folder / "camera.mp4"
         trial = Trial(
-            object=meta["object"], trial_id=meta["trial_id"],
+            object=obj, trial_id=trial_id,
             tactile_units=meta["tactile_units"],
             force_steps_N=tuple(meta["force_steps_N"]),
             sensor_model=meta.get("sensor_model", ""), notes=meta.get("notes", ""),
@@ -240,11 +240,49 @@ def _write_annotations(folder: Path, annotations: Iterable[Annotation]) -> None:
         "annotations": [a.to_json() for a in annotations]})
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def _check_trial_meta(path: Path, meta: dict[str, Any], obj: str, trial_id: str) -> None:
+    """Required keys are present and ``object``/``trial_id`` match the trial's folders."""
+    for key in TRIAL_REQUIRED_KEYS:
+        if key not in meta:
+            raise InputError("missing field", file=path, field=key)
+    for key, folder_name in (("object", obj), ("trial_id", trial_id)):
+        if meta[key] != folder_name:
+            raise InputError(f"does not match the folder name {folder_name!r} (a copied or "
+                             "renamed trial folder?); make them agree", file=path, field=key,
+                             value=meta[key], has_value=True)
+    fs = meta["force_steps_N"]
+    if not isinstance(fs, list) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in fs):
+        raise InputError("must be a list of numbers", file=path, field="force_steps_N",
+                         value=fs, has_value=True)
+    for key, kind in (("sensor_model", str), ("notes", str), ("extra", dict)):
+        if key in meta and not isinstance(meta[key], kind):
+            raise InputError(f"must be a JSON {'object' if kind is dict else 'string'}",
+                             file=path, field=key, value=meta[key], has_value=True)
+
+
+def _read_samples(path: Path) -> dict[str, np.ndarray]:
+    """The sample arrays of ``samples.npz``; a missing or corrupt file is an InputError."""
+    if not path.is_file():
+        raise InputError("missing file", file=path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise InputError("not an .npz archive (a single .npy array?)", file=path)
+        with loaded as npz:
+            missing = [k for k in SAMPLE_ARRAYS if k not in npz.files]
+            if missing:
+                raise InputError("missing array", file=path, field=missing[0])
+            return {k: npz[k] for k in SAMPLE_ARRAYS}
+    except InputError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise InputError(f"corrupt or unreadable .npz ({type(exc).__name__}: {exc})",
+                         file=path) from None
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    text = read_text(path)
     if not text.strip():
         raise InputError("file is empty", file=path)
     try:

@@ -2,13 +2,41 @@
 
 from __future__ import annotations
 
+import codecs
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
 from graspstate.errors import InputError
+
+
+def read_text(path: str | Path) -> str:
+    """A text file's contents, decoded as UTF-8 (a leading byte-order mark is dropped).
+
+    Unreadable files and bytes that are not UTF-8 raise :class:`InputError` naming the file
+    and, for a decode error, the byte offset and the offending byte.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    try:
+        return data[skip:].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        offset = skip + exc.start
+        raise InputError(f"not UTF-8 text (byte 0x{data[offset]:02x}: {exc.reason}); "
+                         "save the file as UTF-8", file=path, field="byte_offset",
+                         value=offset) from None
+
+
+def csv_rows(path: str | Path) -> list[list[str]]:
+    """Every row of a CSV file read with :func:`read_text` (no type conversion)."""
+    return list(csv.reader(io.StringIO(read_text(path), newline="")))
 
 
 def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
@@ -21,53 +49,46 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
     NaN/inf are errors naming the row (1-based, header is row 1) and the column.
     """
     path = Path(path)
+    text = read_text(path)
+    if not text.strip():
+        raise InputError("file is empty", file=path)
+    reader = csv.reader(io.StringIO(text, newline=""))
     try:
-        fh = open(path, newline="", encoding="utf-8")  # noqa: SIM115
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
-    with fh:
-        if not fh.read(4096).strip() and not fh.read(1):
-            raise InputError("file is empty", file=path)
-        fh.seek(0)
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise InputError("file is empty", file=path) from None
-        header = [h.strip() for h in header]
-        if header and header[0].startswith("\ufeff"):
-            header[0] = header[0][1:]
-        dup = {h for h in header if header.count(h) > 1}
-        if dup:
-            raise InputError("duplicate column", file=path, field=sorted(dup)[0])
-        if required is not None:
-            missing = [c for c in required if c not in header]
-            if missing:
-                raise InputError(f"missing column ({len(missing)} missing)", file=path,
-                                 field=missing[0])
-            if exact:
-                extra = [c for c in header if c not in required and c not in optional]
-                if extra:
-                    raise InputError("unexpected column", file=path, field=extra[0])
-        rows: list[list[float]] = []
-        for line_no, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != len(header):
-                raise InputError(f"row {line_no} has {len(row)} values, header has "
-                                 f"{len(header)}", file=path, field="row", value=line_no)
-            values = []
-            for name, cell in zip(header, row, strict=True):
-                try:
-                    v = float(cell)
-                except ValueError:
-                    raise InputError(f"not a number (row {line_no})", file=path, field=name,
-                                     value=cell) from None
-                if not math.isfinite(v):
-                    raise InputError(f"non-finite value (row {line_no})", file=path,
-                                     field=name, value=cell)
-                values.append(v)
-            rows.append(values)
+        header = next(reader)
+    except StopIteration:
+        raise InputError("file is empty", file=path) from None
+    header = [h.strip() for h in header]
+    dup = {h for h in header if header.count(h) > 1}
+    if dup:
+        raise InputError("duplicate column", file=path, field=sorted(dup)[0])
+    if required is not None:
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise InputError(f"missing column ({len(missing)} missing)", file=path,
+                             field=missing[0])
+        if exact:
+            extra = [c for c in header if c not in required and c not in optional]
+            if extra:
+                raise InputError("unexpected column", file=path, field=extra[0])
+    rows: list[list[float]] = []
+    for line_no, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise InputError(f"row {line_no} has {len(row)} values, header has "
+                             f"{len(header)}", file=path, field="row", value=line_no)
+        values = []
+        for name, cell in zip(header, row, strict=True):
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputError(f"not a number (row {line_no})", file=path, field=name,
+                                 value=cell) from None
+            if not math.isfinite(v):
+                raise InputError(f"non-finite value (row {line_no})", file=path,
+                                 field=name, value=cell)
+            values.append(v)
+        rows.append(values)
     if not rows:
         raise InputError("file has a header but no data rows", file=path)
     table = np.asarray(rows, dtype=np.float64)

@@ -4,21 +4,23 @@ txl16_z`` (raw Hall-effect counts, taxel 1 top-left, row by row), an optional ti
 even rate (``--rate-hz``, or ``frequency_hz`` of an episode's ``meta_data.csv``).
 
 XELA logs carry no grip force. A trial needs one, so the importer either reads a force log
-(``time_s, force_N[, step]``, interpolated to the tactile rows; steps from its ``step``
-column or from the force steps it crosses) or, with ``commanded_ramp=True``, splits the
-recording into equal-duration steps and records each step's *commanded* force, saying so in
-the trial's notes.
+(``time_s, force_N[, step]`` on the tactile loggers' clock, interpolated to the tactile rows;
+steps from its ``step`` column or, without one, each row's nearest commanded force step,
+within half a step) or, with ``commanded_ramp=True``, splits the recording into
+equal-duration steps and records each step's *commanded* force, saying so in the trial's
+notes. Without a time column the force log's ``time_s`` counts from the first tactile row.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from graspstate.data.tabular import read_numeric_csv
+from graspstate.data.tabular import csv_rows, read_numeric_csv, read_text
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial
 from graspstate.errors import InputError
 
@@ -28,19 +30,24 @@ TIME_COLUMNS = ("time_s", "time", "timestamp")
 
 @dataclass(frozen=True)
 class XelaLog:
-    """One sensor's rows: raw counts (N, 16, 3) and, if the file had one, times (N,)."""
+    """One sensor's rows: raw counts (N, 16, 3) and, if the file had one, times (N,).
+
+    ``time_s`` starts at 0; ``t0_s`` is the file's first timestamp (0 without a time column),
+    so ``time_s + t0_s`` is the logger's own clock.
+    """
 
     counts: np.ndarray
     time_s: np.ndarray | None
     path: Path
+    t0_s: float = 0.0
 
 
 def read_xela_log(path: str | Path) -> XelaLog:
     path = Path(path)
     if not path.is_file():
         raise InputError("no such file", file=path)
-    with open(path, newline="", encoding="utf-8") as fh:
-        header = next(csv.reader(fh), None)
+    rows = csv_rows(path)
+    header = rows[0] if rows else None
     if header is None:
         raise InputError("file is empty", file=path)
     header = [h.strip() for h in header]
@@ -53,13 +60,15 @@ def read_xela_log(path: str | Path) -> XelaLog:
     n = cols["txl1_x"].shape[0]
     counts = np.column_stack([cols[c] for c in XELA_COLUMNS]).reshape(n, N_TAXELS, 3)
     times = None
+    t0 = 0.0
     if time_cols:
-        times = cols[time_cols[0]] - cols[time_cols[0]][0]
+        t0 = float(cols[time_cols[0]][0])
+        times = cols[time_cols[0]] - t0
         bad = np.flatnonzero(np.diff(times) <= 0)
         if bad.size:
             raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
                              field=time_cols[0], value=float(cols[time_cols[0]][bad[0] + 1]))
-    return XelaLog(counts, times, path)
+    return XelaLog(counts, times, path, t0)
 
 
 def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
@@ -70,8 +79,7 @@ def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
 def read_episode_rate(meta_path: str | Path) -> float:
     """``frequency_hz`` of an episode's ``meta_data.csv``."""
     meta_path = Path(meta_path)
-    with open(meta_path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = list(csv.DictReader(io.StringIO(read_text(meta_path), newline="")))
     if not rows or "frequency_hz" not in rows[0]:
         raise InputError("missing column", file=meta_path, field="frequency_hz")
     try:
@@ -109,7 +117,7 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
         raise InputError("give a force log or commanded_ramp, not both", field="force_log",
                          value=str(force_log))
     if force_log is not None:
-        force, step = _force_from_log(Path(force_log), time_s, force_steps_N)
+        force, step = _force_from_log(Path(force_log), time_s, force_steps_N, lg.t0_s)
         note = notes
     elif commanded_ramp:
         k = len(force_steps_N)
@@ -131,23 +139,93 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
     return trial.validate(lg.path)
 
 
-def _force_from_log(path: Path, time_s: np.ndarray,
-                    force_steps_N: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, ...],
+                    t0_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Force (interpolated) and step of each tactile sample from a force log.
+
+    The force log is on the tactile logger's clock: ``t0_s`` (the left log's first timestamp)
+    is subtracted from its ``time_s`` just as it was from the tactile times.
+    """
     _, cols = read_numeric_csv(path, required=["time_s", "force_N"], optional=("step",))
-    t = cols["time_s"]
-    bad = np.flatnonzero(np.diff(t) <= 0)
+    raw_t = cols["time_s"]
+    bad = np.flatnonzero(np.diff(raw_t) <= 0)
     if bad.size:
         raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
-                         field="time_s", value=float(t[bad[0] + 1]))
+                         field="time_s", value=float(raw_t[bad[0] + 1]))
+    t = raw_t - t0_s
+    tol = 1e-6  # s: rounding of large wall-clock stamps after subtracting t0_s
+    if t[0] > time_s[0] + tol or t[-1] < time_s[-1] - tol:
+        end = float(raw_t[0]) if t[0] > time_s[0] + tol else float(raw_t[-1])
+        raise InputError(
+            f"force log spans {t[0]:.6g}..{t[-1]:.6g} s but the tactile samples span "
+            f"{time_s[0]:.6g}..{time_s[-1]:.6g} s (both relative to the left log's first "
+            f"timestamp {t0_s:.6f}); the force log must cover the whole recording on the "
+            "same clock as the tactile logs", file=path, field="time_s", value=end)
     force = np.interp(time_s, t, cols["force_N"])
+    # The force row in effect at each sample: the newest at or before it.
+    idx = np.clip(np.searchsorted(t, time_s + tol, side="right") - 1, 0, t.size - 1)
+    lo, hi = int(idx[0]), int(idx[-1]) + 1  # rows that set a step of this recording
     if "step" in cols:
-        idx = np.clip(np.searchsorted(t, time_s, side="right") - 1, 0, t.size - 1)
-        step = cols["step"][idx]
-        if np.any(step != np.round(step)):
-            raise InputError("step must be an integer", file=path, field="step")
-        return force, step.astype(np.int64)
-    # No markers: a sample belongs to the highest force step its force has reached.
-    steps = np.asarray(force_steps_N)
-    reached = np.maximum.accumulate(force)
-    step = np.clip(np.searchsorted(steps, reached + 1e-9, side="right") - 1, 0, steps.size - 1)
-    return force, step.astype(np.int64)
+        row_step = cols["step"]
+        frac = np.flatnonzero(row_step[lo:hi] != np.round(row_step[lo:hi]))
+        if frac.size:
+            r = lo + int(frac[0])
+            raise InputError(f"step must be an integer (row {r + 2})", file=path,
+                             field="step", value=float(row_step[r]))
+        row_step = row_step.astype(np.int64)
+        field, shown = "step", row_step.astype(np.float64)
+    else:
+        row_step = _nearest_steps(path, cols["force_N"], force_steps_N, lo, hi)
+        field, shown = "force_N", cols["force_N"]
+    _check_step_order(path, field, row_step, shown, lo, hi, len(force_steps_N))
+    step = row_step[idx]
+    skipped = np.flatnonzero(np.diff(step) > 1)
+    if skipped.size:
+        j = int(skipped[0]) + 1
+        raise InputError(f"step {int(step[j - 1]) + 1} is shorter than one tactile sample "
+                         f"(sample {j} at {time_s[j]:.6g} s jumps to step {int(step[j])})",
+                         file=path, field=field, value=float(shown[idx[j]]))
+    return force, step
+
+
+def _nearest_steps(path: Path, force: np.ndarray, force_steps_N: tuple[float, ...],
+                   lo: int, hi: int) -> np.ndarray:
+    """Each force row's nearest commanded step; rows lo..hi-1 must be within half a step.
+
+    Rows more than half a step below the first commanded force (fingers not yet touching,
+    or released) carry the step of the row before them (step 0 at the start).
+    """
+    steps = np.asarray(force_steps_N, dtype=np.float64)
+    k = np.argmin(np.abs(force[:, None] - steps[None, :]), axis=1)
+    half = float(np.min(np.diff(steps))) / 2 if steps.size > 1 else abs(float(steps[0])) / 2
+    below = force < steps[0] - half - 1e-9
+    far = np.flatnonzero(~below[lo:hi] & (np.abs(steps[k[lo:hi]] - force[lo:hi])
+                                          > half + 1e-9))
+    if far.size:
+        r = lo + int(far[0])
+        raise InputError(f"not within {half:.6g} N (half a step) of any commanded force step "
+                         f"(row {r + 2}; steps {list(force_steps_N)})", file=path,
+                         field="force_N", value=float(force[r]))
+    # carry the last step in force over the rows below the ladder
+    last = np.where(below, 0, np.arange(force.size))
+    np.maximum.accumulate(last, out=last)
+    return k[last].astype(np.int64)  # a low row 0 is nearest to step 0 itself
+
+
+def _check_step_order(path: Path, field: str, row_step: np.ndarray, shown: np.ndarray,
+                      lo: int, hi: int, n_steps: int) -> None:
+    """Rows lo..hi-1 must start at step 0 and go up one step at a time."""
+    seg = row_step[lo:hi]
+    if seg[0] != 0:
+        raise InputError(f"the recording must start in step 0 but starts in step {seg[0]} "
+                         f"(row {lo + 2})", file=path, field=field, value=float(shown[lo]))
+    jump = np.flatnonzero((np.diff(seg) != 0) & (np.diff(seg) != 1))
+    if jump.size:
+        r = lo + int(jump[0]) + 1
+        raise InputError(f"steps must be contiguous and in order: step {row_step[r - 1]} is "
+                         f"followed by step {row_step[r]} (row {r + 2})", file=path,
+                         field=field, value=float(shown[r]))
+    if seg.max() >= n_steps:
+        r = lo + int(np.argmax(seg))
+        raise InputError(f"more steps than force_steps_N ({n_steps}) (row {r + 2})",
+                         file=path, field=field, value=float(shown[r]))
