@@ -148,8 +148,18 @@ class FeatureScaler:
 
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> FeatureScaler:
-        return cls(np.asarray(obj["low"], dtype=np.float64),
-                   np.asarray(obj["high"], dtype=np.float64))
+        """From :meth:`to_json`; ValueError unless both bounds are N_FEATURES finite numbers
+        with ``high >= low``."""
+        low = np.asarray(obj["low"], dtype=np.float64)
+        high = np.asarray(obj["high"], dtype=np.float64)
+        if low.shape != (N_FEATURES,) or high.shape != (N_FEATURES,):
+            raise ValueError(f"low and high must have {N_FEATURES} values, got "
+                             f"{low.shape} and {high.shape}")
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))
+                and np.all(high >= low)):
+            raise ValueError(f"bounds must be finite with high >= low, got {low.tolist()} "
+                             f"and {high.tolist()}")
+        return cls(low, high)
 
 
 def fit_scaler(trials: Sequence[Trial]) -> FeatureScaler:

@@ -179,6 +179,60 @@ def test_incompatible_version_fails_clearly(tmp_path, trials):
         GraspStatePredictor.load(tmp_path)
 
 
+def _tamper(folder, **arrays):
+    path = folder / "gsp.npz"
+    with np.load(path, allow_pickle=False) as npz:
+        data = {k: npz[k] for k in npz.files}
+    data.update(arrays)
+    np.savez(path, **data)
+
+
+@pytest.mark.parametrize(("name", "make", "message"), [
+    ("obj0_coef", lambda a: a["obj0_coef"][:10], r"obj0_coef: has shape \(10, 1\)"),
+    ("obj0_coef", lambda a: np.hstack([a["obj0_coef"]] * 3), r"expected \(100, 1\)"),
+    ("obj0_intercept", lambda a: np.zeros(3), r"obj0_intercept: has shape \(3,\)"),
+    ("obj0_raw", lambda a: a["obj0_raw"][:, :2], r"obj0_raw: has shape"),
+    ("obj0_lengths", lambda a: a["obj0_lengths"] + 1, "obj0_lengths"),
+    ("obj0_lengths", lambda a: np.array([10, 18, 14]), "states that go back"),
+    ("obj0_states", lambda a: a["obj0_states"] + 3, "obj0_states"),
+    ("obj0_coef", lambda a: np.full_like(a["obj0_coef"], np.nan), "non-finite"),
+])
+def test_tampered_model_arrays_are_refused_on_load(tmp_path, trials, name, make, message):
+    # the streaming kernels do not bounds-check: a short coef read past its end (NaN)
+    GraspStatePredictor(**SMALL).fit("cup", trials[:3]).save(tmp_path / "m")
+    with np.load(tmp_path / "m" / "gsp.npz", allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    _tamper(tmp_path / "m", **{name: make(arrays)})
+    with pytest.raises(InputError, match=message) as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(tmp_path / "m" / "gsp.npz")
+
+
+def test_a_bad_scaler_in_the_model_json_is_refused(tmp_path, trials):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    meta["objects"][0]["scaler"]["low"] = [0.0, 0.0]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=r"objects\[0\]\.scaler.*3 values"):
+        GraspStatePredictor.load(tmp_path / "m")
+
+
+def test_a_shared_reservoir_must_match_the_hyperparameters(tmp_path, trials):
+    from graspstate.predictor.esn import EchoStateNetwork
+
+    other = EchoStateNetwork(n_units=100, leak_rate=0.3)
+    with pytest.raises(ValueError, match=r"leak_rate: predictor 0\.808, reservoir 0\.3"):
+        GraspStatePredictor(**SMALL, esn=other)
+    with pytest.raises(ValueError, match=r"n_units: predictor 628, reservoir 100"):
+        GraspStatePredictor(esn=other)
+    same = EchoStateNetwork(n_units=100, dtype=np.float32)
+    gsp = GraspStatePredictor(**SMALL, esn=same).fit("cup", trials[:3])
+    gsp.save(tmp_path / "m")
+    back = GraspStatePredictor.load(tmp_path / "m")
+    np.testing.assert_array_equal(back.predict(trials[3]), gsp.predict(trials[3]))
+
+
 def test_a_model_saved_before_mirror_fingers_existed_loads_unmirrored(tmp_path, trials):
     """Such a model was trained on the recorded trials only; a later partial_fit must do the
     same, so a missing key reads as false (not the new default)."""

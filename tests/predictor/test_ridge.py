@@ -113,3 +113,13 @@ def test_unfitted_and_shape_errors():
     r = RidgeReadout().fit(*data(10, 4))
     with pytest.raises(ValueError):
         r.partial_fit(np.zeros((2, 5)), np.array([0, 1]))
+
+
+def test_partial_fit_refuses_a_loaded_solution_it_cannot_extend():
+    X, s = data(30, 40, seed=6)
+    fitted = RidgeReadout().fit(X[:20], s[:20])
+    loaded = RidgeReadout().set_solution(fitted.coef_, fitted.intercept_, 20)
+    np.testing.assert_allclose(loaded.decision_function(X), fitted.decision_function(X))
+    with pytest.raises(RuntimeError, match="call fit with all the samples"):
+        loaded.partial_fit(X[20:], s[20:])
+    assert loaded.fit(X, s).n_samples_seen_ == 30

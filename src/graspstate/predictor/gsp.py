@@ -90,6 +90,25 @@ class ObjectReadout:
     trial_ids: list[str] = field(default_factory=list)
 
 
+def _check_shared_esn(esn: EchoStateNetwork, gsp: GraspStatePredictor) -> None:
+    """A reservoir passed in must be the one the predictor's hyperparameters describe: they
+    are what ``save`` writes and ``load`` rebuilds it from."""
+    mine = {"n_units": gsp.n_units, "input_scaling": gsp.input_scaling,
+            "spectral_radius": gsp.spectral_radius, "sparsity": gsp.sparsity,
+            "sparsity_meaning": gsp.sparsity_meaning, "leak_rate": gsp.leak_rate,
+            "seed": gsp.seed, "bias_scaling": gsp.bias_scaling,
+            "input_connectivity": gsp.input_connectivity}
+    theirs = {**esn.hyperparameters(), "n_units": esn.n_units_}
+    diff = [f"{k}: predictor {mine[k]!r}, reservoir {theirs[k]!r}" for k in mine
+            if mine[k] != theirs[k]]
+    if np.dtype(gsp.dtype) != np.dtype(esn.compute_dtype):
+        diff.append(f"dtype: predictor {np.dtype(gsp.dtype).name}, reservoir "
+                    f"{np.dtype(esn.compute_dtype).name}")
+    if diff:
+        raise ValueError("esn does not match the predictor's hyperparameters ("
+                         + "; ".join(diff) + ")")
+
+
 class GraspStatePredictor:
     """ESN + per-object ridge readouts; the paper's hyperparameters are the defaults.
 
@@ -125,6 +144,8 @@ class GraspStatePredictor:
         self.dtype = dtype
         if encoding not in ("ordinal", "onehot"):
             raise ValueError(f"encoding must be 'ordinal' or 'onehot', got {encoding!r}")
+        if esn is not None:
+            _check_shared_esn(esn, self)
         self.esn_ = esn if esn is not None else EchoStateNetwork(
             n_units=n_units, input_scaling=input_scaling, spectral_radius=spectral_radius,
             sparsity=sparsity, leak_rate=leak_rate, seed=seed,

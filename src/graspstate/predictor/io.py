@@ -31,11 +31,12 @@ import scipy.sparse as sp
 from graspstate import __version__
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
 from graspstate.errors import FormatVersionError, InputError
-from graspstate.features import FeatureScaler
+from graspstate.features import N_FEATURES, FeatureScaler
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.gsp import DTYPES, GraspStatePredictor, ObjectReadout
 from graspstate.predictor.params import GSP_KEYS, PRE_KEY_DEFAULTS, check_params
 from graspstate.predictor.ridge import RidgeReadout
+from graspstate.states import N_STATES
 
 MODEL_FORMAT = "graspstate-gsp-model"
 MODEL_FORMAT_VERSION = 1
@@ -126,20 +127,62 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
         raise InputError(f"inconsistent reservoir arrays ({exc})", file=npz_path) from None
     model = GraspStatePredictor(**{k: params[k] for k in GSP_KEYS}, dtype=DTYPES[dt_name],
                                 esn=esn)
+    n_out = 1 if params["encoding"] == "ordinal" else N_STATES
     for i, obj in enumerate(meta.get("objects", [])):
         try:
+            _check_object_arrays(npz_path, arrays, i, n, n_out)
             lengths = arrays[f"obj{i}_lengths"]
             bounds = np.cumsum(lengths)[:-1]
             raw = np.split(arrays[f"obj{i}_raw"], bounds)
             states = np.split(arrays[f"obj{i}_states"].astype(np.int64), bounds)
+            if len(lengths) != len(obj["trial_ids"]):
+                raise InputError(f"{len(lengths)} trial lengths for "
+                                 f"{len(obj['trial_ids'])} trial ids", file=npz_path,
+                                 field=f"obj{i}_lengths", value=lengths.tolist())
+            back = [j for j, s_ in enumerate(states) if np.any(np.diff(s_) < 0)]
+            if back:  # a trial's states never go back (sliding, appropriate, excessive)
+                raise InputError(f"trial {obj['trial_ids'][back[0]]!r} would have states "
+                                 "that go back: the lengths do not split the arrays into "
+                                 "the saved trials", file=npz_path, field=f"obj{i}_lengths",
+                                 value=lengths.tolist())
             readout = RidgeReadout(params["ridge"], params["encoding"]).set_solution(
                 arrays[f"obj{i}_coef"], arrays[f"obj{i}_intercept"], obj["n_samples_seen"])
             entry = ObjectReadout(FeatureScaler.from_json(obj["scaler"]), readout,
                                   list(raw), list(states), list(obj["trial_ids"]))
+        except InputError:
+            raise
         except KeyError as exc:
             raise InputError("missing array or field", file=npz_path, field=str(exc)) from None
+        except ValueError as exc:  # the scaler's bounds in the JSON
+            raise InputError(f"bad scaler ({exc})", file=meta_path,
+                             field=f"objects[{i}].scaler") from None
         model._entries()[obj["name"]] = entry
     active = meta.get("active_object")
     if active is not None and active in model.objects():
         model.use(active)
     return model
+
+
+def _check_object_arrays(path: Path, arrays: dict[str, np.ndarray], i: int, n_units: int,
+                         n_out: int) -> None:
+    """Shapes of one object's saved arrays (the streaming kernels do not bounds-check)."""
+    def need(name: str, ok: bool, expected: str) -> None:
+        if not ok:
+            raise InputError(f"has shape {arrays[name].shape}, expected {expected}", file=path,
+                             field=name)
+
+    coef, icpt = arrays[f"obj{i}_coef"], arrays[f"obj{i}_intercept"]
+    need(f"obj{i}_coef", coef.shape == (n_units, n_out), f"({n_units}, {n_out})")
+    need(f"obj{i}_intercept", icpt.shape == (n_out,), f"({n_out},)")
+    raw, states, lengths = (arrays[f"obj{i}_raw"], arrays[f"obj{i}_states"],
+                            arrays[f"obj{i}_lengths"])
+    need(f"obj{i}_raw", raw.ndim == 2 and raw.shape[1] == N_FEATURES, f"(N, {N_FEATURES})")
+    need(f"obj{i}_lengths", lengths.ndim == 1 and lengths.dtype.kind in "iu"
+         and bool(np.all(lengths >= 0)) and int(lengths.sum()) == raw.shape[0],
+         f"per-trial step counts summing to {raw.shape[0]} (the rows of obj{i}_raw)")
+    need(f"obj{i}_states", states.shape == (raw.shape[0],)
+         and bool(np.all((states >= 0) & (states < N_STATES))),
+         f"({raw.shape[0]},) with states 0..{N_STATES - 1}")
+    for name in (f"obj{i}_coef", f"obj{i}_intercept", f"obj{i}_raw"):
+        if not np.all(np.isfinite(arrays[name])):
+            raise InputError("holds non-finite values", file=path, field=name)

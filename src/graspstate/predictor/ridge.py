@@ -172,6 +172,10 @@ class RidgeReadout:
             raise ValueError(f"X must be (N, n) with N = len(states), got {X.shape}")
         if self.ridge < 0:
             raise ValueError(f"ridge must be >= 0, got {self.ridge}")
+        if getattr(self, "solver_", None) == "loaded":
+            raise RuntimeError("this readout holds a loaded solution without its sufficient "
+                               "statistics; partial_fit cannot add to it: call fit with all "
+                               "the samples")
         if not hasattr(self, "_stats"):
             self._reset()
         if X.shape[0] == 0:
@@ -277,7 +281,8 @@ class RidgeReadout:
 
     def set_solution(self, coef: np.ndarray, intercept: np.ndarray,
                      n_samples_seen: int) -> RidgeReadout:
-        """Install a saved solution (no statistics: the next partial_fit needs a refit)."""
+        """Install a saved solution. It has no statistics, so ``partial_fit`` raises until
+        ``fit`` is called (``GraspStatePredictor`` refits from its stored trials)."""
         self._reset()
         self.coef_ = np.ascontiguousarray(coef, dtype=np.float64)
         self.intercept_ = np.ascontiguousarray(intercept, dtype=np.float64)
