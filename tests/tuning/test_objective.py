@@ -69,6 +69,18 @@ def test_objective_matches_the_reference(tune_dataset, sparsity, mirror):
     assert full_rmse(objective, params) > 0
 
 
+def test_one_objective_scores_sets_that_differ_only_in_the_optional_reservoir_settings(
+        tune_dataset):
+    # the objective keeps the last reservoir; a set that changes only input_connectivity or
+    # bias_scaling must get its own, as a fresh objective would build it
+    seqs = labelled_sequences(list(Dataset(tune_dataset).trials()))
+    shared = PredictabilityObjective(seqs, radius="arpack")
+    for extra in ({}, {"input_connectivity": 0.3}, {"bias_scaling": 0.2}, {}):
+        params = {**SMALL, **extra}
+        fresh = PredictabilityObjective(seqs, radius="arpack")
+        assert full_rmse(shared, params) == full_rmse(fresh, params)
+
+
 def test_cheap_radius_reservoir_is_the_predictors_up_to_the_scale_of_w():
     params = {**SMALL, "n_units": 300}
     exact = EchoStateNetwork(n_units=300, input_scaling=SMALL["input_scaling"],

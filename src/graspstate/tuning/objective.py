@@ -206,8 +206,10 @@ class PredictabilityObjective:
     # ------------------------------------------------------------------ scoring
     def reservoir(self, params: Mapping[str, Any]) -> EchoStateNetwork:
         """The ESN of ``params`` (built once per set and reused by every fold)."""
-        key = tuple(params[k] for k in ("n_units", "input_scaling", "spectral_radius",
-                                        "sparsity", "sparsity_meaning", "leak_rate", "seed"))
+        key = (*(params[k] for k in ("n_units", "input_scaling", "spectral_radius",
+                                     "sparsity", "sparsity_meaning", "leak_rate", "seed")),
+               *(params.get(k, OPTIONAL_PARAMS[k])
+                 for k in ("input_connectivity", "bias_scaling")))
         if self._esn is None or key != self._esn_key:
             self._esn = build_reservoir(params, self.radius, self.dtype)
             self._esn_key = key
