@@ -83,11 +83,11 @@ def test_closed_loop_trial_carries_physics_truth_and_its_own_record(trained) -> 
     # the counterfactual next step: a replay with the closed loop's own sleeps reproduces its
     # physics exactly, and the state it gives is the label of the step after the last one
     nxt = gt["next_step"]
-    if gt["t_grasp_s"] is not None and gt["t_grasp_s"] <= trial.duration_s:
-        assert nxt["replay_t_grasp_s"] == pytest.approx(gt["t_grasp_s"], abs=1e-9)
-    if control["stop_reason"] == "excessive_next":
-        assert gt["next_step_state"] in (0, 1, 2)
-        assert nxt["force_N"] == pytest.approx(control["chosen_force_N"] + 0.1)
+    assert gt["t_grasp_s"] is not None and gt["t_grasp_s"] <= trial.duration_s
+    assert nxt["replay_t_grasp_s"] == pytest.approx(gt["t_grasp_s"], abs=1e-9)
+    assert control["stop_reason"] == "excessive_next"
+    assert gt["next_step_state"] in (0, 1, 2)
+    assert nxt["force_N"] == pytest.approx(control["chosen_force_N"] + 0.1)
     transport = trial.extra["transport"]
     assert transport["attempted"] is True and "slipped" in transport
     assert transport["held_force_N"] > 0

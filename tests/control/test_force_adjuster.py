@@ -77,6 +77,16 @@ def test_sliding_at_the_maximum_is_reported() -> None:
     res = _run(obj, pred)
     assert res.stop_reason == SLIDING_AT_MAXIMUM
     assert res.chosen_force_N == pytest.approx(1.4) and max(obj.commanded) <= 1.4
+    assert not res.holds_object  # it would slip: not lifted
+
+
+def test_excessive_predicted_at_the_first_step_is_not_carried() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(-1.0, -0.5, force_scaler())  # excessive from the start
+    res = _run(obj, pred)
+    assert res.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE
+    assert obj.commanded == [pytest.approx(0.1)] and len(res.steps) == 1
+    assert res.chosen_force_N == pytest.approx(0.1) and not res.holds_object
 
 
 def test_reached_maximum_without_excess() -> None:

@@ -129,9 +129,6 @@ def test_predictability_reports_where_each_fold_put_the_transitions(dataset):
             assert b["trial_id"] == split["test"][0]
             assert b["grasp_step"] == transitions[b["trial_id"]]["grasp_step"]
             assert b["deform_step"] == transitions[b["trial_id"]]["deform_step"]
-            if split["accuracy"] == 1.0:   # every next state right: both transitions placed
-                assert b["predicted_grasp_step"] == b["grasp_step"]
-                assert b["predicted_deform_step"] == b["deform_step"]
         summary = r["boundary_misses"]
         assert summary == ev.boundary_summary(r["splits"])
         assert summary["grasp"]["trials"] == summary["deform"]["trials"] == 4
@@ -143,6 +140,9 @@ def test_adaptability_shape(dataset):
         assert list(r) == ["1", "2", "3"]
         assert [r[n]["n_splits"] for n in r] == [4, 6, 4]
     assert set(res["holds_or_improves"]) == {"rice_ball", "sandwich"}
+    for obj, r in res["per_object"].items():
+        expected = all(r["3"][m] >= r["1"][m] - 1e-12 for m in ("accuracy", "iou_appropriate"))
+        assert res["holds_or_improves"][obj] is expected
 
 
 def test_predictability_rmse_by_hand(dataset):

@@ -114,10 +114,11 @@ class ControlResult:
 
     @property
     def holds_object(self) -> bool:
-        """The ramp ended on a level meant to carry the object: no fault, and not a jump from
-        sliding to excessive (no level was ever predicted appropriate)."""
+        """The ramp ended on a level meant to carry the object: no fault, not a jump from
+        sliding to excessive (no level was ever predicted appropriate), and not sliding still
+        predicted at the maximum (the object would slip)."""
         return (not self.faulted and self.chosen_force_N is not None
-                and self.stop_reason != EXCESSIVE_BEFORE_APPROPRIATE)
+                and self.stop_reason not in (EXCESSIVE_BEFORE_APPROPRIATE, SLIDING_AT_MAXIMUM))
 
     @property
     def predicted_states(self) -> np.ndarray:
