@@ -82,13 +82,4 @@ class WallClock:
             time.sleep(seconds)
 
 
-def check_tactile_reading(reading: np.ndarray) -> np.ndarray:
-    """A tactile reading as float64 (2, 16, 3); ValueError if the shape is wrong."""
-    arr = np.asarray(reading, dtype=np.float64)
-    if arr.shape != TACTILE_SHAPE:
-        raise ValueError(f"a tactile reading is {TACTILE_SHAPE}, got {arr.shape}")
-    return arr
-
-
-__all__ = ["TACTILE_SHAPE", "Camera", "Clock", "Gripper", "TactileSensor", "WallClock",
-           "check_tactile_reading"]
+__all__ = ["TACTILE_SHAPE", "Camera", "Clock", "Gripper", "TactileSensor", "WallClock"]

@@ -150,19 +150,6 @@ class PermPattern(NamedTuple):
     nnz: int
 
 
-def layout_pattern(w: sp.csr_array) -> PermPattern:
-    """The slot position of every non-zero of W (depends on W's sparsity pattern only).
-
-    In CSR order (rows ascending, columns ascending within a row) the non-zeros of one
-    (row, column block) pair are contiguous, so a non-zero's slot in its tile is its rank in
-    that run; a tile needs as many slots as its longest run. No sorting is needed: two
-    linear passes over the non-zeros (:func:`_pattern_kernel`).
-    """
-    w = sp.csr_array(w)
-    w.sort_indices()
-    return _pattern(w)[0]
-
-
 def _pattern(w: sp.csr_array, scatter: bool = False
              ) -> tuple[PermPattern, np.ndarray, np.ndarray]:
     n = w.shape[0]
@@ -229,26 +216,13 @@ def _pattern_kernel(indptr, cols, data, scatter, n, n_slices, n_blocks
     return pos, off, tile_ptr, vals, idx
 
 
-def build_layout(w: sp.csr_array, pattern: PermPattern | None = None) -> PermLayout:
-    """Deal W's non-zeros into 16×32 tiles and one-non-zero-per-row slots.
-
-    ``pattern`` (from :func:`layout_pattern` on a matrix with the same sparsity pattern, e.g.
-    W before rescaling) skips recomputing the positions.
-    """
+def build_layout(w: sp.csr_array) -> PermLayout:
+    """Deal W's non-zeros into 16×32 tiles and one-non-zero-per-row slots (one pass computes
+    the slot pattern and fills the slots)."""
     w = sp.csr_array(w)
     w.sort_indices()
-    if pattern is None:  # one pass computes the pattern and fills the slots
-        pat, vals, idx = _pattern(w, scatter=True)
-        return PermLayout(vals, idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
-    pat = pattern
-    if pat.nnz != w.nnz or pat.n != w.shape[0]:
-        raise ValueError("pattern does not match W")
-    n_slots = int(pat.tile_ptr[-1])
-    out_vals = np.zeros(n_slots * LANES, dtype=np.float32)
-    out_idx = np.zeros(n_slots * LANES, dtype=np.uint8)
-    out_vals[pat.pos] = w.data
-    out_idx[pat.pos] = pat.off
-    return PermLayout(out_vals, out_idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
+    pat, vals, idx = _pattern(w, scatter=True)
+    return PermLayout(vals, idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
 
 
 def scale_layout(layout: PermLayout, scale: float) -> PermLayout:

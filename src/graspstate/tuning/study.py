@@ -41,7 +41,7 @@ from optuna.trial import TrialState
 from graspstate.errors import InputError
 from graspstate.predictor.params import PRE_KEY_DEFAULTS
 from graspstate.tuning.space import SEARCHED_KEYS, params_from_trial, space_to_json, suggest_params
-from graspstate.tuning.storage import StudyStorage, describe, open_storage
+from graspstate.tuning.storage import StudyStorage, open_storage
 
 COUNTED_STATES = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
 FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
@@ -411,5 +411,3 @@ def summarize(storage: str, study_name: str, base_params: Mapping[str, Any]) -> 
         history=history)
 
 
-def storage_label(spec: str) -> str:
-    return describe(spec)
