@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rich.console import Console
 from rich.table import Table
 
 from graspstate.cli.app import App, Output
@@ -41,20 +42,21 @@ def _run_serve(args: argparse.Namespace, out: Output) -> int:
 
 
 def _configure_report(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--db", required=True)
+    p.add_argument("--db", required=True,
+                   help="the survey's SQLite file or SQLAlchemy URL (must exist)")
     p.add_argument("--png", type=Path, help="write the stacked bar chart here")
 
 
 def _run_report(args: argparse.Namespace, out: Output) -> int:
     from graspstate.web.survey_store import open_db, survey_results
 
-    results = survey_results(open_db(args.db))
+    results = survey_results(open_db(args.db, create=False))
     if args.png:
         from graspstate.web.survey_figure import plot_survey
 
         results["png"] = str(plot_survey(results, args.png))
 
-    def render(console) -> None:
+    def render(console: Console) -> None:
         table = Table(title=f"survey: {results['participants']} participants")
         for col in ("object", "trial", "sliding", "appropriate", "excessive", "appropriate %"):
             table.add_column(col, justify="right")

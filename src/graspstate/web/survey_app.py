@@ -2,8 +2,9 @@
 
 Routes: ``GET /`` the questionnaire (trial order shuffled per page load, so order does not
 bias the answers), ``GET /video/{object}/{trial_id}`` the trial's camera video,
-``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``,
-``GET /api/results`` the tallies.
+``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``
+answering every trial (422 naming the missing ones; 409 when that participant already
+submitted), ``GET /api/results`` the tallies.
 """
 
 from __future__ import annotations
@@ -19,7 +20,12 @@ from pydantic import BaseModel
 
 from graspstate.data.store import Dataset
 from graspstate.errors import InputError
-from graspstate.web.survey_store import open_db, record_submission, survey_results
+from graspstate.web.survey_store import (
+    AlreadySubmitted,
+    open_db,
+    record_submission,
+    survey_results,
+)
 
 
 class Submission(BaseModel):
@@ -74,6 +80,8 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
             answers[(obj, tid)] = state
         try:
             pid = record_submission(engine, body.participant, answers, allowed)
+        except AlreadySubmitted as exc:
+            raise HTTPException(409, str(exc)) from None
         except InputError as exc:
             raise HTTPException(422, str(exc)) from None
         return {"participant_id": pid, "answers": len(answers)}

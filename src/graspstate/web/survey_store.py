@@ -1,7 +1,11 @@
 """Survey answers in SQL (SQLite file by default, any SQLAlchemy URL works).
 
-One row per (participant, trial) answer; a participant's submission is stored in one
-transaction, all answers or none, and a participant cannot answer the same trial twice.
+One database is one survey. One row per (participant, trial) answer; a participant's
+submission is stored in one transaction, all answers or none. A submission must answer every
+trial of the survey, and a participant name (whitespace stripped) submits once: a repeat
+raises :class:`AlreadySubmitted` (the unique index ``ix_participant_name``, added in place to
+a database written before it existed). :func:`open_db` with ``create=False`` (reports) opens
+an existing survey database only.
 """
 
 from __future__ import annotations
@@ -14,21 +18,27 @@ from typing import Any
 from sqlalchemy import (
     DateTime,
     ForeignKey,
+    Index,
     Integer,
     String,
     UniqueConstraint,
     create_engine,
     func,
+    inspect,
     select,
 )
-from sqlalchemy.engine import Engine
+from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from graspstate.errors import InputError
 from graspstate.states import APPROPRIATE, STATE_NAMES
 
-SURVEY_SCHEMA_VERSION = 1
+SURVEY_SCHEMA_VERSION = 2  # 2: participant names are unique
+
+
+class AlreadySubmitted(InputError):
+    """This participant has already submitted (the web app answers 409)."""
 
 
 class Base(DeclarativeBase):
@@ -37,6 +47,7 @@ class Base(DeclarativeBase):
 
 class Participant(Base):
     __tablename__ = "participant"
+    __table_args__ = (Index("ix_participant_name", "name", unique=True),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
@@ -58,16 +69,48 @@ def db_url(db: str | Path) -> str:
     return text if "://" in text else f"sqlite:///{Path(text).resolve()}"
 
 
-def open_db(db: str | Path) -> Engine:
-    engine = create_engine(db_url(db))
+def open_db(db: str | Path, *, create: bool = True) -> Engine:
+    """The survey database; ``create=False`` requires an existing one (a SQLite file that
+    exists, with the survey's tables) instead of creating an empty one."""
+    url = make_url(db_url(db))
+    if not create and url.get_backend_name() == "sqlite":
+        path = url.database
+        if not path or path == ":memory:" or not Path(path).is_file():
+            raise InputError("no such survey database", file=path or str(db))
+    engine = create_engine(url)
+    if not create:
+        names = inspect(engine).get_table_names()
+        missing = [t for t in Base.metadata.tables if t not in names]
+        if missing:
+            engine.dispose()
+            raise InputError(f"not a survey database (no {missing[0]!r} table)", file=db)
+        return engine
     Base.metadata.create_all(engine)
+    _add_unique_names(engine, db)
     return engine
+
+
+def _add_unique_names(engine: Engine, db: str | Path) -> None:
+    """Add ``ix_participant_name`` to a database written before it existed."""
+    (index,) = Participant.__table__.indexes
+    try:
+        index.create(engine, checkfirst=True)
+    except IntegrityError:
+        with Session(engine) as session:
+            names = session.scalars(select(Participant.name).group_by(Participant.name)
+                                    .having(func.count() > 1).order_by(Participant.name)).all()
+        engine.dispose()
+        raise InputError("participant names repeat (repeat submissions stored by an older "
+                         "graspstate); keep one submission per name: "
+                         + ", ".join(names), file=db, field="participant.name") from None
 
 
 def record_submission(engine: Engine, participant: str, answers: dict[tuple[str, str], int],
                       allowed: set[tuple[str, str]]) -> int:
-    """Store one participant's answers atomically; returns the participant id."""
-    if not participant.strip():
+    """Store one participant's answers, one for every trial in ``allowed``, atomically;
+    returns the participant id. Raises :class:`AlreadySubmitted` on a repeat submission."""
+    name = participant.strip()
+    if not name:
         raise InputError("must not be empty", field="participant", value=participant)
     if not answers:
         raise InputError("no answers", field="answers")
@@ -78,17 +121,21 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
         if state not in (0, 1, 2):
             raise InputError("must be 0 (sliding), 1 (appropriate) or 2 (excessive)",
                              field=f"answers.{key[0]}/{key[1]}", value=state)
+    missing = sorted(allowed - answers.keys())
+    if missing:
+        raise InputError(f"no answer for {len(missing)} of the {len(allowed)} trials: "
+                         + ", ".join(f"{o}/{t}" for o, t in missing), field="answers")
     with Session(engine) as session, session.begin():
-        person = Participant(name=participant.strip(), created_at=datetime.now(UTC))
+        person = Participant(name=name, created_at=datetime.now(UTC))
         session.add(person)
-        session.flush()
+        try:
+            session.flush()
+        except IntegrityError as exc:
+            raise AlreadySubmitted("has already submitted; each participant answers once",
+                                   field="participant", value=name) from exc
         for (obj, tid), state in sorted(answers.items()):
             session.add(Rating(participant_id=person.id, object=obj, trial_id=tid,
                                state=int(state)))
-        try:
-            session.flush()
-        except IntegrityError as exc:  # pragma: no cover - keys are unique per submission
-            raise InputError("duplicate answer", field="answers") from exc
         return int(person.id)
 
 
