@@ -17,8 +17,12 @@ frame's time. Cells are drawn as flat squares, so a cell's centre pixel decodes 
 value through the colour map (:func:`decode_heatmap`); that is what the offline heuristic
 supervisor reads.
 
-Next to each MP4 a JSON sidecar (``format_version``) records the layout, the colour scale
-and the content hashes of the inputs, so a composite is rebuilt only when its inputs change.
+The header prints the commanded force of the current step with 3 significant digits
+(0.05, 0.1, 0.15 N), so steps finer than 0.1 N stay distinguishable.
+
+Next to each MP4 a JSON sidecar (``format_version``) records the layout, the colour scale,
+the trial's force steps and the content hashes of the inputs, so a composite is rebuilt only
+when its inputs (or the renderer) change.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import av
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
@@ -47,7 +52,7 @@ with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1
-RENDERER_VERSION = 3  # bump when the drawing changes, so cached composites are rebuilt
+RENDERER_VERSION = 4  # bump when the drawing changes, so cached composites are rebuilt
 HEADER_PX = 28
 MAX_CAMERA_HEIGHT_PX = 360  # taller cameras are scaled down (keeps requests small)
 NO_CAMERA_HEIGHT_PX = 240
@@ -185,9 +190,53 @@ def camera_region(frame: np.ndarray, layout: CompositeLayout) -> np.ndarray | No
     return frame[y0:y0 + h, x0:x0 + w]
 
 
+def read_frames_at(path: str | Path, indices: Sequence[int]) -> list[tuple[float, np.ndarray]]:
+    """(time_s, RGB frame) of the frames at ``indices`` (presentation order, as
+    :func:`~graspstate.data.camera.iter_frames` counts them), in the order asked.
+
+    Every frame up to the last one asked is decoded (H.264 needs it) but only the asked ones
+    are converted to RGB and kept, so memory grows with ``len(indices)``, not the video.
+    """
+    wanted = sorted({int(i) for i in indices})
+    if wanted and wanted[0] < 0:
+        raise InputError("frame indices must be >= 0", file=path, field="frame",
+                         value=wanted[0])
+    got: dict[int, tuple[float, np.ndarray]] = {}
+    count = 0
+    if wanted:
+        try:
+            container = av.open(str(path))
+        except (av.error.FFmpegError, OSError) as exc:
+            raise InputError(f"cannot open video: {exc}", file=path) from exc
+        with container:
+            if not container.streams.video:
+                raise InputError("no video stream", file=path)
+            todo = iter(wanted)
+            nxt: int | None = next(todo)
+            for i, frame in enumerate(container.decode(video=0)):
+                count = i + 1
+                if i == nxt:
+                    got[i] = (float(frame.pts * frame.time_base),
+                              frame.to_ndarray(format="rgb24"))
+                    nxt = next(todo, None)
+                    if nxt is None:
+                        break
+    missing = [i for i in wanted if i not in got]
+    if missing:
+        raise InputError(f"no frame {missing[0]}: the video has {count} frames", file=path)
+    return [got[int(i)] for i in indices]
+
+
 # -------------------------------------------------------------------- drawing
 def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     return ImageFont.load_default(size=size)
+
+
+def header_text(frame_index: int, t_s: float, step: int, n_steps: int,
+                force_step_N: float) -> str:
+    """The header line: frame index, time, step (1-based) and the step's force (3 s.f.)."""
+    return (f"frame {frame_index:04d}   t {format_mmss(t_s)}   step {step + 1:02d}/"
+            f"{n_steps:02d}   {force_step_N:.3g} N")
 
 
 def draw_composite(layout: CompositeLayout, camera: np.ndarray | None, z: np.ndarray,
@@ -221,8 +270,7 @@ def draw_composite(layout: CompositeLayout, camera: np.ndarray | None, z: np.nda
     draw.text((bx + bw + 3, by - 2), f"{vmax:.3g}", fill=(235, 235, 235), font=small)
     draw.text((bx + bw + 3, by + bh - 12), "0", fill=(235, 235, 235), font=small)
     draw.text((bx + bw + 3, by + bh // 2 - 6), unit, fill=(235, 235, 235), font=small)
-    header = (f"frame {frame_index:04d}   t {format_mmss(t_s)}   step {step + 1:02d}/{n_steps:02d}"
-              f"   {force_step_N:.1f} N")
+    header = header_text(frame_index, t_s, step, n_steps, force_step_N)
     draw.rectangle((*layout.header[:2], layout.width, HEADER_PX), fill=(0, 0, 0))
     draw.text((6, 5), header, fill=(255, 255, 255), font=_font(16))
     return np.asarray(pil)
@@ -241,6 +289,7 @@ class Composite:
     n_frames: int
     duration_s: float
     video_sha256: str
+    force_steps_N: tuple[float, ...] = ()  # the trial's commanded force per step
 
     @classmethod
     def load(cls, meta_path: str | Path) -> Composite:
@@ -260,7 +309,8 @@ class Composite:
         return cls(meta_path.with_suffix(".mp4"), meta_path,
                    CompositeLayout.from_json(meta["layout"]), float(meta["vmax"]),
                    float(meta["fps"]), int(meta["n_frames"]), float(meta["duration_s"]),
-                   str(meta["video_sha256"]))
+                   str(meta["video_sha256"]),
+                   tuple(float(f) for f in meta.get("force_steps_N", ())))
 
 
 def file_sha256(path: str | Path) -> str:
@@ -369,6 +419,7 @@ def write_composite(trial: Trial, out_dir: str | Path, vmax: float, *,
         "trial_id": trial.trial_id,
         "vmax": float(vmax),
         "tactile_units": trial.tactile_units,
+        "force_steps_N": list(trial.force_steps_N),
         "fps": fps,
         "n_frames": int(written_times.size),
         "duration_s": trial.duration_s,

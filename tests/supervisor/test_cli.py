@@ -110,3 +110,25 @@ def test_killed_label_run_resumes_without_duplicates_or_losses(ds: Dataset) -> N
                 assert final[key] == anns
         humans = [t for t in ds.trials() if t.human_annotation is not None]
         assert all(len(t.annotations) == 1 for t in humans)
+
+
+def test_label_refuses_fewer_references_than_shots(ds: Dataset, capsys) -> None:
+    assert main(["label", str(ds.root), "--shots", "2", "--references", "trial_0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "shots=2" in err and "trial_0" in err
+    assert all(not v for v in supervisor_labels(ds).values())
+
+
+def test_label_explains_skips_and_relabel_adds_a_label(ds: Dataset, capsys) -> None:
+    base = ["label", str(ds.root), "--json"]
+    assert run_cli(capsys, *base, "--shots", "2")[0] == 0
+    code, again = run_cli(capsys, *base, "--shots", "1")
+    assert code == 0 and again["labelled"] == 0 and again["skipped"] == 11
+    (reason,) = [r for r in again["skip_reasons"] if r != "human annotation"]
+    assert "shots 2" in reason and "--relabel" in reason
+    code, relabel = run_cli(capsys, *base, "--shots", "1", "--relabel")
+    assert code == 0 and relabel["labelled"] == 3
+    assert all(len(v) == 2 for v in supervisor_labels(ds).values())
+    code = main(["label", str(ds.root), "--shots", "1"])          # the table says why
+    out = capsys.readouterr().out
+    assert code == 0 and "skipped 3: labelled by supervisor:heuristic" in " ".join(out.split())

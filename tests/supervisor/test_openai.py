@@ -5,22 +5,27 @@ from __future__ import annotations
 import base64
 import io
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from graspstate.data.camera import read_mp4
+from graspstate.data.camera import read_frame_times, read_mp4, write_mp4
 from graspstate.data.store import Dataset
 from graspstate.supervisor.backends.base import BackendError
 from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend, sample_times
+from graspstate.supervisor.cache import cache_key
 from graspstate.supervisor.prompt import LabelRequest, Reference
-from graspstate.supervisor.runner import label_dataset, video_ref
+from graspstate.supervisor.runner import label_dataset, source_of, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites, format_mmss
 
 from .servers import OpenAIServer, Reply
+from .synthetic import make_trial
 
 
 @pytest.fixture
@@ -122,5 +127,98 @@ def test_length_cut_and_bad_times_are_retried_with_the_reason(ds: Dataset,
     assert [m["role"] for m in msgs] == ["user", "assistant", "user", "assistant", "user"]
     assert "cut off" in msgs[2]["content"] and "before t_grasp" in msgs[4]["content"]
     (ann,) = ds.load("paper_cup", "new_4").annotations
-    assert ann.source == "supervisor:openai:qwen2.5-vl"
+    assert ann.source == f"supervisor:openai:qwen2.5-vl@{server.url}/v1"
     assert (ann.t_grasp_s, ann.t_deform_s) == (1.3, 3.3)
+
+
+def test_two_servers_serving_one_model_name_share_no_cache_or_source(ds: Dataset) -> None:
+    with OpenAIServer() as a, OpenAIServer() as b:
+        first = label_dataset(ds, backend(a), shots=1, objects=["paper_cup"])
+        second = label_dataset(ds, backend(b), shots=1, objects=["paper_cup"])
+        assert (first.requests, first.labelled) == (1, 1)
+        assert (second.requests, second.cache_hits, second.labelled) == (1, 0, 1)
+        assert len(b.calls("/v1/chat/completions")) == 1
+    sources = [ann.source for ann in ds.load("paper_cup", "new_4").annotations]
+    assert sources == [f"supervisor:openai:qwen2.5-vl@{a.url}/v1",
+                       f"supervisor:openai:qwen2.5-vl@{b.url}/v1"]
+
+
+def test_base_url_is_normalised_in_the_cache_key(ds: Dataset) -> None:
+    req = request(ds)
+
+    def key(url: str) -> str:
+        return cache_key(OpenAIChatBackend("m", api_key="k", base_url=url), req)
+
+    same = key("http://127.0.0.1:9/v1")
+    assert key("HTTP://127.0.0.1:9/v1/") == same
+    assert key("http://user:secret@127.0.0.1:9/v1") == same  # credentials are not recorded
+    assert key("http://127.0.0.1:10/v1") != same
+    assert key("http://127.0.0.1:9/v2") != same
+    b = OpenAIChatBackend("m", api_key="k", base_url="http://user:secret@127.0.0.1:9/v1/")
+    assert b.endpoint == "http://127.0.0.1:9/v1" and "secret" not in source_of(b)
+
+
+PEAK_RSS_SCRIPT = """
+import json, re, sys
+from pathlib import Path
+from graspstate.data.camera import read_frame_times
+from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend
+from graspstate.supervisor.prompt import VideoRef
+
+def kib(key):  # this process's own figures (ru_maxrss would carry the parent's over exec)
+    text = Path("/proc/self/status").read_text()
+    return int(re.search(key + r":\\s+(\\d+) kB", text).group(1))
+
+path = Path(sys.argv[1])
+read_frame_times(path)
+b = OpenAIChatBackend("m", api_key="k", base_url="http://127.0.0.1:9/v1", max_frames=4)
+b.video_content(VideoRef("warm", Path(sys.argv[2]), "warm", 10.0, 1.0))
+Path("/proc/self/clear_refs").write_text("5")  # peak RSS := current RSS
+before = kib("VmRSS")
+parts = b.video_content(VideoRef("t", path, "sha", 10.0, 10.0))
+print(json.dumps({"grew_bytes": (kib("VmHWM") - before) * 1024,
+                  "texts": [p["text"] for p in parts if p["type"] == "text"]}))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux /proc")
+def test_only_the_sampled_frames_are_decoded_into_memory(tmp_path: Path) -> None:
+    h, w, n = 480, 640, 120
+    yy, xx = np.mgrid[0:h, 0:w]
+    times = np.arange(n) / 10.0
+    frames = (np.stack([(xx + 3 * i) % 256, (yy + 2 * i) % 256, np.full_like(xx, i)],
+                       axis=-1).astype(np.uint8) for i in range(n))
+    big = write_mp4(tmp_path / "big.mp4", frames, times, fps=10.0)
+    warm = write_mp4(tmp_path / "warm.mp4", [np.zeros((h, w, 3), np.uint8)] * 2, [0.0, 0.1])
+    run = subprocess.run([sys.executable, "-c", PEAK_RSS_SCRIPT, str(big), str(warm)],
+                         capture_output=True, text=True, timeout=120, check=True)
+    out = json.loads(run.stdout)
+    idx = sample_times(read_frame_times(big), 2.0, 4)
+    assert out["texts"] == [f"frame {i} t={format_mmss(times[i])}" for i in idx]
+    decoded_all = n * h * w * 3
+    assert out["grew_bytes"] < decoded_all / 4, out  # all of them: ~ decoded_all
+
+
+def test_the_frame_memo_keeps_only_the_most_recent_videos(ds: Dataset,
+                                                          server: OpenAIServer) -> None:
+    comps = ensure_composites(ds, "paper_cup")
+    refs = [video_ref(t, comps[t]) for t in ("trial_0", "trial_1", "trial_2")]
+    b = backend(server, max_frames=2, frame_cache_videos=2)
+    for v in (refs[0], refs[1], refs[0], refs[2]):
+        b.video_content(v)
+    assert list(b._frames) == [refs[0].sha256, refs[2].sha256]
+
+
+def test_the_prompt_states_the_trials_own_force_steps(tmp_path: Path,
+                                                      server: OpenAIServer) -> None:
+    trial = make_trial(tmp_path, "tofu", "new_0", contact_step=3, deform_step=8, seed=5,
+                       annotate=False)
+    trial.force_steps_N = tuple(round(0.05 * (i + 1), 2) for i in range(14))
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([trial.validate()])
+    summary = label_dataset(ds, backend(server, max_frames=2), shots=0)
+    assert summary.labelled == 1
+    content = server.calls("/v1/chat/completions")[0].json()["messages"][0]["content"]
+    intro = content[0]["text"]
+    assert "14 steps from 0.05 N to 0.7 N, 0.05 N apart" in intro
+    assert "0.1 N per step" not in intro

@@ -63,12 +63,52 @@ def test_a_newer_prompt_version_relabels_but_other_sources_do_not_block() -> Non
     current = label_meta(2, ["a"])
     t = SimpleNamespace(annotations=[
         Annotation(1.0, 2.0, SOURCE, "graspstate-sg", meta={**current, "prompt_version": "sg-0"})])
-    assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    assert already_labelled(t, SOURCE) is None  # type: ignore[arg-type]
     t.annotations.append(Annotation(1.0, 2.0, "supervisor:gemini:g", "x", meta=current))
-    assert not already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    assert already_labelled(t, SOURCE) is None  # type: ignore[arg-type]
     t.annotations.append(Annotation(1.0, 2.0, SOURCE, "x", meta=current))
-    assert already_labelled(t, SOURCE)  # type: ignore[arg-type]
-    assert current["prompt_version"] == PROMPT_VERSION
+    reason = already_labelled(t, SOURCE)  # type: ignore[arg-type]
+    assert reason == (f"labelled by {SOURCE} (prompt {PROMPT_VERSION}, shots 2, "
+                      "references a)")
+
+
+def test_fewer_references_than_shots_is_an_error_naming_object_shots_and_references(
+        ds: Dataset) -> None:
+    with pytest.raises(InputError) as exc:
+        label_dataset(ds, HeuristicBackend(), shots=2, objects=["rice_ball"],
+                      references=["trial_0"])
+    text = str(exc.value)
+    assert "shots=2" in text and "'rice_ball'" in text and "trial_0" in text
+    assert all(not a for a in _machine(ds).values())          # nothing was written
+
+
+def _machine(ds: Dataset) -> dict[str, list[Annotation]]:
+    return {f"{t.object}/{t.trial_id}": [a for a in t.annotations if not a.is_human]
+            for t in ds.trials() if t.human_annotation is None}
+
+
+def test_rerun_with_other_shots_says_why_it_skips_and_relabel_appends(ds: Dataset) -> None:
+    humans = {(t.object, t.trial_id): t.annotations for t in ds.trials()
+              if t.human_annotation is not None}
+    label_dataset(ds, HeuristicBackend(), shots=2)
+    again = label_dataset(ds, HeuristicBackend(), shots=1)
+    assert (again.labelled, again.targets, again.skipped) == (0, 0, 11)
+    assert again.skip_reasons == {
+        "human annotation": 8,
+        f"labelled by {SOURCE} (prompt {PROMPT_VERSION}, shots 2, references trial_0, "
+        "trial_1); pass --relabel to add a new label": 3}
+    first = _machine(ds)
+    relabel = label_dataset(ds, HeuristicBackend(), shots=1, relabel=True)
+    assert (relabel.labelled, relabel.skipped) == (3, 8)
+    assert relabel.skip_reasons == {"human annotation": 8}
+    for key, anns in _machine(ds).items():
+        assert anns[:1] == first[key] and len(anns) == 2        # the old label is kept
+        assert anns[1].meta["shots"] == 1
+    for t in ds.trials():
+        if t.human_annotation is not None:
+            assert t.annotations == humans[(t.object, t.trial_id)]
+        else:
+            assert t.active_annotation.meta["shots"] == 1       # the newest one is used
 
 
 def test_references_are_human_annotated_trials(ds: Dataset) -> None:

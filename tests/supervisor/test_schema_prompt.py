@@ -1,12 +1,15 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
 
+from graspstate.supervisor import cache as cache_module
 from graspstate.supervisor.backends.base import BackendReply, check_reply
 from graspstate.supervisor.backends.heuristic import HeuristicBackend
+from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend
 from graspstate.supervisor.cache import ResponseCache, cache_key
 from graspstate.supervisor.prompt import (
     PROMPT_VERSION,
@@ -67,20 +70,29 @@ def test_truncated_output_is_rejected_even_if_it_parses() -> None:
     assert check_reply(BackendReply(answer(), "m", finish_reason="STOP"), 5.0).label
 
 
-def test_schema_requires_all_fields_and_nothing_else() -> None:
-    assert set(LABEL_JSON_SCHEMA["required"]) == {"reasoning", "t_grasp", "t_deform"}
-    assert LABEL_JSON_SCHEMA["additionalProperties"] is False
+def test_the_parser_enforces_what_the_schema_sent_to_servers_promises() -> None:
+    valid = json.loads(answer())
+    assert sorted(valid) == sorted(LABEL_JSON_SCHEMA["properties"])
+    assert parse_label(json.dumps(valid), 5.0).t_grasp_s == 1.3
+    for key in LABEL_JSON_SCHEMA["required"]:
+        with pytest.raises(LabelError, match=key):
+            parse_label(json.dumps({k: v for k, v in valid.items() if k != key}), 5.0)
+    if LABEL_JSON_SCHEMA["additionalProperties"] is False:
+        with pytest.raises(LabelError, match=r"(?i)extra inputs"):
+            parse_label(answer(confidence="high"), 5.0)
 
 
-def _video(name: str, sha: str) -> VideoRef:
-    return VideoRef(name, Path(f"/x/{name}.mp4"), sha, 15.0, 6.0)
+def _video(name: str, sha: str, force_steps: tuple[float, ...] = ()) -> VideoRef:
+    return VideoRef(name, Path(f"/x/{name}.mp4"), sha, 15.0, 6.0, force_steps_N=force_steps)
 
 
-def _request(ref_times: tuple[float, float] = (1.25, 3.5), fps: float = 15.0) -> LabelRequest:
-    target = VideoRef("t", Path("/x/t.mp4"), "sha-t", fps, 6.0)
+def _request(ref_times: tuple[float, float] = (1.25, 3.5), fps: float = 15.0, *,
+             obj: str = "sandwich", target_sha: str = "sha-t",
+             force_steps: tuple[float, ...] = (0.1, 0.2, 0.3)) -> LabelRequest:
+    target = VideoRef("t", Path("/x/t.mp4"), target_sha, fps, 6.0, force_steps_N=force_steps)
     refs = (Reference(_video("r1", "sha-1"), *ref_times), Reference(_video("r2", "sha-2"), 1.0,
                                                                      4.0))
-    return LabelRequest("sandwich", target, refs)
+    return LabelRequest(obj, target, refs)
 
 
 def test_prompt_orders_references_before_the_target_each_with_its_times() -> None:
@@ -110,7 +122,46 @@ def test_cache_key_covers_every_input() -> None:
     assert cache_key(b, _request().with_feedback("x", "bad")) != base
     other = LabelRequest("sandwich", _request().target, _request().references[::-1])
     assert cache_key(b, other) != base
-    assert PROMPT_VERSION in json.dumps({"v": PROMPT_VERSION})
+
+
+def _openai(model: str = "m", url: str = "http://127.0.0.1:9/v1", **kw: object
+            ) -> OpenAIChatBackend:
+    return OpenAIChatBackend(model, api_key="k", base_url=url, **kw)  # type: ignore[arg-type]
+
+
+def test_cache_key_changes_when_any_one_input_changes(monkeypatch: pytest.MonkeyPatch) -> None:
+    base = cache_key(_openai(), _request())
+    assert cache_key(_openai(), _request()) == base
+    variants = {
+        "object": cache_key(_openai(), _request(obj="rice_ball")),
+        "model": cache_key(_openai("m2"), _request()),
+        "backend options": cache_key(_openai(frame_fps=1.0), _request()),
+        "video mode": cache_key(_openai(video="video_url"), _request()),
+        "target hash": cache_key(_openai(), _request(target_sha="sha-other")),
+        "target force steps": cache_key(_openai(), _request(force_steps=(0.05, 0.1, 0.15))),
+        "base_url": cache_key(_openai(url="http://10.0.0.2:8000/v1"), _request()),
+        "backend": cache_key(HeuristicBackend(), _request()),
+    }
+    monkeypatch.setattr(cache_module, "PROMPT_VERSION", PROMPT_VERSION + "-next")
+    variants["prompt version"] = cache_key(_openai(), _request())
+    assert [name for name, key in variants.items() if key == base] == []
+    assert len(set(variants.values())) == len(variants)
+
+
+def test_prompt_states_the_targets_force_steps_with_three_significant_digits() -> None:
+    def intro(steps: tuple[float, ...]) -> str:
+        part = _request(force_steps=steps).parts()[0]
+        assert isinstance(part, TextPart)
+        return part.text
+
+    assert "3 steps from 0.05 N to 0.15 N, 0.05 N apart" in intro((0.05, 0.10, 0.15))
+    assert "14 steps from 0.1 N to 1.4 N, 0.1 N apart" in intro(
+        tuple(round(0.1 * (i + 1), 1) for i in range(14)))
+    assert "4 steps: 0.125, 0.25, 0.5, 1 N" in intro((0.125, 0.25, 0.5, 1.0))
+    assert "one step of 0.333 N" in intro((1 / 3,))
+    assert "0.1 N per step" not in intro((0.05, 0.10, 0.15))
+    unknown = intro(())
+    assert "force rises step by step" in unknown and re.search(r"\d N\b", unknown) is None
 
 
 def test_response_cache_round_trip(tmp_path: Path) -> None:

@@ -10,17 +10,23 @@ import pytest
 
 from graspstate.data.camera import read_frame_times, read_mp4
 from graspstate.data.store import Dataset
+from graspstate.errors import InputError
 from graspstate.features import tactile_displacement
 from graspstate.video import (
+    HEADER_PX,
+    RENDERER_VERSION,
     Composite,
     colorize,
     composite_dir,
     decode_colors,
     decode_heatmap,
+    draw_composite,
     ensure_composites,
     format_mmss,
+    header_text,
     make_layout,
     object_color_scale,
+    read_frames_at,
     write_composite,
 )
 
@@ -137,3 +143,42 @@ def test_large_camera_is_scaled_down_keeping_its_aspect(tmp_path: Path) -> None:
     out, _ = read_mp4(comp.video_path)
     small = np.asarray(frames[0][1::2, 1::2], dtype=float)
     assert np.abs(out[0, y0:y0 + h, x0:x0 + w].astype(float) - small).mean() < 8.0
+
+
+def test_header_prints_the_force_with_three_significant_digits() -> None:
+    assert [header_text(7, 1.25, 0, 3, f).rsplit("   ", 1)[1] for f in (0.05, 0.10, 0.15)] == [
+        "0.05 N", "0.1 N", "0.15 N"]
+    assert header_text(7, 1.25, 12, 14, 1.3) == "frame 0007   t 00:01.2   step 13/14   1.3 N"
+    lay = make_layout(None)
+    z = np.zeros((2, 16))
+
+    def header(force: float) -> np.ndarray:
+        return draw_composite(lay, None, z, 1.0, frame_index=0, t_s=0.0, step=1, n_steps=3,
+                              force_step_N=force, units="raw_counts")[:HEADER_PX]
+
+    assert np.abs(header(0.10).astype(int) - header(0.15).astype(int)).sum() > 0
+
+
+def test_sidecar_records_the_force_steps_and_old_renderers_are_rebuilt(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "t1", contact_step=3, deform_step=8, seed=1)
+    trial.force_steps_N = tuple(round(0.05 * (i + 1), 2) for i in range(14))
+    comp = write_composite(trial, tmp_path / "out", 500.0)
+    assert comp.force_steps_N == trial.force_steps_N
+    meta = json.loads(comp.meta_path.read_text())
+    meta["renderer_version"] = RENDERER_VERSION - 1
+    comp.meta_path.write_text(json.dumps(meta))
+    stamp = comp.video_path.stat().st_mtime_ns
+    again = write_composite(trial, tmp_path / "out", 500.0)
+    assert again.video_path.stat().st_mtime_ns != stamp
+    assert json.loads(again.meta_path.read_text())["renderer_version"] == RENDERER_VERSION
+
+
+def test_read_frames_at_returns_exactly_the_chosen_frames(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "t1", contact_step=3, deform_step=8, seed=1)
+    frames, times = read_mp4(trial.camera_path)
+    picked = read_frames_at(trial.camera_path, [0, 7, times.size - 1, 7])
+    assert [t for t, _ in picked] == [times[0], times[7], times[-1], times[7]]
+    for (_, f), i in zip(picked, [0, 7, times.size - 1, 7], strict=True):
+        assert np.array_equal(f, frames[i])
+    with pytest.raises(InputError, match="frame 999"):
+        read_frames_at(trial.camera_path, [999])

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
 from rich.table import Table
 
 from graspstate.cli.app import App, Output, fmt
@@ -69,7 +70,12 @@ def _configure_label(p: argparse.ArgumentParser) -> None:
     _backend_args(p)
     p.add_argument("--shots", type=int, default=2, help="human-annotated references per object")
     p.add_argument("--references", nargs="+",
-                   help="reference trial ids (default: the first human-annotated ones)")
+                   help="exactly --shots reference trial ids (default: the first "
+                        "human-annotated ones)")
+    p.add_argument("--relabel", action="store_true",
+                   help="also label trials this supervisor already labelled (e.g. with other "
+                        "shots): adds a new annotation, never removes one; human-annotated "
+                        "trials are still skipped")
 
 
 def _run_label(args: argparse.Namespace, out: Output) -> int:
@@ -83,10 +89,10 @@ def _run_label(args: argparse.Namespace, out: Output) -> int:
         summary = label_dataset(ds, backend, shots=args.shots, objects=args.objects,
                                 concurrency=args.concurrency, use_cache=not args.no_cache,
                                 max_attempts=args.attempts, references=args.references,
-                                advance=advance)
+                                relabel=args.relabel, advance=advance)
     payload = summary.to_json()
 
-    def render(console) -> None:  # type: ignore[no-untyped-def]
+    def render(console: Console) -> None:
         table = Table(title=f"supervisor:{summary.backend}:{summary.model} "
                             f"(prompt {summary.prompt_version}, k={summary.shots})")
         for col in ("labelled", "skipped", "failed", "requests", "cache hits", "tokens in/out"):
@@ -95,6 +101,8 @@ def _run_label(args: argparse.Namespace, out: Output) -> int:
                       str(summary.requests), str(summary.cache_hits),
                       f"{summary.input_tokens}/{summary.output_tokens}")
         console.print(table)
+        for reason, n in summary.skip_reasons.items():
+            console.print(f"skipped {n}: {reason}", markup=False)
         for f in summary.failures:
             console.print(f"failed {f['object']}/{f['trial_id']}: {f['reason']}")
 
@@ -125,7 +133,7 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
                              use_cache=not args.no_cache, max_attempts=args.attempts,
                              advance=advance)
 
-    def render(console) -> None:  # type: ignore[no-untyped-def]
+    def render(console: Console) -> None:
         table = Table(title=f"SG per-step accuracy and macro F1, supervisor:{result['backend']}:"
                             f"{result['model']}; paper: Gemini 3 Pro, Table I")
         for col in ("object", "k", "accuracy", "F1", "paper acc", "paper F1", "targets/fold"):

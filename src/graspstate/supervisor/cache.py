@@ -1,8 +1,9 @@
 """Persistent response cache: one JSON file per request, keyed on everything that matters.
 
-The key is the SHA-256 of a canonical JSON of: backend name, model, backend options, prompt
-version, schema (and its version), the object name, every video's content hash and fps in
-prompt order, the reference times, and the retry feedback so far. Same key, same request,
+The key is the SHA-256 of a canonical JSON of: backend name, model, backend options (for
+the OpenAI backend these include the normalised ``base_url``), prompt version, schema (and
+its version), the object name, every video's content hash and fps in prompt order, the
+target's force steps, the reference times, and the retry feedback so far. Same key, same request,
 so a re-run answers from disk and sends nothing. Files are written atomically.
 """
 
@@ -30,7 +31,8 @@ def request_identity(backend: Backend, request: LabelRequest) -> dict[str, Any]:
         "schema_version": SCHEMA_VERSION,
         "schema": LABEL_JSON_SCHEMA,
         "object": request.object,
-        "target": {"sha256": request.target.sha256, "fps": request.target.fps},
+        "target": {"sha256": request.target.sha256, "fps": request.target.fps,
+                   "force_steps_N": list(request.target.force_steps_N)},
         "references": [{"sha256": r.video.sha256, "fps": r.video.fps,
                         "t_grasp_s": round(r.t_grasp_s, 6), "t_deform_s": round(r.t_deform_s, 6)}
                        for r in request.references],

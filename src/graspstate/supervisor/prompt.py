@@ -3,27 +3,33 @@
 A prompt is a list of parts, text and video in order, that every backend translates to its
 own API: k in {0, 1, 2, ...} reference videos of the same object, each followed by its human
 times, then the target video. Retries append the rejected answer and the reason
-(``LabelRequest.feedback``). Bump ``PROMPT_VERSION`` whenever the wording changes: it is
-part of the response-cache key and of every supervisor annotation's author string.
+(``LabelRequest.feedback``). The instructions state the target trial's own force steps
+(from its composite's sidecar, 3 significant digits), not an assumed 0.1 N ladder. Bump
+``PROMPT_VERSION`` whenever the wording changes: it is part of the response-cache key and
+of every supervisor annotation's ``meta``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from graspstate.video import format_mmss
 
-PROMPT_VERSION = "sg-1"
+PROMPT_VERSION = "sg-2"
 
 INSTRUCTIONS = """\
 You annotate videos of a robot gripper grasping a deformable object ({object}).
-Every frame has three parts. The header bar shows the frame index, the time as MM:SS.s and
-the current grasping-force step (the force rises step by step, 0.1 N per step). Below it, on
-the left, is the hand camera looking at the gripper and the object. On the right is a heatmap
-of the z-axis (pushing direction) displacement of the 4x4 taxels of the left (L) and right (R)
-fingertip tactile sensors, in the cmocean "thermal" colours: dark means no pressure, bright
-means strong pressure, on a colour scale fixed for this object (colour bar at the right).
+Every frame has three parts. The header bar shows the frame index, the time as MM:SS.s,
+the current grasping-force step and its force in N (the force rises step by step:
+{force_steps}). Below it, on the left, is the hand camera looking at the gripper and the
+object. On the right is a heatmap of the z-axis (pushing direction) displacement of the
+4x4 taxels of the left (L) and right (R) fingertip tactile sensors, in the cmocean "thermal"
+colours: dark means no pressure, bright means strong pressure, on a colour scale fixed for
+this object (colour bar at the right).
 
 Mark two moments in the video:
 - t_grasp (grasp completion): the gripper securely holds the object; the first moment one can
@@ -48,9 +54,25 @@ RETRY = ("Your previous answer was rejected: {reason}. Answer again with one val
          "and a short reasoning.")
 
 
+def describe_force_steps(steps: Sequence[float]) -> str:
+    """The force steps in words, 3 significant digits: ``14 steps from 0.1 N to 1.4 N,
+    0.1 N apart``, or each force when the spacing is uneven."""
+    if not steps:
+        return "the forces are printed in the header"
+    fs = np.asarray(steps, dtype=np.float64)
+    if fs.size == 1:
+        return f"one step of {fs[0]:.3g} N"
+    gaps = np.diff(fs)
+    if np.allclose(gaps, gaps[0], rtol=1e-6, atol=1e-9):
+        return (f"{fs.size} steps from {fs[0]:.3g} N to {fs[-1]:.3g} N, {gaps[0]:.3g} N "
+                "apart")
+    return f"{fs.size} steps: " + ", ".join(f"{f:.3g}" for f in fs) + " N"
+
+
 @dataclass(frozen=True)
 class VideoRef:
-    """One composite video: where it is, its content hash, its fps and duration."""
+    """One composite video: where it is, its content hash, its fps and duration, and the
+    force of each step of its trial (empty when unknown)."""
 
     trial_id: str
     path: Path
@@ -58,6 +80,7 @@ class VideoRef:
     fps: float
     duration_s: float
     meta_path: Path | None = None
+    force_steps_N: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -97,7 +120,8 @@ class LabelRequest:
     def parts(self) -> list[Part]:
         """The first user turn: instructions, each reference and its times, the target."""
         k = len(self.references)
-        out: list[Part] = [TextPart(INSTRUCTIONS.format(object=self.object))]
+        out: list[Part] = [TextPart(INSTRUCTIONS.format(
+            object=self.object, force_steps=describe_force_steps(self.target.force_steps_N)))]
         for i, ref in enumerate(self.references, start=1):
             out.append(TextPart(REFERENCE_INTRO.format(
                 i=i, k=k, object=self.object, duration=format_mmss(ref.video.duration_s))))

@@ -1,12 +1,17 @@
 """Label a dataset with a supervisor: references, retries with feedback, cache, resume.
 
 Per object the runner picks ``k`` references among the human-annotated trials (the first
-``k`` in natural trial-id order, unless given), builds every trial's composite video, and
-labels every trial that has no human annotation and no annotation from the same
-``supervisor:<backend>:<model>`` source with the same prompt version. Each label is written
-with :meth:`Dataset.add_annotation` (atomic, append-only) as soon as it is validated, so an
-interrupted run loses at most the requests in flight, and the response cache makes the rerun
-replay them without sending anything. One run at a time per dataset (a lock file).
+``k`` in natural trial-id order, unless exactly ``k`` are given), builds every trial's
+composite video, and labels every trial that has no human annotation and no annotation from
+the same source (``supervisor:<backend>:<model>``, plus ``@<endpoint>`` for a backend that
+names its server) with the same prompt version, whatever its shots and references; the
+summary's ``skip_reasons`` counts the skipped trials by reason (the existing label's shots
+and references). ``relabel=True`` labels those trials again: a new annotation is appended
+(the newest machine annotation is the active one); no annotation, human or machine, is ever
+edited or removed. Each label is written with :meth:`Dataset.add_annotation` (atomic,
+append-only) as soon as it is validated, so an interrupted run loses at most the requests in
+flight, and the response cache makes the rerun replay them without sending anything. One run
+at a time per dataset (a lock file).
 
 Retries: an answer that fails validation is sent back with the reason
 (:meth:`LabelRequest.with_feedback`) up to ``max_attempts`` requests in all; after that the
@@ -36,7 +41,9 @@ DEFAULT_MAX_ATTEMPTS = 3
 
 
 def source_of(backend: Backend) -> str:
-    return f"supervisor:{backend.name}:{backend.model}"
+    """``supervisor:<backend>:<model>``, with ``@<endpoint>`` when the backend names one."""
+    base = f"supervisor:{backend.name}:{backend.model}"
+    return f"{base}@{backend.endpoint}" if backend.endpoint else base
 
 
 AUTHOR = "graspstate-sg"
@@ -53,15 +60,29 @@ def prompt_version_of(annotation: Annotation) -> str | None:
     return version if isinstance(version, str) else None
 
 
-def already_labelled(trial: Trial, source: str) -> bool:
-    """A human label, or one from this source and prompt version, is already there."""
-    return any(a.is_human or (a.source == source and prompt_version_of(a) == PROMPT_VERSION)
-               for a in trial.annotations)
+HUMAN_SKIP = "human annotation"
+RELABEL_HINT = "; pass --relabel to add a new label"
+
+
+def already_labelled(trial: Trial, source: str) -> str | None:
+    """Why ``trial`` needs no label from ``source``: it has a human annotation, or one from
+    this source and prompt version (the newest, with its shots and references); else None."""
+    if any(a.is_human for a in trial.annotations):
+        return HUMAN_SKIP
+    same = [a for a in trial.annotations
+            if a.source == source and prompt_version_of(a) == PROMPT_VERSION]
+    if not same:
+        return None
+    meta = max(same, key=lambda a: a.created_at).meta or {}
+    refs = meta.get("references")
+    refs_text = ", ".join(map(str, refs)) if isinstance(refs, list) and refs else "none"
+    return (f"labelled by {source} (prompt {PROMPT_VERSION}, shots {meta.get('shots', '?')}, "
+            f"references {refs_text})")
 
 
 def video_ref(trial_id: str, composite: Composite) -> VideoRef:
     return VideoRef(trial_id, composite.video_path, composite.video_sha256, composite.fps,
-                    composite.duration_s, composite.meta_path)
+                    composite.duration_s, composite.meta_path, composite.force_steps_N)
 
 
 @dataclass
@@ -132,7 +153,12 @@ class RunSummary:
     input_tokens: int = 0
     output_tokens: int = 0
     failures: list[dict[str, str]] = field(default_factory=list)
+    skip_reasons: dict[str, int] = field(default_factory=dict)
     per_object: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def skip(self, reason: str) -> None:
+        self.skipped += 1
+        self.skip_reasons[reason] = self.skip_reasons.get(reason, 0) + 1
 
     def add(self, outcome: Outcome) -> None:
         self.requests += outcome.requests
@@ -144,7 +170,7 @@ class RunSummary:
         return {k: getattr(self, k) for k in (
             "backend", "model", "shots", "prompt_version", "targets", "labelled", "skipped",
             "requests", "cache_hits", "input_tokens", "output_tokens", "failures",
-            "per_object")}
+            "skip_reasons", "per_object")}
 
 
 @contextlib.contextmanager
@@ -165,17 +191,24 @@ def run_lock(path: Path) -> Iterator[None]:
 
 def pick_references(trials: Sequence[Trial], shots: int,
                     chosen: Sequence[str] | None = None) -> list[Trial]:
-    """``shots`` human-annotated trials: the named ones, else the first in id order."""
+    """``shots`` human-annotated trials: the named ones (exactly ``shots`` of them, no
+    repeats), else the first in id order."""
     humans = [t for t in trials if t.human_annotation is not None]
+    obj = trials[0].object if trials else "?"
     if chosen:
+        if len(set(chosen)) != len(chosen) or len(chosen) != shots:
+            repeat = " (with repeats)" if len(set(chosen)) != len(chosen) else ""
+            raise InputError(f"object {obj!r}: {len(chosen)} references given{repeat} "
+                             f"({', '.join(chosen)}) cannot supply exactly {shots} shots; "
+                             f"give {shots} distinct reference trial ids", field="shots",
+                             value=shots)
         by_id = {t.trial_id: t for t in humans}
         missing = [c for c in chosen if c not in by_id]
         if missing:
-            raise InputError("reference trial has no human annotation", field="references",
-                             value=missing[0])
-        return [by_id[c] for c in chosen][:shots]
+            raise InputError(f"object {obj!r}: reference trial has no human annotation",
+                             field="references", value=missing[0])
+        return [by_id[c] for c in chosen]
     if len(humans) < shots:
-        obj = trials[0].object if trials else "?"
         raise InputError(f"object {obj!r} has {len(humans)} human-annotated trials, fewer than "
                          "the references asked for", field="shots", value=shots)
     return humans[:shots]
@@ -184,7 +217,7 @@ def pick_references(trials: Sequence[Trial], shots: int,
 def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                   objects: Sequence[str] | None = None, concurrency: int = 1,
                   use_cache: bool = True, max_attempts: int = DEFAULT_MAX_ATTEMPTS,
-                  references: Sequence[str] | None = None,
+                  references: Sequence[str] | None = None, relabel: bool = False,
                   advance: Callable[[int], None] | None = None,
                   on_label: Callable[[str, str, Annotation], None] | None = None) -> RunSummary:
     """Label every unlabelled trial of ``objects`` (default all); see the module doc."""
@@ -206,8 +239,13 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
         for obj in objects or known:
             trials = list(dataset.trials(obj))
             refs = pick_references(trials, shots, references)
-            todo = [t for t in trials if not already_labelled(t, source)]
-            summary.skipped += len(trials) - len(todo)
+            todo = []
+            for t in trials:
+                reason = already_labelled(t, source)
+                if reason is None or (relabel and reason != HUMAN_SKIP):
+                    todo.append(t)
+                else:
+                    summary.skip(reason if reason == HUMAN_SKIP else reason + RELABEL_HINT)
             summary.per_object[obj] = {"trials": len(trials), "targets": len(todo),
                                        "references": [r.trial_id for r in refs]}
             if not todo:

@@ -58,10 +58,15 @@ def check_reply(reply: BackendReply, duration_s: float) -> LabelResult:
 
 
 class Backend(ABC):
-    """A supervisor: ``name`` (e.g. "gemini"), ``model`` and ``generate``."""
+    """A supervisor: ``name`` (e.g. "gemini"), ``model`` and ``generate``.
+
+    ``endpoint``, when set, is the server that answers (normalised URL): two servers serving
+    the same model name are different supervisors, in the cache and in the annotation source.
+    """
 
     name: str = ""
     model: str = ""
+    endpoint: str | None = None
 
     @abstractmethod
     def generate(self, request: LabelRequest) -> BackendReply:

@@ -5,9 +5,18 @@ Works with OpenAI, vLLM, Ollama, LM Studio and llama.cpp's server: one ``POST
 seconds (at most ``max_frames`` per video, evenly thinned), each frame an ``image_url``
 JPEG data URI preceded by a text part ``frame <i> t=<MM:SS.s>``; or, with
 ``video="video_url"``, one ``video_url`` data URI per video for servers that take video
-(vLLM). Output is constrained with ``response_format`` ``json_schema`` (strict), at
-``temperature=0``. Transport retries are the SDK's ``max_retries`` (429, 408, 409, 5xx and
-timeouts, with backoff); what survives them becomes :class:`BackendError`.
+(vLLM). Only the sampled frames are converted and kept (:func:`graspstate.video.read_frames_at`)
+and the content parts of at most ``frame_cache_videos`` videos are memoised (most recently
+used), so memory does not grow with video length or dataset size. Output is constrained with
+``response_format`` ``json_schema`` (strict), at ``temperature=0``. Transport retries are the
+SDK's ``max_retries`` (429, 408, 409, 5xx and timeouts, with backoff); what survives them
+becomes :class:`BackendError`.
+
+The server's ``base_url`` (normalised by :func:`normalise_base_url`: lower-case scheme and
+host, no credentials, no default port, no trailing slash) is the backend's ``endpoint``: it
+is in the response-cache key and in the annotation source
+``supervisor:openai:<model>@<base_url>``, so two servers serving one model name never share
+cached answers or labels.
 """
 
 from __future__ import annotations
@@ -17,19 +26,34 @@ import io
 import os
 import threading
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 import openai
 from PIL import Image
 
-from graspstate.data.camera import iter_frames
+from graspstate.data.camera import read_frame_times
 from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
-from graspstate.video import format_mmss
+from graspstate.video import format_mmss, read_frames_at
 
 DEFAULT_MODEL = "gpt-4o"
 SCHEMA_NAME = "grasp_label"
+FRAME_CACHE_VIDEOS = 16  # videos whose content parts stay in memory (a few MB each)
+_DEFAULT_PORTS = {"http": 80, "https": 443}
+
+
+def normalise_base_url(url: str) -> str:
+    """``HTTP://User:pw@Host:80/v1/`` -> ``http://host/v1``: what identifies the server."""
+    parts = urlsplit(url.strip())
+    scheme = parts.scheme.lower()
+    host = (parts.hostname or "").lower()
+    if ":" in host:  # IPv6
+        host = f"[{host}]"
+    port = parts.port
+    netloc = host if port is None or _DEFAULT_PORTS.get(scheme) == port else f"{host}:{port}"
+    return urlunsplit((scheme, netloc, parts.path.rstrip("/"), parts.query, ""))
 
 
 def sample_times(times: np.ndarray, fps: float, max_frames: int) -> np.ndarray:
@@ -57,11 +81,14 @@ class OpenAIChatBackend(Backend):
     def __init__(self, model: str = DEFAULT_MODEL, *, api_key: str | None = None,
                  base_url: str | None = None, video: str = "frames", frame_fps: float = 2.0,
                  max_frames: int = 48, jpeg_quality: int = 85, timeout_s: float = 600.0,
-                 max_retries: int = 4, max_completion_tokens: int | None = None) -> None:
+                 max_retries: int = 4, max_completion_tokens: int | None = None,
+                 frame_cache_videos: int = FRAME_CACHE_VIDEOS) -> None:
         if video not in ("frames", "video_url"):
             raise ValueError(f"video must be frames or video_url, not {video!r}")
         if frame_fps <= 0 or max_frames < 1:
             raise ValueError("frame_fps must be > 0 and max_frames >= 1")
+        if frame_cache_videos < 1:
+            raise ValueError(f"frame_cache_videos must be >= 1, not {frame_cache_videos!r}")
         self.model = model
         self.video = video
         self.frame_fps = frame_fps
@@ -71,34 +98,41 @@ class OpenAIChatBackend(Backend):
         key = api_key or os.environ.get("OPENAI_API_KEY") or "not-needed"  # local servers
         self.client = openai.OpenAI(api_key=key, base_url=base_url, timeout=timeout_s,
                                     max_retries=max_retries)
+        # the SDK's resolved URL: base_url, else OPENAI_BASE_URL, else api.openai.com
+        self.endpoint = normalise_base_url(str(self.client.base_url))
+        self.frame_cache_videos = frame_cache_videos
         self._frames: dict[str, list[dict[str, Any]]] = {}
         self._lock = threading.Lock()
 
     def cache_identity(self) -> dict[str, Any]:
-        return {"video": self.video, "frame_fps": self.frame_fps, "max_frames": self.max_frames,
-                "jpeg_quality": self.jpeg_quality, "temperature": 0.0,
-                "max_completion_tokens": self.max_completion_tokens}
+        return {"base_url": self.endpoint, "video": self.video, "frame_fps": self.frame_fps,
+                "max_frames": self.max_frames, "jpeg_quality": self.jpeg_quality,
+                "temperature": 0.0, "max_completion_tokens": self.max_completion_tokens}
 
     def video_content(self, video: VideoRef) -> list[dict[str, Any]]:
-        """Content parts for one video (memoised by content hash)."""
+        """Content parts for one video (memoised by content hash, most recent kept)."""
         with self._lock:
-            hit = self._frames.get(video.sha256)
+            hit = self._frames.pop(video.sha256, None)
+            if hit is not None:
+                self._frames[video.sha256] = hit  # now the most recent
         if hit is not None:
             return hit
         if self.video == "video_url":
             uri = "data:video/mp4;base64," + base64.b64encode(video.path.read_bytes()).decode()
             parts: list[dict[str, Any]] = [{"type": "video_url", "video_url": {"url": uri}}]
         else:
-            decoded = list(iter_frames(video.path))
-            times = np.asarray([t for t, _ in decoded])
+            times = read_frame_times(video.path)
+            idx = [int(i) for i in sample_times(times, self.frame_fps, self.max_frames)]
             parts = []
-            for i in sample_times(times, self.frame_fps, self.max_frames):
+            for i, (_, frame) in zip(idx, read_frames_at(video.path, idx), strict=True):
                 parts.append({"type": "text",
-                              "text": f"frame {int(i)} t={format_mmss(float(times[i]))}"})
+                              "text": f"frame {i} t={format_mmss(float(times[i]))}"})
                 parts.append({"type": "image_url", "image_url": {
-                    "url": jpeg_data_uri(decoded[i][1], self.jpeg_quality)}})
+                    "url": jpeg_data_uri(frame, self.jpeg_quality)}})
         with self._lock:
             self._frames[video.sha256] = parts
+            while len(self._frames) > self.frame_cache_videos:
+                self._frames.pop(next(iter(self._frames)))
         return parts
 
     def messages(self, request: LabelRequest) -> list[dict[str, Any]]:
