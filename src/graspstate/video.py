@@ -35,12 +35,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import av
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from graspstate.data.atomic import atomic_write_json
-from graspstate.data.camera import iter_frames, read_frame_times, write_mp4
+from graspstate.data.camera import decoded_frames, iter_frames, read_frame_times, write_mp4
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import FormatVersionError, InputError
@@ -204,16 +203,10 @@ def read_frames_at(path: str | Path, indices: Sequence[int]) -> list[tuple[float
     got: dict[int, tuple[float, np.ndarray]] = {}
     count = 0
     if wanted:
-        try:
-            container = av.open(str(path))
-        except (av.error.FFmpegError, OSError) as exc:
-            raise InputError(f"cannot open video: {exc}", file=path) from exc
-        with container:
-            if not container.streams.video:
-                raise InputError("no video stream", file=path)
+        with decoded_frames(path) as frames:
             todo = iter(wanted)
             nxt: int | None = next(todo)
-            for i, frame in enumerate(container.decode(video=0)):
+            for i, frame in enumerate(frames):
                 count = i + 1
                 if i == nxt:
                     got[i] = (float(frame.pts * frame.time_base),

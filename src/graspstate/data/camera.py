@@ -90,8 +90,10 @@ def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float],
         container.close()
 
 
-def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
-    """Yield (time_s, RGB frame) in presentation order."""
+@contextlib.contextmanager
+def decoded_frames(path: str | Path) -> Iterator[Iterator[av.VideoFrame]]:
+    """The video's decoded frames (PyAV's, not yet converted) in presentation order; an
+    unreadable file or one without a video stream is an InputError naming it."""
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError) as exc:
@@ -99,7 +101,13 @@ def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
     with container:
         if not container.streams.video:
             raise InputError("no video stream", file=path)
-        for frame in container.decode(video=0):
+        yield container.decode(video=0)
+
+
+def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
+    """Yield (time_s, RGB frame) in presentation order."""
+    with decoded_frames(path) as frames:
+        for frame in frames:
             yield float(frame.pts * frame.time_base), frame.to_ndarray(format="rgb24")
 
 
