@@ -35,3 +35,22 @@ def build(dataset: Path) -> BowlObjective:
         while len(list(dataset.glob("worker-*"))) < expected and time.monotonic() < deadline:
             time.sleep(0.05)
     return BowlObjective()
+
+
+class ThreadRecordingObjective(BowlObjective):
+    """The bowl, noting the BLAS thread counts in effect while a fold is scored."""
+
+    def __init__(self, dataset: Path) -> None:
+        self.log = dataset / "blas_threads"
+
+    def fold_errors(self, params: Mapping[str, Any], fold: int) -> tuple[float, int]:
+        from threadpoolctl import threadpool_info
+
+        counts = {str(p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"}
+        with open(self.log, "a") as fh:
+            fh.write(",".join(sorted(counts)) + "\n")
+        return super().fold_errors(params, fold)
+
+
+def build_thread_recording(dataset: Path) -> ThreadRecordingObjective:
+    return ThreadRecordingObjective(dataset)

@@ -161,3 +161,22 @@ def test_mirror_setting_is_part_of_what_a_study_searches(tmp_path):
     with pytest.raises(InputError, match="different fixed"):
         prepare_study(replace(old, base_params=dict(old.base_params, mirror_fingers=True)),
                       {"objects": ["a"]})
+
+
+def test_the_in_process_worker_runs_blas_on_one_thread(tmp_path):
+    # the objective's matrices are small; more BLAS threads only spin (on a busy 2-core
+    # machine 60 trials took 20 s instead of 1 s)
+    from threadpoolctl import threadpool_info
+
+    from .conftest import fake_objective
+
+    request = TuneRequest(dataset=tmp_path, n_trials=4, storage=str(tmp_path / "j.journal"),
+                          study_name="s", seed=0, workers=1, base_params=dict(BASE_PARAMS),
+                          objective_factory=f"{fake_objective.__name__}:build_thread_recording")
+    prepare_study(request, {"objects": ["a"]})
+    before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert run_workers(request) == [0]
+    seen = (tmp_path / "blas_threads").read_text().split()
+    assert seen and set(seen) == {"1"}
+    # and the limit is lifted afterwards
+    assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == before

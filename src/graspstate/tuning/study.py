@@ -37,6 +37,7 @@ import numpy as np
 import optuna
 from optuna.storages import BaseStorage
 from optuna.trial import TrialState
+from threadpoolctl import threadpool_limits
 
 from graspstate.errors import InputError
 from graspstate.predictor.params import PRE_KEY_DEFAULTS
@@ -307,8 +308,9 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
                 poll_s: float = 0.5) -> list[int]:
     """Run ``request.workers`` workers on the study; returns each worker's exit code.
 
-    One worker runs in this process; more run as spawned processes (``spawn``, so they share
-    no state with this one) with one BLAS/numba thread each, since they already fill the cores.
+    One worker runs in this process, with BLAS limited to one thread while it runs; more run
+    as spawned processes (``spawn``, so they share no state with this one) with one
+    BLAS/numba thread each, since they already fill the cores.
     ``on_poll(n_finished)`` is called while waiting, for a progress bar.
     """
     configs = [WorkerConfig(storage=request.storage, study_name=request.study_name,
@@ -318,7 +320,10 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
                             objective_factory=request.objective_factory)
                for i in range(request.workers)]
     if request.workers == 1:
-        run_worker(configs[0])
+        # the objective's matrices are small (N x 628): BLAS threads only add spin-waiting,
+        # which on a busy 2-core machine made 60 trials take 20 s instead of 1 s
+        with threadpool_limits(limits=1, user_api="blas"):
+            run_worker(configs[0])
         return [0]
     ctx = multiprocessing.get_context("spawn")
     saved = {k: os.environ.get(k) for k in THREAD_ENV}
