@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -164,15 +165,16 @@ def peer_recompute(trial: Trial, runs: int) -> list[float]:
 
 
 def esn_step_time(runs: int) -> float | None:
-    """Median time of one reservoir update of the paper-sized GSP (628 units), for scale."""
+    """Median time of one reservoir update of the paper-sized GSP (628 units, float32 as the
+    GSP runs it), for scale."""
     try:
         from graspstate.predictor.esn import EchoStateNetwork
     except ImportError:
         return None
-    esn = EchoStateNetwork(seed=0)
+    esn = EchoStateNetwork(seed=0, dtype=np.float32)  # the GSP's default precision
     x = esn.zero_state()
     scratch = np.empty_like(x)
-    u = np.array([0.3, 0.3, 0.5])
+    u = np.array([0.3, 0.3, 0.5], dtype=np.float32)
     for _ in range(50):
         esn.step(u, x, scratch)
     times = []
@@ -183,7 +185,7 @@ def esn_step_time(runs: int) -> float | None:
     return statistics.median(times)
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
@@ -205,8 +207,10 @@ def main() -> None:
     if esn is not None:
         print(f"for scale: one reservoir step of the GSP (628 units): median "
               f"{esn * 1e6:8.1f} us")
-    print("PASS" if med <= 100e-6 else "FAIL", "median <= 100 us")
+    ok = med <= 100e-6
+    print("PASS" if ok else "FAIL", "median <= 100 us")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -242,7 +242,14 @@ def main() -> int:
         a, b = same_matrices_rmse(build_objective(dataset, radius="arpack"))
         print(f"\n3. same matrices, paper's set: graspstate RMSE {a:.12f}, ReservoirPy "
               f"{b:.12f} (|diff| {abs(a - b):.1e})")
-    return 0
+    checks = [("trials/s through Optuna >= x10 ReservoirPy's", r_ours / r_rpy >= 10,
+               f"x{r_ours / r_rpy:.1f}"),
+              ("same RMSE as ReservoirPy on the same matrices (|diff| <= 1e-9)",
+               abs(a - b) <= 1e-9, f"{abs(a - b):.1e}")]
+    print("\ntargets:")
+    for name, ok, value in checks:
+        print(f"  {'PASS' if ok else 'FAIL'}  {name:62s} {value}")
+    return 0 if all(ok for _, ok, _ in checks) else 1
 
 
 if __name__ == "__main__":
