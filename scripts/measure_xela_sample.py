@@ -51,6 +51,8 @@ def simulated_statistics(seed: int = 0) -> dict:
 
 
 def _fmt(v: float) -> str:
+    if isinstance(v, int):
+        return str(v)
     return f"{v:.0f}" if abs(v) >= 100 else f"{v:.2f}"
 
 
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     keys = list(result["real"])
     print(f"| statistic | real sample ({result['real']['recordings']} recordings) |"
-          + (" simulated (seed 0) |" if args.simulated else ""))
+          + (f" simulated (seed 0, {result['simulated']['recordings']} recordings) |"
+             if args.simulated else ""))
     print("|---|---|" + ("---|" if args.simulated else ""))
     for k in keys:
         row = f"| {k} | {_fmt(result['real'][k])} |"

@@ -88,3 +88,58 @@ def test_object_state_follows_the_grip() -> None:
     assert math.isclose(end.max_holding_load_N, 2 * end.friction * end.grip_force_N)
     gt = robot.ground_truth()
     assert 0.0 < gt["t_grasp_s"] < gt["t_deform_s"] < 14.0
+
+
+def _read_sequence(extra_read_at: int | None) -> dict:
+    """A ramp with one reading of force, tactile and camera per step; ``extra_read_at``: the
+    step at which each sensor is read once more (discarded) before its regular read."""
+    robot = SimRobot("sandwich", seed=7)
+    out: dict = {"force": [], "tactile": [], "frames": [], "states": [], "drift": []}
+    for k in range(1, 15):
+        robot.apply_force(0.1 * k)
+        robot.sleep(0.63)
+        if k == extra_read_at:
+            robot.read_force()
+            robot.tactile.read()
+            robot.camera.read()
+        out["force"].append(robot.read_force())
+        out["tactile"].append(robot.tactile.read())
+        out["frames"].append(robot.camera.read()[0])
+        robot.sleep(0.37)
+        out["states"].append(robot.object_state())
+        out["drift"].append([(ch.drift.copy(), ch.wander.copy(), ch.creep.copy())
+                             for ch in robot._channels])
+    out["ground_truth"] = robot.ground_truth()
+    return out
+
+
+def test_physics_ignores_reads_and_noise_follows_the_call_sequence() -> None:
+    """What docs/simulator.md ("The ramp") and SimRobot's doc say: the physics, the ground
+    truth and the noise-free sensor state do not depend on reads; the readings are the same
+    for the same sequence of calls; one extra read changes the later noise values (kept:
+    changing it would change every existing seed's data)."""
+    base = _read_sequence(None)
+    again = _read_sequence(None)
+    extra = _read_sequence(3)
+    extra_again = _read_sequence(3)
+    for a, b in ((base, again), (extra, extra_again)):         # same calls, same readings
+        assert a["force"] == b["force"]
+        assert np.array_equal(a["tactile"], b["tactile"])
+        assert np.array_equal(a["frames"], b["frames"])
+    # physics and ground truth: identical with the extra read
+    assert base["ground_truth"] == extra["ground_truth"]
+    assert base["ground_truth"]["t_grasp_s"] is not None
+    assert base["states"] == extra["states"]
+    for a, b in zip(base["drift"], extra["drift"], strict=True):
+        for (d1, w1, c1), (d2, w2, c2) in zip(a, b, strict=True):
+            assert np.array_equal(d1, d2) and np.array_equal(w1, w2) and np.array_equal(c1, c2)
+    # readings: the same up to the extra read, different noise after it
+    cut = 2                                    # regular reads before step 3's extra read
+    assert base["force"][:cut] == extra["force"][:cut]
+    assert np.array_equal(base["tactile"][:cut], extra["tactile"][:cut])
+    assert np.array_equal(base["frames"][:cut], extra["frames"][:cut])
+    assert base["force"][cut:] != extra["force"][cut:]
+    for later_a, later_b in zip(base["tactile"][cut:], extra["tactile"][cut:], strict=True):
+        assert not np.array_equal(later_a, later_b)
+    assert not all(np.array_equal(a, b) for a, b in zip(base["frames"][cut:],
+                                                        extra["frames"][cut:], strict=True))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import zlib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,6 +15,7 @@ from graspstate.sim import (
     OBJECTS,
     PAPER_OBJECTS,
     SimRobot,
+    simulate_dataset,
     simulate_trial,
     trial_seed,
 )
@@ -110,3 +114,39 @@ def test_fresh_stream_never_reuses_dataset_seeds() -> None:
     assert len(dataset) == 3 * len(OBJECTS) * 8
     assert not dataset & fresh
     assert all(0 <= s < 2 ** 63 for s in dataset | fresh)
+
+
+def _masked_trial_seed(seed: int, name: str, index: int, stream: int = 0) -> tuple[int, tuple]:
+    """The formula before seeds were passed whole (masked to 32 bits): its result and entropy."""
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode("utf-8")),
+                                 int(index), int(stream)])
+    value = int(ss.generate_state(2, dtype=np.uint32).astype(np.uint64)
+                @ np.array([1 << 32, 1], dtype=np.uint64) % np.uint64(2 ** 63))
+    return value, tuple(ss.entropy)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 12345, 2 ** 31, 2 ** 32 - 1])
+def test_seeds_below_2_32_keep_their_trial_seeds(seed: int) -> None:
+    for name in OBJECTS:
+        for i in (0, 3):
+            for stream in (0, FRESH_STREAM):
+                old, entropy = _masked_trial_seed(seed, name, i, stream)
+                assert trial_seed(seed, name, i, stream=stream) == old
+                assert entropy == (seed, zlib.crc32(name.encode("utf-8")), i, stream)
+
+
+def test_large_seeds_are_not_folded_onto_small_ones() -> None:
+    seeds = [0, 1, 2 ** 32 - 1, 2 ** 32, 2 ** 32 + 1, 2 ** 33, 2 ** 64 + 5]
+    values = {trial_seed(s, "sandwich", 0) for s in seeds}
+    assert len(values) == len(seeds)
+    assert all(0 <= v < 2 ** 63 for v in values)
+
+
+@pytest.mark.parametrize("seed", [-1, -2 ** 32])
+def test_negative_seeds_are_refused(seed: int, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=f"seed.*{seed}"):
+        trial_seed(seed, "sandwich", 0)
+    with pytest.raises(ValueError, match=f"seed.*{seed}"):
+        simulate_dataset(tmp_path / "DS", objects=("sandwich",), n_trials=1, seed=seed,
+                         render=False)
+    assert not (tmp_path / "DS").exists()

@@ -171,12 +171,6 @@ class FingerContact:
                                                                obj.k2_N_per_mm2)
 
 
-def pad_crown_mm(y_rel_mm: np.ndarray) -> np.ndarray:
-    """Height of the pad's domed skin face behind its centre at ``y_rel_mm`` from the pad
-    centre: ``PAD_CROWN_MM (2 y / PAD_SIZE_MM)^2`` (the edge rows meet the object last)."""
-    return PAD_CROWN_MM * (2.0 * np.asarray(y_rel_mm, dtype=np.float64) / PAD_SIZE_MM) ** 2
-
-
 def pad_rows(obj: ObjectParams, cond: TrialConditions) -> np.ndarray:
     """World heights (mm above the table) of the profile rows across the pad."""
     centre = obj.grasp_height_mm + cond.height_offset_mm

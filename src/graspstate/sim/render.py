@@ -74,7 +74,13 @@ def _colour(c: tuple[int, int, int]) -> np.ndarray:
 
 
 class Renderer:
-    """Draws frames for one trial (static layers made once, state drawn per frame)."""
+    """Draws frames for one trial (static layers made once, state drawn per frame).
+
+    The object layer is drawn once where the object is when the renderer is made (``x0``,
+    :class:`SimCamera` makes it at the first camera read); later frames shift it by whole
+    pixels. Each ``render`` draws its pixel noise from ``noise_rng``, so a frame depends on
+    how many frames were drawn before it.
+    """
 
     def __init__(self, obj: ObjectParams, cond: TrialConditions, mech: GripMechanics,
                  seed: np.random.SeedSequence | int) -> None:

@@ -83,6 +83,17 @@ class SimRobot:
     ``seed`` seeds everything through ``numpy.random.SeedSequence(seed)`` children: the trial's
     conditions (placement, tilt, stiffness, onset, friction), the tactile drift, the tactile
     and force noise and the camera noise.
+
+    Determinism. The physics (and the tactile drift, which advances with it) ticks on a fixed
+    grid of ``physics_dt_s`` that reads do not touch: the mechanics, the ground truth and the
+    noise-free sensor state depend only on the seed, the commands and the sleeps. The sensor
+    noise and the rendered image are deterministic for a seed and a given sequence of calls
+    (the same commands, sleeps and reads), but not independent of the reads: each
+    ``read_force`` / ``tactile.read`` / ``camera.read`` draws the next values of its own
+    noise stream, so one extra read changes every later noise value of that sensor (not the
+    physics), and the renderer places its static object layer where the object is at the
+    first ``camera.read``. (Kept so: drawing noise per tick would change the data of every
+    existing seed.)
     """
 
     def __init__(self, object_name: str | ObjectParams, *, seed: int,
@@ -134,7 +145,8 @@ class SimRobot:
 
     def sleep(self, seconds: float) -> None:
         """Let simulated time pass. The physics ticks on a fixed grid of ``physics_dt_s``
-        (state held between ticks), so results do not depend on when sensors are read."""
+        (state held between ticks), so the physics does not depend on when sensors are read
+        (their noise does: see the class doc)."""
         target = self._time + max(0.0, float(seconds))
         dt = self.physics_dt_s
         while (self._ticks + 1) * dt <= target + 1e-9:

@@ -4,9 +4,13 @@ Pad: 4x4 taxels at 4.7 mm pitch; taxel 1 top-left, row by row (XELA order), rows
 image's vertical ``y``, columns across the pad ``w``. Load path, per finger and sample:
 
 1. Contact patch (Winkler foundation): on a 16x16 grid over the pad the interpenetration
-   ``h(y, w) = delta - deficit(y) - (w - w0)^2 / (2 R_w)`` (approach ``delta``, the surface
-   profile's ``deficit`` across the pad rows, the surface curvature ``R_w`` across the pad);
-   the finger force ``F`` is shared in proportion to ``max(h, 0)``. The patch grows with
+   ``h(y, w) = delta - max(p, deficit(y) + dome(y) + (w - w0)^2 / (2 R_w))`` (approach
+   ``delta``, the surface profile's ``deficit`` across the pad rows, ``dome(y) = crown *
+   (2 y / PAD_SIZE_MM)^2`` the skin dome not yet pressed flat, ``crown`` its remaining height
+   at the pad edges, the surface curvature ``R_w`` across the pad centred on ``w0``, and the
+   plastic dent ``p`` that has flattened the surface down to its depth); rows of the pad
+   without object carry nothing; the finger force ``F`` is shared in proportion to
+   ``max(h, 0)`` (all of it on the nearest cell if no cell is inside). The patch grows with
    force and with the object's compliance (and jumps when it deforms plastically). Past the
    deformation onset the yielded material carries at most ``YIELD_PLATEAU * max(h)``: the
    pressure flattens and spreads, so the same force lights up more taxels.
@@ -22,11 +26,15 @@ image's vertical ``y``, columns across the pad ``w``. Load path, per finger and 
    ``DRIFT_RATE`` (counts/s) plus an Ornstein-Uhlenbeck wander, the noise white; the result
    is rounded to integer counts and clipped to the uint16 range.
 
-Calibration (see docs/simulator.md and scripts/measure_xela_sample.py): z baseline about
-37,400 counts with a taxel spread of about 380, x about 48,900 and y about 16,400; frame-to-
-frame noise (std of differences) about 2 counts for z and 0.7 for x and y; drift below the
-first sample before contact of about -10 to -28 counts; contact adds 500-3,000 counts of
-mean z; single taxels reach about 5,700.
+Calibration (docs/simulator.md; ``scripts/measure_xela_sample.py --simulated`` prints both
+sides): the model's z baseline is 37,400 counts with a taxel spread of 380, x 48,900 and y
+16,390; frame-to-frame noise (std of differences) about 2 counts for z and 0.7 for x and y.
+Real sample (3 episodes x 2 sensors): z baseline median 37,168; drift below the first sample
+before contact median -10, 10th percentile -15 (-17 / -28 over the upstream dataset); contact
+raises mean z by 1,080-2,815 counts; the largest single-taxel rise is about 5,700 in the
+median recording (5,730) and 8,986 at most. Simulated seed-0 dataset (12 trials x 2): drift
+-7 / -11; mean z rises 2,780-2,842; single taxels reach about 3,200-3,300 (median 3,233, max
+3,294): the soft objects spread the load over most of the pad.
 """
 
 from __future__ import annotations

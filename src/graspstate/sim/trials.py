@@ -6,8 +6,8 @@
 ``CAMERA_FPS``. The closed loop (``graspstate.control``) drives the same ``SimRobot``, so the
 recorded trials and the controlled grasps share one model.
 
-Seeds. Trial ``i`` (0-based) of object ``o`` in a dataset made with ``seed`` uses
-``trial_seed(seed, o, i)``: a ``SeedSequence`` over ``(seed, crc32(o), i, stream)``. For trials
+Seeds. Trial ``i`` (0-based) of object ``o`` in a dataset made with ``seed`` (an int >= 0)
+uses ``trial_seed(seed, o, i)``: a ``SeedSequence`` over ``(seed, crc32(o), i, stream)``. For trials
 the dataset has not seen (held-out, closed-loop runs), use another stream:
 ``trial_seed(seed, o, i, stream=FRESH_STREAM)`` never collides with a dataset's seeds.
 """
@@ -40,9 +40,21 @@ FRESH_STREAM = 1
 ANNOTATOR = "simulator"
 
 
+def check_dataset_seed(seed: int) -> int:
+    """``seed`` as an int; a ``ValueError`` naming it if it is negative."""
+    value = int(seed)
+    if value < 0:
+        raise ValueError(f"dataset seed must be >= 0, got {seed!r}")
+    return value
+
+
 def trial_seed(seed: int, object_name: str, index: int, stream: int = DATASET_STREAM) -> int:
-    """The seed of trial ``index`` (0-based) of ``object_name`` in a dataset made with ``seed``."""
-    words = [int(seed) & 0xFFFFFFFF, zlib.crc32(object_name.encode("utf-8")), int(index),
+    """The seed of trial ``index`` (0-based) of ``object_name`` in a dataset made with ``seed``.
+
+    ``seed`` must be >= 0 (``ValueError`` otherwise); it enters the ``SeedSequence`` whole,
+    so seeds of 2**32 and more are distinct from the smaller ones.
+    """
+    words = [check_dataset_seed(seed), zlib.crc32(object_name.encode("utf-8")), int(index),
              int(stream)]
     return int(np.random.SeedSequence(words).generate_state(2, dtype=np.uint32).astype(
         np.uint64) @ np.array([1 << 32, 1], dtype=np.uint64) % np.uint64(2 ** 63))
@@ -163,6 +175,7 @@ def simulate_dataset(out: Path, objects: Sequence[str] = PAPER_OBJECTS, n_trials
     """
     for name in objects:
         get_object(name)
+    check_dataset_seed(seed)
     if n_trials < 1 or first_index < 0:
         raise ValueError("n_trials must be >= 1 and first_index >= 0")
     ds = Dataset.create(out)
