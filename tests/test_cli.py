@@ -46,3 +46,67 @@ def test_input_error_exits_2_with_one_line(tmp_path, capsys):
     assert main(["dataset", "info", str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "no dataset.json" in err and err.count("\n") == 1
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    return err
+
+
+def test_parse_objects_accepts_spaces_and_commas():
+    import pytest
+
+    from graspstate.cli.app import parse_objects
+    from graspstate.errors import InputError
+
+    for values in (["a", "b"], ["a,b"], ["a,", "b"], ["a", ",b"], "a, b"):
+        assert parse_objects(values) == ["a", "b"]
+    assert parse_objects(None, default=("x",)) == ["x"]
+    with pytest.raises(InputError, match="at least one") as err:
+        parse_objects([","])
+    assert err.value.field == "--objects"
+    with pytest.raises(InputError, match="named twice"):
+        parse_objects(["a", "a"])
+    with pytest.raises(InputError, match="no such object in the dataset") as err:
+        parse_objects(["a", "c"], known=["a", "b"], where="DS", option="--object")
+    assert (err.value.file, err.value.field, err.value.value) == ("DS", "--object", "c")
+
+
+def test_comma_commands_take_space_separated_objects_too(tmp_path, make_trial, capsys):
+    from graspstate.data.store import Dataset
+
+    Dataset.create(tmp_path / "ds").add_trials(
+        [make_trial(o, "trial_01") for o in ("rice_ball", "sandwich", "tofu_pack")])
+    for objects in (["rice_ball", "sandwich"], ["rice_ball,sandwich"], ["rice_ball,", "sandwich"]):
+        assert main(["features", str(tmp_path / "ds"), "--objects", *objects, "--json"]) == 0
+        assert list(json.loads(capsys.readouterr().out)["objects"]) == ["rice_ball", "sandwich"]
+    assert main(["export", "csv", str(tmp_path / "ds"), str(tmp_path / "out"), "--objects",
+                 "rice_ball", "sandwich", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["exported"] == 2
+    for argv in (["features", str(tmp_path / "ds")],
+                 ["export", "csv", str(tmp_path / "ds"), str(tmp_path / "out2")]):
+        assert main([*argv, "--objects", "rice_ball", "teapot"]) == 2
+        assert "--objects='teapot'" in _one_error_line(capsys)
+    assert not (tmp_path / "out2").exists()
+
+
+def test_simulate_into_a_regular_file_is_an_input_error(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["simulate", "--out", str(afile), "--trials", "1", "--no-video", "-q"]) == 2
+    err = _one_error_line(capsys)
+    assert str(afile) in err and "not a folder" in err
+    assert afile.read_text() == "x"
+
+
+def test_demo_checks_its_options_before_creating_anything(tmp_path, capsys):
+    out = tmp_path / "D"
+    for argv, field in ((["--trials", "0"], "--trials=0"), (["--trials", "1"], "--trials=1"),
+                        (["--trials", "3"], "--trials=3"),
+                        (["--control-trials", "0"], "--control-trials=0"),
+                        (["--backend", "nope"], "--backend='nope'"),
+                        (["--params", str(tmp_path / "missing.json")], "missing.json")):
+        assert main(["demo", "--out", str(out), "-q", *argv]) == 2, argv
+        assert field in _one_error_line(capsys)
+        assert not out.exists(), argv

@@ -269,3 +269,75 @@ def test_report_text_points_at_an_unseen_first_finger_only_when_the_trial_failed
     assert all("mirror_fingers" in h for h in hints[:2])
     # already trained with mirrored fingers: only another training trial can cover it
     assert "mirror_fingers" not in hints[2] and "placed that way covers it" in hints[2]
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    return err
+
+
+@pytest.mark.parametrize("command", ["control", "stability"])
+@pytest.mark.parametrize("max_force", ["inf", "nan", "0", "-1", "0.05"])
+def test_max_force_must_be_finite_positive_and_reach_a_step(trained, tmp_path: Path, capsys,
+                                                           command, max_force) -> None:
+    ds, _ = trained
+    runs = tmp_path / "R"
+    argv = (["control", "--sim", "--object", OBJ, "--dataset", str(ds.root)]
+            if command == "control" else ["evaluate", "stability", str(ds.root), "--objects", OBJ])
+    assert main([*argv, "--runs", str(runs), "--trials", "1", "--max-force", max_force]) == 2
+    assert "--max-force=" in _one_error_line(capsys)
+    assert not runs.exists()
+
+
+def test_failed_closed_loop_commands_leave_no_runs_dataset(trained, tmp_path: Path, capsys,
+                                                           monkeypatch) -> None:
+    ds, _ = trained
+    runs = tmp_path / "R"
+    cases = [
+        (["evaluate", "stability", str(ds.root), "--objects", OBJ, "--trials", "0"],
+         "--trials=0"),
+        (["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--trials", "0"],
+         "--trials=0"),
+        (["evaluate", "stability", str(ds.root), "--objects", OBJ, "--model",
+          str(tmp_path / "nonexistent")], "nonexistent"),
+        (["control", "--sim", "--object", OBJ], "--model"),
+        (["control", "--sim", "--object", "teapot", "--dataset", str(ds.root)], "--object="),
+        (["evaluate", "stability", str(ds.root), "--objects", f"{OBJ},teapot"], "--objects="),
+    ]
+    for argv, named in cases:
+        assert main([*argv, "--runs", str(runs)]) == 2, argv
+        assert named in _one_error_line(capsys), argv
+        assert not runs.exists(), argv
+    # a failure during the runs removes the RUNS this command created, not an existing one
+    from graspstate.evaluation import stability
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("simulator crashed")
+
+    monkeypatch.setattr(stability, "run_closed_loop_sim", boom)
+    argv = ["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--runs",
+            str(runs), "--trials", "1"]
+    with pytest.raises(RuntimeError):
+        main(argv)
+    assert not runs.exists()
+    Dataset.create(runs)
+    with pytest.raises(RuntimeError):
+        main(argv)
+    assert (runs / "dataset.json").is_file()
+
+
+def test_evaluate_stability_takes_objects_with_spaces_or_commas(trained, tmp_path: Path,
+                                                                capsys) -> None:
+    ds, _ = trained
+    runs = tmp_path / "R"
+    assert main(["control", "--sim", "--objects", f"{OBJ},", "--dataset", str(ds.root),
+                 "--runs", str(runs), "--trials", "1", "--json"]) == 0
+    capsys.readouterr()
+    for objects in ([OBJ], [f"{OBJ},"]):
+        assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
+                     "--objects", *objects, "--json"]) == 0
+        assert len(json.loads(capsys.readouterr().out)["trials"]) == 1
+    assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
+                 "--objects", OBJ, "sandwich"]) == 2
+    assert "--objects='sandwich'" in _one_error_line(capsys)

@@ -122,3 +122,37 @@ def test_real_robot_stops_safely_when_xela_is_down(fake_robot, make_trial, tmp_p
     out = json.loads(capsys.readouterr().out)
     assert code == 1 and out["faulted"] and out["stop_reason"] == "sensor_timeout"
     assert [c[0] for c in hsr.calls] == [0.1]  # the first level only, never raised
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--max-force", "inf"], "--max-force=inf"),
+    (["--max-force", "0"], "--max-force=0.0"),
+    (["--step-duration", "inf"], "--step-duration=inf"),
+    (["--step-duration", "0"], "--step-duration=0.0"),
+    (["--samples-per-step", "0"], "--samples-per-step=0"),
+])
+def test_real_robot_options_are_checked_first(tmp_path: Path, capsys, argv, field) -> None:
+    runs = tmp_path / "runs"
+    assert main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+                 str(tmp_path / "model"), "--runs", str(runs), *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and field in err and err.count("\n") == 1
+    assert not runs.exists()
+
+
+def test_real_robot_failure_leaves_no_empty_runs(make_trial, tmp_path: Path, capsys,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspstate.control.adapters import hsr
+
+    class NoRobot:
+        def __init__(self, *args, **kwargs) -> None:
+            raise ConnectionError("no robot")
+
+    monkeypatch.setattr(hsr, "HsrGripper", NoRobot)
+    GraspStatePredictor(n_units=40).fit("rice_ball", [make_trial(), make_trial(seed=2)]).save(
+        tmp_path / "model")
+    runs = tmp_path / "runs"
+    with pytest.raises(ConnectionError):
+        main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+              str(tmp_path / "model"), "--runs", str(runs)])
+    assert not runs.exists()

@@ -93,6 +93,30 @@ def test_create_refuses_a_non_empty_foreign_folder(tmp_path):
         Dataset(tmp_path / "x")
 
 
+def test_create_refuses_a_regular_file_naming_it(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("not a dataset")
+    with pytest.raises(InputError, match="not a folder") as err:
+        Dataset.create(afile)
+    assert err.value.file == str(afile)
+    assert afile.read_text() == "not a dataset"
+
+
+def test_duplicate_trial_without_a_source_names_the_trial_folder(tmp_path, make_trial):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    with pytest.raises(InputError, match="already exists") as err:
+        ds.add_trials([make_trial()])
+    assert err.value.file == str(ds.trial_dir("rice_ball", "trial_01"))
+    with pytest.raises(InputError, match="appears twice") as err:
+        ds.add_trials([make_trial(trial_id="trial_02"), make_trial(trial_id="trial_02")])
+    assert err.value.file == str(ds.trial_dir("rice_ball", "trial_02"))
+    # a named source still wins
+    with pytest.raises(InputError, match="already exists") as err:
+        ds.add_trials([make_trial()], sources=["src.csv"])
+    assert err.value.file == "src.csv"
+
+
 def test_written_files_get_ordinary_permissions(tmp_path, make_trial):
     import os
     import stat

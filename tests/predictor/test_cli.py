@@ -116,3 +116,59 @@ def test_bad_input_exits_2(tmp_path, dataset, small_params, make_trial, capsys):
     assert main(["train", str(dataset), "--out", str(tmp_path / "m"), "--params",
                  str(bad)]) == 2
     assert "leak_rate" in capsys.readouterr().err
+
+
+def _add_closed_loop_run(dataset, make_trial):
+    """A trial as 'graspstate control' records it: extra["control"], no annotation."""
+    from dataclasses import replace
+
+    run = replace(make_trial("sandwich", "cl-s0-01", annotate=False, n_steps=6),
+                  extra={"control": {"stop_reason": "excessive_next"}})
+    Dataset(dataset).add_trials([run])
+
+
+def test_evaluate_gsp_skips_closed_loop_runs_like_train(tmp_path, dataset, small_params,
+                                                        make_trial, capsys):
+    code, before = run_json(capsys, ["evaluate", "gsp", str(dataset), "--params",
+                                     str(small_params), "--no-baselines", "--json"])
+    assert code == 0
+    _add_closed_loop_run(dataset, make_trial)
+    code, after = run_json(capsys, ["evaluate", "gsp", str(dataset), "--params",
+                                    str(small_params), "--no-baselines", "--json"])
+    assert code == 0
+    assert after["per_object"]["sandwich"]["accuracy"] == \
+        before["per_object"]["sandwich"]["accuracy"]
+    assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params),
+                 "--no-baselines", "--objects", "sandwich"]) == 0
+    err = capsys.readouterr().err
+    assert "sandwich: skipping 1 closed-loop run(s): cl-s0-01" in err
+    assert main(["train", str(dataset), "--out", str(tmp_path / "m"), "--params",
+                 str(small_params), "--objects", "sandwich"]) == 0
+    err = capsys.readouterr().err
+    assert "sandwich: skipping 1 closed-loop run(s): cl-s0-01" in err
+    assert "unlabelled" not in err
+
+
+def test_figure_only_with_adaptability(tmp_path, dataset, small_params, capsys):
+    fig = tmp_path / "f.png"
+    assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params), "--figure",
+                 str(fig)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert "--figure" in err and "only with --protocol adaptability" in err
+    assert not fig.exists()
+
+
+@pytest.mark.parametrize("objects", [["rice_ball", "sandwich"], ["rice_ball,sandwich"],
+                                     ["rice_ball,", "sandwich"]])
+def test_objects_take_spaces_or_commas(tmp_path, dataset, small_params, capsys, objects):
+    code, payload = run_json(capsys, ["train", str(dataset), "--out", str(tmp_path / "m"),
+                                      "--params", str(small_params), "--objects", *objects,
+                                      "--json"])
+    assert code == 0 and list(payload["objects"]) == ["rice_ball", "sandwich"]
+
+
+def test_unknown_object_names_the_option_and_value(dataset, capsys):
+    assert main(["evaluate", "gsp", str(dataset), "--objects", "sandwich,tofu"]) == 2
+    err = capsys.readouterr().err
+    assert "--objects='tofu'" in err and str(dataset) in err and err.count("\n") == 1

@@ -51,6 +51,7 @@ def test_simulate_writes_a_dataset_that_loads(tmp_path: Path,
     (["--objects", "sandwich,sandwich"], "--objects"),
     (["--trials", "0"], "--trials"),
     (["--first-trial", "0"], "--first-trial"),
+    (["--seed", "-1"], "--seed"),
 ])
 def test_simulate_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        argv: list[str], field: str) -> None:
@@ -58,6 +59,15 @@ def test_simulate_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFix
     err = capsys.readouterr().err
     assert err.startswith("error: ") and field in err and err.count("\n") == 1
     assert not (tmp_path / "DS").exists()
+
+
+def test_contact_sheet_negative_seed_exit_2(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "sheet.png"
+    assert main(["contact-sheet", "--out", str(png), "--seed", "-3"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "--seed=-3" in err
+    assert not png.exists()
 
 
 def test_contact_sheet_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

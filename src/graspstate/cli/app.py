@@ -13,11 +13,14 @@ import json
 import math
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from graspstate.errors import InputError
 
 RunFunc = Callable[[argparse.Namespace, "Output"], int]
 ConfigureFunc = Callable[[argparse.ArgumentParser], None]
@@ -55,6 +58,43 @@ class App:
                              help="print exactly one JSON object on stdout")
         sub.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
         sub.set_defaults(_run=run)
+
+
+def add_objects_option(p: argparse.ArgumentParser, help: str, *,
+                       flags: Sequence[str] = ("--objects",), required: bool = False) -> None:
+    """``--objects`` as every command spells it: ``a b``, ``a,b`` and ``a, b`` all work.
+
+    Parse the value with :func:`parse_objects`.
+    """
+    p.add_argument(*flags, dest="objects", nargs="+", metavar="OBJECT", required=required,
+                   help=f"{help}; names separated by spaces or commas")
+
+
+def parse_objects(values: Sequence[str] | str | None, *, known: Collection[str] | None = None,
+                  default: Sequence[str] | None = None, option: str = "--objects",
+                  where: str | Path | None = None) -> list[str]:
+    """The object names of an :func:`add_objects_option` value (``default`` when not given).
+
+    Each value may hold several comma-separated names. No names, a name given twice, or a
+    name not in ``known`` (when given; ``where`` is the dataset they come from) is an
+    :class:`InputError` naming ``option`` and the value.
+    """
+    if values is None:
+        return list(default or ())
+    if isinstance(values, str):
+        values = [values]
+    text = " ".join(values)
+    names = [n.strip() for v in values for n in v.split(",") if n.strip()]
+    if not names:
+        raise InputError("needs at least one object name", field=option, value=text)
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise InputError("an object is named twice", field=option, value=name)
+        if known is not None and name not in known:
+            reason = "no such object in the dataset" if where is not None else "unknown object"
+            raise InputError(f"{reason} (known: {', '.join(known) or 'none'})", file=where,
+                             field=option, value=name)
+    return names
 
 
 PIPED_WIDTH = 132

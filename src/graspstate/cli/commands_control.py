@@ -3,15 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt, held_and_carried_line
+from graspstate.cli.app import (
+    App,
+    Output,
+    add_objects_option,
+    fmt,
+    held_and_carried_line,
+    parse_objects,
+)
 from graspstate.errors import InputError
 
 
@@ -60,8 +70,8 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples-per-step", type=int, default=10,
                    help="--robot: sensor samples per step (the last one is the step's value)")
     p.add_argument("--trial-id", help="--robot: id of the recorded trial")
-    p.add_argument("--object", "--objects", dest="objects", required=True,
-                   help="object name, or comma-separated names")
+    add_objects_option(p, "the object(s) to grasp", flags=("--object", "--objects"),
+                       required=True)
     p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
     p.add_argument("--dataset", type=Path,
                    help="train each object's readout on this dataset's labelled trials")
@@ -70,8 +80,8 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
 
 def _configure_stability(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="training dataset (e.g. from graspstate simulate)")
-    p.add_argument("--objects", default=None,
-                   help="comma-separated objects (default: the paper's three)")
+    add_objects_option(p, "objects (default: the paper's three; with --from-runs: every "
+                          "object in the runs)")
     p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
     p.add_argument("--from-runs", action="store_true",
                    help="do not run anything: report on the closed-loop trials stored in "
@@ -79,13 +89,38 @@ def _configure_stability(p: argparse.ArgumentParser) -> None:
     _common_closed_loop(p)
 
 
-def _objects(text: str | None, default: tuple[str, ...]) -> list[str]:
-    if not text:
-        return list(default)
-    names = [o.strip() for o in text.split(",") if o.strip()]
-    if not names:
-        raise InputError("needs at least one object name", field="--objects", value=text)
-    return names
+def _check_max_force(value: float) -> None:
+    """``--max-force``: finite, > 0 and at or above the first force step of the ladder."""
+    from graspstate.control.force_adjuster import force_ladder
+    from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+
+    if not (math.isfinite(value) and value > 0):
+        raise InputError("must be a finite number of newtons > 0", field="--max-force",
+                         value=value)
+    try:
+        force_ladder(DEFAULT_FORCE_STEPS_N, value)
+    except ValueError as exc:
+        raise InputError(str(exc), field="--max-force", value=value) from None
+
+
+@contextlib.contextmanager
+def _runs_dataset(root: Path) -> Iterator[Any]:
+    """``Dataset.create(root)``; if the block fails, remove what this call created (no empty
+    RUNS dataset is left behind, as the importers do)."""
+    from graspstate.data.store import Dataset
+
+    existed = root.exists()
+    fresh = not (root / "dataset.json").exists()
+    runs = Dataset.create(root)
+    try:
+        yield runs
+    except BaseException:
+        if fresh and not existed:
+            shutil.rmtree(root, ignore_errors=True)
+        elif fresh:  # an empty folder the user gave: leave it empty again
+            for name in ("dataset.json", ".lock"):
+                (root / name).unlink(missing_ok=True)
+        raise
 
 
 def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
@@ -113,37 +148,41 @@ def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
 
 def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
                  objects: list[str]) -> int:
+    """Everything is checked and the model loaded (or trained) before RUNS is created."""
     from graspstate.data.store import Dataset
     from graspstate.evaluation.stability import run_stability, used_seeds
-    from graspstate.sim import get_object
 
-    for o in objects:
-        try:
-            get_object(o)
-        except KeyError as exc:
-            raise InputError(str(exc.args[0]), field="--object", value=o) from None
-    if args.max_force <= 0 or args.max_force != args.max_force:
-        raise InputError("must be a positive number of newtons", field="--max-force",
-                         value=args.max_force)
+    if args.trials < 1:
+        raise InputError("must be at least 1", field="--trials", value=args.trials)
+    _check_max_force(args.max_force)
     ds = Dataset(train_root) if train_root is not None else None
     runs_root = args.runs if args.runs is not None else train_root
     if runs_root is None:
         raise InputError("give --runs RUNS (where the closed-loop trials are recorded)",
                          field="--runs")
-    runs = Dataset.create(runs_root)
+    if runs_root.exists() and not runs_root.is_dir():
+        raise InputError("exists and is not a folder; a dataset is a folder", file=runs_root,
+                         field="--runs")
     model = _predictor(args, ds, objects)
     out.info(f"closed loop: {len(objects)} object(s) x {args.trials} fresh simulated trial(s)")
-    report = run_stability(model, objects, args.trials, args.seed, runs=runs,
-                           exclude_seeds=used_seeds(ds), figure=args.figure,
-                           max_force_N=args.max_force, record_camera=args.camera)
+    with _runs_dataset(runs_root) as runs:
+        report = run_stability(model, objects, args.trials, args.seed, runs=runs,
+                               exclude_seeds=used_seeds(ds), figure=args.figure,
+                               max_force_N=args.max_force, record_camera=args.camera)
     out.emit(report, lambda c: _render(c, report))
     return 0
+
+
+def _sim_objects(values: list[str] | None, default: tuple[str, ...], option: str) -> list[str]:
+    from graspstate.sim import OBJECTS
+
+    return parse_objects(values, known=OBJECTS, default=default, option=option)
 
 
 def _run_control(args: argparse.Namespace, out: Output) -> int:
     if args.robot:
         return _real_robot(args, out)
-    return _closed_loop(args, out, args.dataset, _objects(args.objects, ()))
+    return _closed_loop(args, out, args.dataset, _sim_objects(args.objects, (), "--object"))
 
 
 def _real_robot(args: argparse.Namespace, out: Output) -> int:
@@ -156,39 +195,47 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     from graspstate.data.store import Dataset
     from graspstate.robot import WallClock
 
-    objects = _objects(args.objects, ())
+    objects = parse_objects(args.objects, option="--object")
     if len(objects) != 1:
         raise InputError("the real robot grasps one object at a time", field="--object",
-                         value=args.objects)
+                         value=",".join(objects))
     obj = objects[0]
     try:
         left, right = (int(v) for v in args.xela_sensors.split(","))
     except ValueError:
         raise InputError("must be two sensor numbers, e.g. 1,2", field="--xela-sensors",
                          value=args.xela_sensors) from None
-    if not (args.max_force > 0 and args.step_duration > 0 and args.samples_per_step >= 1):
-        raise InputError("--max-force and --step-duration must be > 0, --samples-per-step "
-                         ">= 1", field="--max-force", value=args.max_force)
+    _check_max_force(args.max_force)
+    if not (math.isfinite(args.step_duration) and args.step_duration > 0):
+        raise InputError("must be a finite number of seconds > 0", field="--step-duration",
+                         value=args.step_duration)
+    if args.samples_per_step < 1:
+        raise InputError("must be at least 1", field="--samples-per-step",
+                         value=args.samples_per_step)
     ds = Dataset(args.dataset) if args.dataset is not None else None
     runs_root = args.runs if args.runs is not None else args.dataset
     if runs_root is None:
         raise InputError("give --runs RUNS (where the closed-loop trial is recorded)",
                          field="--runs")
+    if runs_root.exists() and not runs_root.is_dir():
+        raise InputError("exists and is not a folder; a dataset is a folder", file=runs_root,
+                         field="--runs")
     model = _predictor(args, ds, [obj])
-    runs = Dataset.create(runs_root)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
-    gripper = HsrGripper(max_force_N=args.max_force)
-    adjuster = ForceAdjuster(max_force_N=args.max_force, step_duration_s=args.step_duration,
-                             samples_per_step=args.samples_per_step,
-                             read_timeout_s=max(0.5, args.step_duration / 2),
-                             record_camera=False)
-    with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right)) as tactile:
-        result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
-                              trial_id=trial_id,
-                              extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,
-                                               "xela_sensors": [left, right]}})
-    if result.trial is not None:
-        runs.add_trials([result.trial])
+    with _runs_dataset(runs_root) as runs:
+        gripper = HsrGripper(max_force_N=args.max_force)
+        adjuster = ForceAdjuster(max_force_N=args.max_force,
+                                 step_duration_s=args.step_duration,
+                                 samples_per_step=args.samples_per_step,
+                                 read_timeout_s=max(0.5, args.step_duration / 2),
+                                 record_camera=False)
+        with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right)) as tactile:
+            result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
+                                  trial_id=trial_id,
+                                  extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,
+                                                   "xela_sensors": [left, right]}})
+        if result.trial is not None:
+            runs.add_trials([result.trial])
     payload = {"object": obj, "trial_id": trial_id, "runs": str(runs.root),
                "recorded": result.trial is not None, **result.control_record(),
                **_first_contact(result.trial, model, obj)}
@@ -225,14 +272,16 @@ def _run_stability(args: argparse.Namespace, out: Output) -> int:
         from graspstate.evaluation.stability import is_closed_loop, stability_report
 
         runs = Dataset(args.runs if args.runs is not None else args.dataset)
-        objects = _objects(args.objects, tuple(runs.objects()))
+        known = runs.objects()
+        objects = parse_objects(args.objects, known=known, default=known, where=runs.root)
         trials = [t for o in objects for t in runs.trials(o) if is_closed_loop(t)]
         if not trials:
             raise InputError("no closed-loop trial stored here", file=runs.root)
         report = stability_report(trials, figure=args.figure)
         out.emit(report, lambda c: _render(c, report))
         return 0
-    return _closed_loop(args, out, args.dataset, _objects(args.objects, PAPER_OBJECTS))
+    return _closed_loop(args, out, args.dataset,
+                        _sim_objects(args.objects, PAPER_OBJECTS, "--objects"))
 
 
 def first_touch(finger: str) -> str:

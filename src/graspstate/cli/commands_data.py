@@ -6,9 +6,10 @@ import argparse
 import shutil
 from pathlib import Path
 
+from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output
+from graspstate.cli.app import App, Output, add_objects_option, parse_objects
 from graspstate.data.csv_io import export_csv, import_csv
 from graspstate.data.store import Dataset
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
@@ -122,11 +123,12 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
 def _configure_export_csv(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path)
     p.add_argument("out", type=Path, help="output folder (must not hold the same trials)")
-    p.add_argument("--objects", help="comma-separated objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)")
 
 
 def _run_export_csv(args: argparse.Namespace, out: Output) -> int:
-    objects = args.objects.split(",") if args.objects else None
+    known = Dataset(args.dataset).objects()
+    objects = parse_objects(args.objects, known=known, default=known, where=args.dataset)
     n = export_csv(args.dataset, args.out, objects)
     out.emit({"exported": n, "out": str(args.out)},
              lambda c: c.print(f"exported {n} trial(s) to {args.out}"))
@@ -158,7 +160,7 @@ def dataset_info(ds: Dataset) -> dict:
 def _run_info(args: argparse.Namespace, out: Output) -> int:
     info = dataset_info(Dataset(args.dataset))
 
-    def render(console) -> None:
+    def render(console: Console) -> None:
         table = Table(title=f"dataset {args.dataset}")
         for col in ("object", "trial", "steps", "camera", "labels", "states (S/A/E)"):
             table.add_column(col)
@@ -176,18 +178,16 @@ def _run_info(args: argparse.Namespace, out: Output) -> int:
 # ------------------------------------------------------------------- features
 def _configure_features(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path)
-    p.add_argument("--objects", help="comma-separated objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)")
 
 
 def _run_features(args: argparse.Namespace, out: Output) -> int:
     ds = Dataset(args.dataset)
-    objects = args.objects.split(",") if args.objects else ds.objects()
+    known = ds.objects()
+    objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
     result: dict[str, dict] = {}
     for obj in objects:
         trials = list(ds.trials(obj))
-        if not trials:
-            raise InputError("no trials for this object", file=ds.root, field="object",
-                             value=obj)
         raw = [raw_step_features(t) for t in trials]
         scaler = FeatureScaler().fit(raw)
         per_trial = {}
@@ -198,7 +198,7 @@ def _run_features(args: argparse.Namespace, out: Output) -> int:
                                      "states": None if st is None else st.tolist()}
         result[obj] = {"scaler": scaler.to_json(), "trials": per_trial}
 
-    def render(console) -> None:
+    def render(console: Console) -> None:
         for obj, o in result.items():
             table = Table(title=f"{obj}: u_t scaled with bounds fitted on these trials")
             for col in ("trial", "step", "t (s)", "left", "right", "force", "state"):

@@ -22,8 +22,13 @@ import numpy as np
 from rich.table import Table
 
 from graspstate.cli.app import App, Output, fmt, held_and_carried_line
+from graspstate.errors import InputError
 
 ANCHORS_PER_OBJECT = 2
+CV_FOLDS = 4
+# 4-fold CV of the GSP on every object's trials, and at least one trial per object beyond the
+# human anchors for the supervisor to label
+MIN_TRIALS = max(CV_FOLDS, ANCHORS_PER_OBJECT + 1)
 
 
 def register(app: App) -> None:
@@ -35,7 +40,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"),
                    help="output folder (default: demo_out; replaced if it holds a demo)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--trials", type=int, default=4, help="simulated trials per object")
+    p.add_argument("--trials", type=int, default=4,
+                   help=f"simulated trials per object (at least {MIN_TRIALS})")
     p.add_argument("--control-trials", type=int, default=3,
                    help="closed-loop trials per object")
     p.add_argument("--backend", default="heuristic",
@@ -45,9 +51,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
 
 def _prepare_out(out: Path) -> None:
     if out.exists():
+        if not out.is_dir():
+            raise InputError("exists and is not a folder; choose another --out", file=out)
         if not (out / "demo.json").exists() and any(out.iterdir()):
-            from graspstate.errors import InputError
-
             raise InputError("exists and is not an earlier demo output; choose another --out",
                              file=out)
         shutil.rmtree(out)
@@ -67,9 +73,21 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     from graspstate.predictor.params import load_params
     from graspstate.sim import PAPER_OBJECTS, simulate_dataset
     from graspstate.supervisor.backends import make_backend
+    from graspstate.supervisor.backends.base import BackendError
     from graspstate.supervisor.runner import label_dataset
 
     info = output.info if output is not None else (lambda m: None)
+    if n_trials < MIN_TRIALS:
+        raise InputError(f"the demo needs at least {MIN_TRIALS} trials per object "
+                         f"({ANCHORS_PER_OBJECT} human anchors plus supervisor-labelled ones; "
+                         f"{CV_FOLDS}-fold CV)", field="--trials", value=n_trials)
+    if control_trials < 1:
+        raise InputError("must be at least 1", field="--control-trials", value=control_trials)
+    try:
+        backend = make_backend(backend_name)
+    except (BackendError, ValueError) as exc:
+        raise InputError(str(exc), field="--backend", value=backend_name) from None
+    params = load_params(params_path)
     _prepare_out(out)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -77,7 +95,6 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     ds = simulate_dataset(out / "dataset", objects=PAPER_OBJECTS, n_trials=n_trials, seed=seed)
     timings["simulate_s"] = time.perf_counter() - t0
 
-    backend = make_backend(backend_name)
     t0 = time.perf_counter()
     info(f"2/6 supervisor evaluation ({backend.name}, 0/1/2 references) ...")
     sg = evaluate_sg(ds, backend, shots=(0, 1, 2))
@@ -110,10 +127,10 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
         label_scores[obj] = score(np.concatenate(y), np.concatenate(p)) if y else None
     timings["label_s"] = time.perf_counter() - t0
 
-    params = load_params(params_path)
     t0 = time.perf_counter()
     info("4/6 GSP predictability (4-fold CV on the human labels) ...")
-    gsp = predictability(prepare({o: list(ds.trials(o)) for o in ds.objects()}), params)
+    gsp = predictability(prepare({o: list(ds.trials(o)) for o in ds.objects()}), params,
+                         n_folds=CV_FOLDS)
     timings["gsp_predictability_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

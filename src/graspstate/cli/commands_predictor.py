@@ -7,9 +7,10 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt
+from graspstate.cli.app import App, Output, add_objects_option, fmt, parse_objects
 from graspstate.errors import InputError
 
 DTYPE_CHOICES = ("float32", "float64")
@@ -26,7 +27,7 @@ def register(app: App) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="dataset folder")
-    p.add_argument("--objects", nargs="+", help="only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)")
     p.add_argument("--params", type=Path, default=None,
                    help="hyperparameter file (default: the paper's Table II)")
     p.add_argument("--dtype", choices=DTYPE_CHOICES, default="float32",
@@ -38,17 +39,18 @@ def _common(p: argparse.ArgumentParser) -> None:
 def _load_trials(args: argparse.Namespace, out: Output, *, require_all: bool
                  ) -> dict[str, list[Any]]:
     from graspstate.data.store import Dataset
+    from graspstate.evaluation.stability import is_closed_loop
 
     ds = Dataset(args.dataset)
     known = ds.objects()
-    objects = args.objects or known
-    for obj in objects:
-        if obj not in known:
-            raise InputError(f"no such object in the dataset (known: {known})",
-                             file=args.dataset, field="--objects", value=obj)
+    objects = parse_objects(args.objects, known=known, default=known, where=args.dataset)
     by_object: dict[str, list[Any]] = {}
     for obj in objects:
         trials = list(ds.trials(obj))
+        runs = [t.trial_id for t in trials if is_closed_loop(t)]
+        if runs:  # recorded by 'graspstate control': not ramp trials to learn from
+            out.info(f"{obj}: skipping {len(runs)} closed-loop run(s): {', '.join(runs)}")
+            trials = [t for t in trials if not is_closed_loop(t)]
         labelled = [t for t in trials if t.active_annotation is not None]
         missing = [t.trial_id for t in trials if t.active_annotation is None]
         if missing and require_all:
@@ -100,7 +102,7 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
     payload = {"model": str(args.out), "params": params, "dtype": args.dtype,
                "objects": report}
 
-    def render(console) -> None:  # type: ignore[no-untyped-def]
+    def render(console: Console) -> None:
         mirrored = ", mirrored fingers" if params["mirror_fingers"] else ""
         table = Table(title=f"GSP trained → {args.out} (n={params['n_units']}, "
                             f"{params['encoding']}, ridge {params['ridge']}{mirrored})")
@@ -148,6 +150,9 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
     from graspstate.evaluation import gsp as ev
     from graspstate.predictor.params import load_params
 
+    if args.figure is not None and args.protocol != "adaptability":
+        raise InputError("only with --protocol adaptability", field="--figure",
+                         value=str(args.figure))
     params = load_params(args.params)
     by_object = _load_trials(args, out, require_all=True)
     dtype = np.dtype(args.dtype).type

@@ -7,9 +7,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output
+from graspstate.cli.app import App, Output, add_objects_option, parse_objects
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -27,28 +28,13 @@ def register(app: App) -> None:
                 "deformation and at 1.4 N for each object", _configure_sheet, _run_sheet)
 
 
-def _objects(text: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
-    if text is None:
-        return default
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    if not names:
-        raise InputError("needs at least one object", field="--objects", value=text)
-    for n in names:
-        if n not in OBJECTS:
-            raise InputError(f"unknown object; known: {', '.join(OBJECTS)}", field="--objects",
-                             value=n)
-    if len(set(names)) != len(names):
-        raise InputError("an object is named twice", field="--objects", value=text)
-    return names
-
-
 # ------------------------------------------------------------------ simulate
 def _configure_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", "-o", type=Path, required=True,
                    help="dataset folder (created; may be an existing dataset without these "
                         "trials)")
-    p.add_argument("--objects", help=f"comma-separated objects (default: "
-                   f"{','.join(PAPER_OBJECTS)}; known: {', '.join(OBJECTS)})")
+    add_objects_option(p, f"objects to simulate (default: {','.join(PAPER_OBJECTS)}; "
+                       f"known: {', '.join(OBJECTS)})")
     p.add_argument("--trials", type=int, default=4, help="trials per object (default 4)")
     p.add_argument("--first-trial", type=int, default=1,
                    help="number of the first trial (default 1): trial_05 is the same trial "
@@ -69,12 +55,14 @@ def _trial_row(t: Trial) -> dict[str, object]:
 
 
 def _run_simulate(args: argparse.Namespace, out: Output) -> int:
-    objects = _objects(args.objects, PAPER_OBJECTS)
+    objects = parse_objects(args.objects, known=OBJECTS, default=PAPER_OBJECTS)
     if args.trials < 1:
         raise InputError("must be at least 1", field="--trials", value=args.trials)
     if not 1 <= args.first_trial <= 99 - args.trials + 1:
         raise InputError("trial numbers must stay within 1..99", field="--first-trial",
                          value=args.first_trial)
+    if args.seed < 0:
+        raise InputError("must be >= 0", field="--seed", value=args.seed)
     start = time.perf_counter()
     with out.progress("simulating", len(objects) * args.trials) as advance:
         ds = simulate_dataset(args.out, objects=objects, n_trials=args.trials, seed=args.seed,
@@ -87,7 +75,7 @@ def _run_simulate(args: argparse.Namespace, out: Output) -> int:
                "trials_per_object": args.trials, "video": not args.no_video,
                "elapsed_s": round(elapsed, 2), "trials": rows}
 
-    def render(console: object) -> None:
+    def render(console: Console) -> None:
         table = Table(title=f"simulated {len(rows)} trial(s) into {args.out} "
                       f"in {elapsed:.1f} s (seed {args.seed})")
         for col in ("object", "trial", "grasp step", "deform step", "t_grasp s", "t_deform s",
@@ -101,7 +89,7 @@ def _run_simulate(args: argparse.Namespace, out: Output) -> int:
                           is not None else "—",
                           f"{app[0]:.1f}-{app[1]:.1f}" if app else "—",
                           "yes" if r["has_camera"] else "no")
-        console.print(table)  # type: ignore[attr-defined]
+        console.print(table)
 
     out.emit(payload, render)
     return 0
@@ -113,8 +101,7 @@ def _configure_sheet(p: argparse.ArgumentParser) -> None:
                    help=f"PNG to write (default {DEFAULT_SHEET})")
     p.add_argument("--dataset", "-d", type=Path,
                    help="take the trials from this dataset (default: simulate them)")
-    p.add_argument("--objects", help="comma-separated objects (default: all simulated "
-                   "objects, or the dataset's)")
+    add_objects_option(p, "objects (default: all simulated objects, or the dataset's)")
     p.add_argument("--trial", type=int, default=1, help="trial number per object (default 1)")
     p.add_argument("--seed", type=int, default=0, help="dataset seed when simulating")
 
@@ -123,13 +110,16 @@ def _run_sheet(args: argparse.Namespace, out: Output) -> int:
     tid = f"trial_{args.trial:02d}"
     if args.trial < 1:
         raise InputError("must be at least 1", field="--trial", value=args.trial)
+    if args.seed < 0:
+        raise InputError("must be >= 0", field="--seed", value=args.seed)
     with tempfile.TemporaryDirectory(prefix="graspstate-sheet-") as tmp:
         if args.dataset is not None:
             ds = Dataset(args.dataset)
-            objects = _objects(args.objects, tuple(ds.objects()))
+            known = ds.objects()
+            objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
             trials = [ds.load(o, tid) for o in objects]
         else:
-            objects = _objects(args.objects, tuple(OBJECTS))
+            objects = parse_objects(args.objects, known=OBJECTS, default=tuple(OBJECTS))
             trials = [simulate_trial(o, seed=trial_seed(args.seed, o, args.trial - 1),
                                      trial_id=tid, render=True, video_dir=Path(tmp))
                       for o in objects]

@@ -9,7 +9,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt
+from graspstate.cli.app import App, Output, add_objects_option, fmt, parse_objects
 from graspstate.data.store import Dataset
 from graspstate.errors import InputError
 from graspstate.supervisor.backends import BACKENDS, make_backend
@@ -41,7 +41,7 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video-url", action="store_true",
                    help="openai: send each video as one video_url part (vLLM)")
     p.add_argument("--timeout", type=float, help="seconds per HTTP request")
-    p.add_argument("--objects", nargs="+", help="only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)")
     p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
     p.add_argument("--attempts", type=int, default=3,
                    help="answers tried per trial, each retry told why the last was rejected")
@@ -82,11 +82,12 @@ def _run_label(args: argparse.Namespace, out: Output) -> int:
     from graspstate.supervisor.runner import label_dataset
 
     ds = Dataset(args.dataset)
+    known = ds.objects()
+    objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
     backend = make_cli_backend(args)
-    total = sum(len(ds.trial_ids(o)) for o in (args.objects or ds.objects())
-                if o in ds.objects())
+    total = sum(len(ds.trial_ids(o)) for o in objects)
     with out.progress(f"labelling with {backend.name}", total) as advance:
-        summary = label_dataset(ds, backend, shots=args.shots, objects=args.objects,
+        summary = label_dataset(ds, backend, shots=args.shots, objects=objects,
                                 concurrency=args.concurrency, use_cache=not args.no_cache,
                                 max_attempts=args.attempts, references=args.references,
                                 relabel=args.relabel, advance=advance)
@@ -126,9 +127,11 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
         raise InputError("must be comma-separated integers", field="--shots",
                          value=args.shots) from None
     ds = Dataset(args.dataset)
+    known = ds.objects()
+    objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
     backend = make_cli_backend(args)
     with out.progress("evaluating", None) as advance:
-        result = evaluate_sg(ds, backend, shots=shots, objects=args.objects,
+        result = evaluate_sg(ds, backend, shots=shots, objects=objects,
                              n_folds=args.folds, concurrency=args.concurrency,
                              use_cache=not args.no_cache, max_attempts=args.attempts,
                              advance=advance)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output
+from graspstate.cli.app import App, Output, add_objects_option, parse_objects
 from graspstate.data.store import Dataset
-from graspstate.errors import InputError
 from graspstate.video import composite_dir, ensure_composites
 
 
@@ -21,27 +21,25 @@ def register(app: App) -> None:
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="dataset folder")
-    p.add_argument("--objects", nargs="+", help="only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
 
 
 def _run(args: argparse.Namespace, out: Output) -> int:
     ds = Dataset(args.dataset)
-    objects = args.objects or ds.objects()
+    known = ds.objects()
+    objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
     rows = []
-    total = sum(len(ds.trial_ids(o)) for o in objects if o in ds.objects())
+    total = sum(len(ds.trial_ids(o)) for o in objects)
     with out.progress("composite videos", total) as advance:
         for obj in objects:
-            if obj not in ds.objects():
-                raise InputError("no such object in the dataset", file=ds.root,
-                                 field="objects", value=obj)
             for tid, comp in ensure_composites(ds, obj, force=args.force,
                                                advance=advance).items():
                 rows.append({"object": obj, "trial_id": tid, "video": str(comp.video_path),
                              "frames": comp.n_frames, "fps": comp.fps, "vmax": comp.vmax,
                              "width": comp.layout.width, "height": comp.layout.height})
 
-    def render(console) -> None:  # type: ignore[no-untyped-def]
+    def render(console: Console) -> None:
         table = Table(title=f"composite videos in {composite_dir(ds, '<object>')}")
         for col in ("object", "trial", "frames", "fps", "colour scale", "size"):
             table.add_column(col)

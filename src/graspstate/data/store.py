@@ -68,6 +68,8 @@ class Dataset:
     def create(cls, root: str | Path, *, exist_ok: bool = True) -> Dataset:
         """Open ``root`` as a dataset, creating an empty one if the folder has none."""
         root = Path(root)
+        if root.exists() and not root.is_dir():
+            raise InputError("exists and is not a folder; a dataset is a folder", file=root)
         meta = root / "dataset.json"
         if meta.exists():
             if not exist_ok:
@@ -158,7 +160,8 @@ class Dataset:
             trial.validate(src)
             key = (trial.object, trial.trial_id)
             if key in seen:
-                raise InputError("trial id appears twice in this import", file=src,
+                raise InputError("trial id appears twice in this import",
+                                 file=src or self.trial_dir(trial.object, trial.trial_id),
                                  field="trial_id", value=trial.trial_id)
             seen.add(key)
             if trial.camera_path is not None and not trial.camera_path.is_file():
@@ -166,7 +169,8 @@ class Dataset:
         with file_lock(self.root / ".lock"):
             for trial, src in zip(trials, sources, strict=True):
                 if self.has_trial(trial.object, trial.trial_id):
-                    raise InputError("trial id already exists in the dataset", file=src,
+                    raise InputError("trial id already exists in the dataset",
+                                     file=src or self.trial_dir(trial.object, trial.trial_id),
                                      field="trial_id", value=trial.trial_id)
             staged: list[tuple[Path, Path]] = []
             placed: list[Path] = []
