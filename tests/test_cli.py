@@ -110,3 +110,21 @@ def test_demo_checks_its_options_before_creating_anything(tmp_path, capsys):
         assert main(["demo", "--out", str(out), "-q", *argv]) == 2, argv
         assert field in _one_error_line(capsys)
         assert not out.exists(), argv
+
+
+
+def test_a_negative_or_non_integer_seed_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "o"
+    for argv in (["control", "--sim", "--object", "rice_ball", "--seed", "-1",
+                  "--runs", str(out)],
+                 ["evaluate", "stability", str(tmp_path), "--seed", "-1", "--runs", str(out)],
+                 ["demo", "--seed", "-1", "--out", str(out)],
+                 ["tune", str(tmp_path), "--seed", "x", "--out", str(out)]):
+        try:
+            main(argv)
+        except SystemExit as exc:
+            assert exc.code == 2, argv
+        else:
+            raise AssertionError(f"{argv} was accepted")
+        assert "argument --seed: must be" in capsys.readouterr().err
+        assert not out.exists()

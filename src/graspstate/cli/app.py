@@ -60,6 +60,17 @@ class App:
         sub.set_defaults(_run=run)
 
 
+def seed_value(text: str) -> int:
+    """argparse type of a ``--seed``: an integer >= 0 (numpy's seeds are)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def add_objects_option(p: argparse.ArgumentParser, help: str, *,
                        flags: Sequence[str] = ("--objects",), required: bool = False) -> None:
     """``--objects`` as every command spells it: ``a b``, ``a,b`` and ``a, b`` all work.

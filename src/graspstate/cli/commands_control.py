@@ -21,6 +21,7 @@ from graspstate.cli.app import (
     fmt,
     held_and_carried_line,
     parse_objects,
+    seed_value,
 )
 from graspstate.errors import InputError
 
@@ -39,7 +40,7 @@ def register(app: App) -> None:
 
 # -------------------------------------------------------------------- control
 def _common_closed_loop(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_value, default=0,
                    help="seed of the fresh simulated trials (the simulator's fresh stream: "
                         "never a dataset's trials)")
     p.add_argument("--model", type=Path, help="a saved GSP folder (instead of training)")

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt, held_and_carried_line
+from graspstate.cli.app import App, Output, fmt, held_and_carried_line, seed_value
 from graspstate.errors import InputError
 
 ANCHORS_PER_OBJECT = 2
@@ -39,7 +39,7 @@ def register(app: App) -> None:
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"),
                    help="output folder (default: demo_out; replaced if it holds a demo)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_value, default=0)
     p.add_argument("--trials", type=int, default=4,
                    help=f"simulated trials per object (at least {MIN_TRIALS})")
     p.add_argument("--control-trials", type=int, default=3,

@@ -10,7 +10,7 @@ from typing import Any
 
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt
+from graspstate.cli.app import App, Output, fmt, seed_value
 from graspstate.errors import InputError
 
 STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -35,7 +35,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
                         "on several machines (default OUT/study.journal)")
     p.add_argument("--study", default="gsp", help="study name (default gsp); the same "
                    "--storage and --study join an existing study")
-    p.add_argument("--seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
+    p.add_argument("--seed", type=seed_value, default=0, help="seed of the TPE sampler (default 0)")
     p.add_argument("--params", type=Path, default=None,
                    help="hyperparameter file whose unsearched keys (encoding, seed, "
                         "sparsity_meaning) the search keeps (default: the paper's set)")
