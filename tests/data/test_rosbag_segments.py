@@ -169,6 +169,48 @@ def test_last_step_of_every_ramp_is_ended(tmp_path: Path) -> None:
     assert [_last_step_samples(tr) for tr in trials] == [PER_STEP, PER_STEP]
 
 
+def test_the_cut_is_recorded_with_the_trial(tmp_path: Path) -> None:
+    bag = tmp_path / "held.bag"
+    w = BagWriter(bag)
+    w.idle(w.ramp(T0), 80, force=0.4)
+    w.close()
+    (trial,) = read_rosbag(bag, _topics())
+    cut = trial.extra["source"]["final_step_cut"]
+    assert cut["rule"] == "final_step_max_duration"
+    assert cut["samples_dropped"] == PER_STEP + 80 - (int(FINAL_STEP_MAX_DURATION * PER_STEP)
+                                                      + 1)
+    assert cut["kept_until_s"] == pytest.approx(trial.duration_s)
+    assert cut["recorded_until_s"] == pytest.approx((4 * PER_STEP + 80 - 1) * DT / 1e9)
+    (whole,) = read_rosbag(bag, _topics(final_step_max_duration=None,
+                                        release_force_fraction=None))
+    assert whole.extra["source"]["final_step_cut"] is None
+
+
+def test_a_second_grip_under_the_same_marker_is_refused_not_dropped(tmp_path: Path) -> None:
+    # single-step ramps all marked 0: a repeated marker is not lower, so the ramps share one
+    # segment; cutting at the first release would silently drop the others
+    bag = tmp_path / "single.bag"
+    w = BagWriter(bag)
+    t = T0
+    for _ in range(3):
+        t = w.idle(w.ramp(t, n_steps=1), 20)
+    w.close()
+    with pytest.raises(InputError, match="rises again") as exc:
+        read_rosbag(bag, _topics(force_steps_N=[0.1]))
+    assert exc.value.file == str(bag) and exc.value.field == "steps.topic"
+
+
+def test_a_release_fluttering_around_the_threshold_is_one_release(tmp_path: Path) -> None:
+    bag = tmp_path / "flutter.bag"
+    w = BagWriter(bag)
+    t = w.ramp(T0)
+    for f in (0.06, 0.04, 0.055, 0.045, 0.06, 0.03, 0.0, 0.0):  # around 0.5 x 0.1 N
+        t = w.idle(t, 1, force=f)
+    w.close()
+    (trial,) = read_rosbag(bag, _topics())
+    assert trial.n_steps == 4 and _last_step_samples(trial) <= PER_STEP + 1
+
+
 def test_final_step_options_are_checked() -> None:
     with pytest.raises(InputError, match="final_step_max_duration"):
         _topics(final_step_max_duration=0.5)

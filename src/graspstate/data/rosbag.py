@@ -397,6 +397,7 @@ class _Segment:
     forces: list[float]
     steps: list[int]
     tactile: list[np.ndarray]
+    final_cut: dict[str, Any] | None = None  # how the last step was ended, if it was cut
 
 
 def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = None,
@@ -561,30 +562,57 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
         segments.append(current)
     segments = [s for s in segments if s.times_ns]
     for seg in segments:
-        _end_final_step(seg, topics)
+        _end_final_step(seg, topics, where)
     return segments
 
 
-def _end_final_step(seg: _Segment, topics: TopicMap) -> None:
-    """Cut the samples after the ramp's last step is over (see the module docstring)."""
+def _end_final_step(seg: _Segment, topics: TopicMap, where: str = "") -> None:
+    """Cut the samples after the ramp's last step is over (see the module docstring).
+
+    The cut is recorded in ``seg.final_cut`` (the rule, the samples dropped, where the kept
+    samples end). A measured force that rises again past the release threshold after a
+    release is refused: it is another ramp that had no marker of its own (a repeated
+    single-step marker), which the cut would otherwise drop without a word.
+    """
     t = np.asarray(seg.times_ns, dtype=np.int64)
     steps = np.asarray(seg.steps, dtype=np.int64)
     starts = np.flatnonzero(np.r_[True, steps[1:] != steps[:-1]])  # first sample of a step
     last = int(starts[-1])
-    end = t.size
+    end, rule = t.size, None
     if topics.final_step_max_duration is not None and starts.size >= 2:
         median_ns = float(np.median(np.diff(t[starts])))
         limit = t[last] + topics.final_step_max_duration * median_ns
-        end = min(end, int(np.searchsorted(t, limit, side="right")))
+        cut = int(np.searchsorted(t, limit, side="right"))
+        if cut < end:
+            end, rule = cut, "final_step_max_duration"
     if topics.release_force_fraction is not None:
         threshold = topics.release_force_fraction * topics.force_steps_N[0]
-        f = np.asarray(seg.forces[last:end], dtype=np.float64)
+        f_all = np.asarray(seg.forces[last:], dtype=np.float64)
+        f = f_all[:end - last]
         reached = np.flatnonzero(f >= threshold)
         if reached.size:
             fell = np.flatnonzero(f[reached[0]:] < threshold)
             if fell.size:
-                end = min(end, last + int(reached[0]) + int(fell[0]))
+                cut = last + int(reached[0]) + int(fell[0])
+                # hysteresis: a release fluttering around the threshold is not a new grip
+                rise = max(threshold, 0.9 * topics.force_steps_N[0])
+                again = np.flatnonzero(f_all[cut - last:] >= rise)
+                if again.size:
+                    k = cut + int(again[0])
+                    raise InputError(
+                        f"the grip force falls below {threshold:g} N (released) at "
+                        f"{(t[cut] - seg.start_ns) / 1e9:.3f} s and rises again at "
+                        f"{(t[k] - seg.start_ns) / 1e9:.3f} s within one step marker: a "
+                        "second ramp without markers of its own? Give each ramp markers "
+                        "that start lower than the previous ramp's last, or publish an "
+                        "off-ladder marker (e.g. 0 N) between ramps",
+                        file=where or None, field="steps.topic", value=topics.steps_topic)
+                if cut < end:
+                    end, rule = cut, "release_force_fraction"
     if end < t.size:
+        seg.final_cut = {"rule": rule, "samples_dropped": int(t.size - end),
+                         "kept_until_s": float((t[end - 1] - seg.start_ns) / 1e9),
+                         "recorded_until_s": float((t[-1] - seg.start_ns) / 1e9)}
         del seg.times_ns[end:], seg.forces[end:], seg.steps[end:], seg.tactile[end:]
         seg.end_ns = seg.times_ns[-1]
 
@@ -601,6 +629,7 @@ def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
                   extra={"source": {"format": "rosbag", "bag": bag.name,
                                     "start_ns": int(seg.start_ns),
                                     "first_step": int(seg.steps[0]),
+                                    "final_step_cut": seg.final_cut,
                                     "topics": {"tactile": topics.tactile_topic,
                                                "force": topics.force_topic,
                                                "steps": topics.steps_topic,
