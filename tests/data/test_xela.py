@@ -113,8 +113,8 @@ def _ramp_force_log(path, gain=1.0, spike_at=None, untouched_rows=0):
 
 @pytest.mark.parametrize(("gain", "untouched_rows"),
                          [(0.98, 0), (1.02, 0), (1.1, 0), (0.9, 0), (1.0, 60)])
-def test_force_log_without_steps_takes_the_nearest_commanded_step(tmp_path, gain,
-                                                                  untouched_rows):
+def test_force_log_without_steps_steps_up_at_the_midpoints(tmp_path, gain, untouched_rows):
+    # Settling 2 % (or 10 %) low or high, and 0 N before contact, keep the commanded step.
     left = _write_log(tmp_path / "l.csv", n=400)
     right = _write_log(tmp_path / "r.csv", n=400, seed=1)
     force = _ramp_force_log(tmp_path / "force.csv", gain, untouched_rows=untouched_rows)
@@ -124,22 +124,61 @@ def test_force_log_without_steps_takes_the_nearest_commanded_step(tmp_path, gain
     np.testing.assert_array_equal(trial.step, np.arange(400) // 100)
 
 
+def _gripper_force_log(path, steps, *, release_s=None, noise_N=0.0, overshoot=1.0):
+    """100 Hz force log of a first-order gripper (80 ms time constant) following 0 N until
+    0.5 s, then ``steps`` for 2.5 s each; released to 0 N at ``release_s``, the last step
+    ``overshoot`` x high, plus Gaussian noise."""
+    t = np.arange(0, 12.5, 0.01)
+    cmd = np.asarray(steps)[np.clip(((t - 0.5) // 2.5).astype(int), 0, len(steps) - 1)]
+    cmd[t < 0.5] = 0.0
+    if release_s is not None:
+        cmd[t >= release_s] = 0.0
+    measured = np.zeros_like(t)
+    for i in range(1, t.size):
+        measured[i] = measured[i - 1] + (cmd[i] - measured[i - 1]) * (0.01 / 0.08)
+    measured[t > 0.5 + 2.5 * (len(steps) - 1)] *= overshoot
+    measured += np.random.default_rng(1).normal(0, noise_N, t.size)
+    return _write_force(path, t, measured)
+
+
+@pytest.mark.parametrize(("steps", "kwargs"), [
+    ((0.1, 0.2, 0.3, 0.4), {"release_s": 10.5}),  # released inside the recording
+    ((0.1, 0.2, 0.3, 0.4), {"noise_N": 0.015, "overshoot": 1.15}),  # 0.46 N on step 3
+    ((0.1, 0.2, 0.4, 0.8), {}),  # an uneven ladder
+], ids=["release", "noise-overshoot", "uneven-ladder"])
+def test_force_log_without_steps_follows_a_real_gripper(tmp_path, steps, kwargs):
+    left = _write_log(tmp_path / "l.csv", n=480)
+    right = _write_log(tmp_path / "r.csv", n=480, seed=1)
+    force = _gripper_force_log(tmp_path / "force.csv", steps, **kwargs)
+    trial = xela_trial(left, right, object="cup", trial_id="t", rate_hz=40,
+                       force_log=force, force_steps_N=steps)
+    assert trial.n_steps == 4 and trial.step[-1] == 3  # a release does not step down
+    assert np.all(np.diff(trial.step) >= 0)
+    # Commands change at 3.0, 5.5 and 8.0 s (samples 120, 220, 320); the force crosses the
+    # midpoint about 55 ms (2 samples) later.
+    starts = np.flatnonzero(np.diff(trial.step)) + 1
+    np.testing.assert_allclose(starts, [122, 222, 322], atol=1)
+
+
 def test_force_log_rows_off_the_steps_name_the_row_and_value(tmp_path):
     left = _write_log(tmp_path / "l.csv", n=400)
     right = _write_log(tmp_path / "r.csv", n=400, seed=1)
     steps = (0.1, 0.2, 0.3, 0.4)
-    spike = _ramp_force_log(tmp_path / "spike.csv", 0.98, spike_at=250)  # 0.196 -> ~0.35
-    with pytest.raises(InputError, match=r"contiguous and in order.*\(row 252\)") as exc:
+    # A spike 0.196 -> ~0.35 N passes two midpoints between tactile samples 99 and 100.
+    spike = _ramp_force_log(tmp_path / "spike.csv", 0.98, spike_at=250)
+    with pytest.raises(InputError, match=r"step 1 is shorter than one tactile sample"
+                       r".*row 252\)") as exc:
         xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=spike,
                    force_steps_N=steps)
     assert exc.value.file == str(spike) and exc.value.field == "force_N"
     assert exc.value.value == pytest.approx(0.196 + 0.15, abs=0.01)
-    off = _ramp_force_log(tmp_path / "off.csv", 1.3)  # 0.4 x 1.3 = 0.52: no step near it
-    with pytest.raises(InputError, match=r"half a step.*\(row 752;") as exc:
-        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=off,
+    # Already squeezing 0.2 N when the recording starts: not step 0.
+    early = _ramp_force_log(tmp_path / "early.csv", 2.0)
+    with pytest.raises(InputError, match=r"must start in step 0.*\(row 2\)") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=early,
                    force_steps_N=steps)
-    assert exc.value.file == str(off) and exc.value.field == "force_N"
-    assert exc.value.value == pytest.approx(0.52, abs=0.01)
+    assert exc.value.file == str(early) and exc.value.field == "force_N"
+    assert exc.value.value == pytest.approx(0.2, abs=0.01)
 
 
 def _episode(folder, n=40, seed=0):
@@ -171,6 +210,10 @@ def test_non_utf8_logs_name_the_file_and_byte_offset(tmp_path):
     at = data.index(b"\n") + 5
     left.write_bytes(data[:at] + b"\xff" + data[at + 1:])
     with pytest.raises(InputError, match=f"byte_offset={at}: not UTF-8") as exc:
+        read_xela_sensor_csv(left)
+    assert exc.value.file == str(left)
+    left.write_bytes(b"\xef\xbb\xbftx\xffl" + data[3:])  # in the header, after a BOM
+    with pytest.raises(InputError, match="byte_offset=5: not UTF-8") as exc:
         read_xela_sensor_csv(left)
     assert exc.value.file == str(left)
     meta = tmp_path / "meta_data.csv"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 import codecs
 import csv
 import io
@@ -34,9 +35,27 @@ def read_text(path: str | Path) -> str:
                          value=offset) from None
 
 
-def csv_rows(path: str | Path) -> list[list[str]]:
-    """Every row of a CSV file read with :func:`read_text` (no type conversion)."""
-    return list(csv.reader(io.StringIO(read_text(path), newline="")))
+def read_csv_header(path: str | Path) -> list[str] | None:
+    """The first row of a CSV file (``None`` if the file is empty), reading only that line.
+
+    Decoded like :func:`read_text` (UTF-8, a leading byte-order mark dropped, the same
+    errors for an unreadable file or a non-UTF-8 byte in the header line).
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.readline()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    try:
+        line = data[skip:].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        offset = skip + exc.start
+        raise InputError(f"not UTF-8 text (byte 0x{data[offset]:02x}: {exc.reason}); "
+                         "save the file as UTF-8", file=path, field="byte_offset",
+                         value=offset) from None
+    return next(csv.reader(io.StringIO(line, newline="")), None)
 
 
 def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
@@ -70,7 +89,7 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
             extra = [c for c in header if c not in required and c not in optional]
             if extra:
                 raise InputError("unexpected column", file=path, field=extra[0])
-    rows: list[list[float]] = []
+    flat = array.array("d")  # row after row: 8 bytes a value, not a Python float each
     for line_no, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -88,8 +107,8 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
                 raise InputError(f"non-finite value (row {line_no})", file=path,
                                  field=name, value=cell)
             values.append(v)
-        rows.append(values)
-    if not rows:
+        flat.extend(values)
+    if not flat:
         raise InputError("file has a header but no data rows", file=path)
-    table = np.asarray(rows, dtype=np.float64)
+    table = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(header))
     return header, {name: table[:, i] for i, name in enumerate(header)}

@@ -4,11 +4,18 @@ txl16_z`` (raw Hall-effect counts, taxel 1 top-left, row by row), an optional ti
 even rate (``--rate-hz``, or ``frequency_hz`` of an episode's ``meta_data.csv``).
 
 XELA logs carry no grip force. A trial needs one, so the importer either reads a force log
-(``time_s, force_N[, step]`` on the tactile loggers' clock, interpolated to the tactile rows;
-steps from its ``step`` column or, without one, each row's nearest commanded force step,
-within half a step) or, with ``commanded_ramp=True``, splits the recording into
-equal-duration steps and records each step's *commanded* force, saying so in the trial's
-notes. Without a time column the force log's ``time_s`` counts from the first tactile row.
+(``time_s, force_N[, step]`` on the tactile loggers' clock, interpolated to the tactile rows)
+or, with ``commanded_ramp=True``, splits the recording into equal-duration steps and records
+each step's *commanded* force, saying so in the trial's notes. Without a time column the force
+log's ``time_s`` counts from the first tactile row.
+
+Steps come from the force log's ``step`` column or, without one, from its measured force: a
+sample's step is the number of midpoints ``(f_k + f_k+1) / 2`` of ``force_steps_N`` below the
+running maximum of the force (over the rows in effect from the first tactile sample on). Noise
+or settling low or high by less than half a gap, overshoot above the top step, uneven ladders
+and a release inside the recording (the maximum holds) all keep the commanded step. The
+recording must start in step 0 and no step may be shorter than one tactile sample; errors name
+the force log's row and value.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspstate.data.tabular import csv_rows, read_numeric_csv, read_text
+from graspstate.data.tabular import read_csv_header, read_numeric_csv, read_text
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial
 from graspstate.errors import InputError
 
@@ -46,8 +53,7 @@ def read_xela_log(path: str | Path) -> XelaLog:
     path = Path(path)
     if not path.is_file():
         raise InputError("no such file", file=path)
-    rows = csv_rows(path)
-    header = rows[0] if rows else None
+    header = read_csv_header(path)  # the header alone: read_numeric_csv parses the rows
     if header is None:
         raise InputError("file is empty", file=path)
     header = [h.strip() for h in header]
@@ -174,42 +180,43 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
                              field="step", value=float(row_step[r]))
         row_step = row_step.astype(np.int64)
         field, shown = "step", row_step.astype(np.float64)
+        _check_step_order(path, field, row_step, shown, lo, hi, len(force_steps_N))
     else:
-        row_step = _nearest_steps(path, cols["force_N"], force_steps_N, lo, hi)
+        row_step = _steps_from_force(path, cols["force_N"], force_steps_N, lo, hi)
         field, shown = "force_N", cols["force_N"]
-    _check_step_order(path, field, row_step, shown, lo, hi, len(force_steps_N))
     step = row_step[idx]
     skipped = np.flatnonzero(np.diff(step) > 1)
     if skipped.size:
         j = int(skipped[0]) + 1
         raise InputError(f"step {int(step[j - 1]) + 1} is shorter than one tactile sample "
-                         f"(sample {j} at {time_s[j]:.6g} s jumps to step {int(step[j])})",
-                         file=path, field=field, value=float(shown[idx[j]]))
+                         f"(sample {j} at {time_s[j]:.6g} s jumps to step {int(step[j])}; "
+                         f"row {int(idx[j]) + 2})", file=path, field=field,
+                         value=float(shown[idx[j]]))
     return force, step
 
 
-def _nearest_steps(path: Path, force: np.ndarray, force_steps_N: tuple[float, ...],
-                   lo: int, hi: int) -> np.ndarray:
-    """Each force row's nearest commanded step; rows lo..hi-1 must be within half a step.
+def _steps_from_force(path: Path, force: np.ndarray, force_steps_N: tuple[float, ...],
+                      lo: int, hi: int) -> np.ndarray:
+    """The step of force rows lo..hi-1 (the rows in effect during the recording).
 
-    Rows more than half a step below the first commanded force (fingers not yet touching,
-    or released) carry the step of the row before them (step 0 at the start).
+    A row's step is the number of midpoints ``(f_k + f_k+1) / 2`` between commanded steps
+    that lie below the running maximum of the measured force from row lo on. So noise or
+    settling of less than half a gap, overshoot above the top step (which stays the top
+    step), an uneven ladder and a release (the maximum holds) all give the commanded step,
+    and the step never goes down. Row lo must be in step 0. Rows outside lo..hi-1 are
+    unused and get step 0.
     """
     steps = np.asarray(force_steps_N, dtype=np.float64)
-    k = np.argmin(np.abs(force[:, None] - steps[None, :]), axis=1)
-    half = float(np.min(np.diff(steps))) / 2 if steps.size > 1 else abs(float(steps[0])) / 2
-    below = force < steps[0] - half - 1e-9
-    far = np.flatnonzero(~below[lo:hi] & (np.abs(steps[k[lo:hi]] - force[lo:hi])
-                                          > half + 1e-9))
-    if far.size:
-        r = lo + int(far[0])
-        raise InputError(f"not within {half:.6g} N (half a step) of any commanded force step "
-                         f"(row {r + 2}; steps {list(force_steps_N)})", file=path,
-                         field="force_N", value=float(force[r]))
-    # carry the last step in force over the rows below the ladder
-    last = np.where(below, 0, np.arange(force.size))
-    np.maximum.accumulate(last, out=last)
-    return k[last].astype(np.int64)  # a low row 0 is nearest to step 0 itself
+    mids = np.sort((steps[:-1] + steps[1:]) / 2)
+    row_step = np.zeros(force.size, dtype=np.int64)
+    running = np.maximum.accumulate(force[lo:hi])
+    row_step[lo:hi] = np.searchsorted(mids, running, side="left")  # midpoints < maximum
+    if row_step[lo] != 0:
+        raise InputError(f"the recording must start in step 0, but the force in effect at "
+                         f"its first sample (row {lo + 2}) is above {mids[0]:.6g} N, "
+                         f"halfway to step 1 (steps {list(force_steps_N)})", file=path,
+                         field="force_N", value=float(force[lo]))
+    return row_step
 
 
 def _check_step_order(path: Path, field: str, row_step: np.ndarray, shown: np.ndarray,
