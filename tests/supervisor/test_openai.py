@@ -158,6 +158,35 @@ def test_base_url_is_normalised_in_the_cache_key(ds: Dataset) -> None:
     assert b.endpoint == "http://127.0.0.1:9/v1" and "secret" not in source_of(b)
 
 
+
+def test_a_query_string_secret_reaches_neither_the_source_nor_the_cache(ds: Dataset,
+                                                                       server: OpenAIServer
+                                                                       ) -> None:
+    req = request(ds)
+
+    def key(url: str) -> str:
+        return cache_key(OpenAIChatBackend("m", api_key="k", base_url=url), req)
+
+    plain = key("http://127.0.0.1:9/v1")
+    assert key("http://127.0.0.1:9/v1?api_key=SECRET123") == plain
+    assert key("http://127.0.0.1:9/v1/?api_key=OTHER#frag") == plain
+    b = backend(server, base_url=server.url + "/v1?api_key=SECRET123")
+    assert b.endpoint == f"{server.url}/v1" and "SECRET123" not in source_of(b)
+    assert "SECRET123" in str(b.client.base_url)  # the SDK's own URL is left as given
+    # the SDK appends the route after a base_url's query string, so route this run's
+    # requests to the plain URL; the backend's identity stays the one made from the secret URL
+    b.client = b.client.with_options(base_url=server.url + "/v1")
+    summary = label_dataset(ds, b, shots=1, objects=["paper_cup"])
+    assert (summary.requests, summary.labelled) == (1, 1)
+    assert len(server.calls("/v1/chat/completions")) == 1  # the requests still got there
+    (ann,) = ds.load("paper_cup", "new_4").annotations
+    assert ann.source == f"supervisor:openai:qwen2.5-vl@{server.url}/v1"
+    cached = list((ds.cache_dir("supervisor") / "responses").rglob("*.json"))
+    assert cached and not any("SECRET123" in p.read_text() or "api_key" in p.read_text()
+                              for p in cached)
+    again = label_dataset(ds, backend(server), shots=1, objects=["paper_cup"], relabel=True)
+    assert (again.requests, again.cache_hits) == (0, 1)  # one server, one cache entry
+
 PEAK_RSS_SCRIPT = """
 import json, re, sys
 from pathlib import Path

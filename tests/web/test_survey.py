@@ -1,5 +1,6 @@
 """The survey app against a real uvicorn server on 127.0.0.1, driven over HTTP."""
 
+import contextlib
 import json
 import socket
 import sqlite3
@@ -40,22 +41,29 @@ def dataset(tmp_path, make_trial):
     return ds
 
 
-@pytest.fixture
-def server(dataset, tmp_path):
+@contextlib.contextmanager
+def _serving(app):
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
     sock.close()
-    app = create_app(dataset.root, tmp_path / "survey.sqlite")
     srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 10
     while not srv.started and time.monotonic() < deadline:
         time.sleep(0.02)
-    yield f"http://127.0.0.1:{port}"
-    srv.should_exit = True
-    thread.join(5)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        srv.should_exit = True
+        thread.join(5)
+
+
+@pytest.fixture
+def server(dataset, tmp_path):
+    with _serving(create_app(dataset.root, tmp_path / "survey.sqlite")) as url:
+        yield url
 
 
 def _post(url, body):
@@ -112,7 +120,7 @@ def _results(server):
 def test_a_repeat_submission_is_refused_with_409_and_not_counted(server):
     answers = dict.fromkeys(KEYS, 1)
     assert _post(server + "/api/submit", {"participant": "alice", "answers": answers})
-    for name in ("alice", "  alice "):
+    for name in ("alice", "  alice ", "ALICE", "Alice"):
         with pytest.raises(urllib.error.HTTPError) as exc:
             _post(server + "/api/submit", {"participant": name,
                                            "answers": dict.fromkeys(KEYS, 2)})
@@ -148,6 +156,12 @@ def test_report_on_a_missing_database_is_an_error_and_creates_nothing(tmp_path, 
 
 def _schema_1_db(path, names):
     """A survey database as graspstate wrote it before participant names were unique."""
+    return _old_db(path, [(name, "2025-01-01 00:00:00", {"cup/t1": 1}) for name in names])
+
+
+def _old_db(path, submissions, *, unique_names=False):
+    """A database of an older graspstate (no ``name_key``): ``(name, created_at, answers)``
+    rows; ``unique_names`` adds schema 2's index on the name as typed."""
     con = sqlite3.connect(path)
     with con:
         con.executescript("""
@@ -156,22 +170,98 @@ def _schema_1_db(path, names):
             CREATE TABLE rating (id INTEGER PRIMARY KEY, participant_id INTEGER,
                                  object VARCHAR(128), trial_id VARCHAR(128), state INTEGER,
                                  UNIQUE (participant_id, object, trial_id));""")
-        for i, name in enumerate(names, 1):
-            con.execute("INSERT INTO participant VALUES (?, ?, '2025-01-01 00:00:00')",
-                        (i, name))
-            con.execute("INSERT INTO rating VALUES (?, ?, 'cup', 't1', 1)", (i, i))
+        if unique_names:
+            con.execute("CREATE UNIQUE INDEX ix_participant_name ON participant (name)")
+        for pid, (name, created, answers) in enumerate(submissions, 1):
+            con.execute("INSERT INTO participant VALUES (?, ?, ?)", (pid, name, created))
+            for key, state in answers.items():
+                obj, tid = key.split("/")
+                con.execute("INSERT INTO rating (participant_id, object, trial_id, state) "
+                            "VALUES (?, ?, ?, ?)", (pid, obj, tid, state))
     con.close()
     return path
+
+
+def _indexes(path):
+    con = sqlite3.connect(path)
+    try:
+        return {row[1] for row in con.execute("PRAGMA index_list(participant)")}
+    finally:
+        con.close()
 
 
 def test_a_database_from_before_unique_names_is_upgraded_in_place(tmp_path):
     old = _schema_1_db(tmp_path / "old.sqlite", ["alice"])
     engine = open_db(old)
-    with pytest.raises(AlreadySubmitted, match="alice"):
-        record_submission(engine, "alice", {("cup", "t1"): 2}, {("cup", "t1")})
+    assert "ix_participant_name_key" in _indexes(old)  # the stored names allow it
+    for name in ("alice", "ALICE", " Alice "):
+        with pytest.raises(AlreadySubmitted, match="alice"):
+            record_submission(engine, name, {("cup", "t1"): 2}, {("cup", "t1")})
     assert record_submission(engine, "bob", {("cup", "t1"): 2}, {("cup", "t1")}) == 2
-    assert survey_results(open_db(old, create=False))["participants"] == 2
-    doubled = _schema_1_db(tmp_path / "doubled.sqlite", ["alice", "bob", "bob"])
-    with pytest.raises(InputError, match=r"repeat.*: bob$"):
-        open_db(doubled)
-    assert survey_results(open_db(doubled, create=False))["participants"] == 3
+    results = survey_results(open_db(old, create=False))
+    assert (results["participants"], results["repeat_submissions"]) == (2, 0)
+    doubled = _schema_1_db(tmp_path / "doubled.sqlite", ["alice", "bob", "Bob "])
+    engine = open_db(doubled)  # opens: the repeats are old data, kept as they are
+    assert "ix_participant_name_key" not in _indexes(doubled)
+    with pytest.raises(AlreadySubmitted, match="bob"):
+        record_submission(engine, "BOB", {("cup", "t1"): 2}, {("cup", "t1")})
+    results = survey_results(open_db(doubled, create=False))
+    assert results["participants"] == 2 and results["submissions"] == 3
+    assert (results["repeat_submissions"], results["repeat_names"]) == (1, ["Bob "])
+    assert results["trials"][0]["responses"] == 2
+
+
+def test_schema_2_names_are_matched_case_insensitively_after_the_upgrade(tmp_path):
+    db = _old_db(tmp_path / "v2.sqlite", [("Alice", "2025-01-01 00:00:00", {"cup/t1": 1})],
+                 unique_names=True)
+    engine = open_db(db)
+    with pytest.raises(AlreadySubmitted, match="'Alice'"):
+        record_submission(engine, "alice", {("cup", "t1"): 2}, {("cup", "t1")})
+    assert "ix_participant_name_key" in _indexes(db)
+    fresh = open_db(tmp_path / "new.sqlite")
+    assert "ix_participant_name_key" in _indexes(tmp_path / "new.sqlite")
+    record_submission(fresh, "Straße", {("cup", "t1"): 1}, {("cup", "t1")})
+    with pytest.raises(AlreadySubmitted):  # case folding, not just lower-casing
+        record_submission(fresh, "STRASSE", {("cup", "t1"): 1}, {("cup", "t1")})
+    with pytest.raises(InputError, match="at most 200"):
+        record_submission(fresh, "x" * 201, {("cup", "t1"): 1}, {("cup", "t1")})
+
+
+def test_an_old_database_with_repeats_serves_and_reports_latest_answers(dataset, tmp_path,
+                                                                        capsys):
+    rb1, rb2, sw1, sw2 = KEYS
+    db = _old_db(tmp_path / "old.sqlite", [
+        # the old page let alice answer in two goes and then change one answer
+        ("alice", "2025-01-01 10:00:00", {rb1: 0, rb2: 1}),
+        ("Alice", "2025-01-01 10:05:00", {sw1: 1, sw2: 2}),
+        ("alice ", "2025-01-01 10:09:00", {rb1: 1}),
+        ("bob", "2025-01-01 11:00:00", dict.fromkeys(KEYS, 2)),
+    ])
+    with _serving(create_app(dataset.root, db)) as url:
+        for name in ("alice", "ALICE", "Bob"):
+            with pytest.raises(urllib.error.HTTPError) as exc:
+                _post(url + "/api/submit", {"participant": name,
+                                            "answers": dict.fromkeys(KEYS, 1)})
+            assert exc.value.code == 409 and "already submitted" in exc.value.read().decode()
+        assert _post(url + "/api/submit", {"participant": "carol",
+                                           "answers": dict.fromkeys(KEYS, 1)})
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            _post(url + "/api/submit", {"participant": " CAROL", "answers": dict.fromkeys(
+                KEYS, 0)})
+        assert exc.value.code == 409
+        results = _results(url)
+    assert results["participants"] == 3 and results["submissions"] == 5
+    assert results["repeat_submissions"] == 2 and results["repeat_names"] == ["alice "]
+    assert results["superseded_answers"] == 1 and "latest answer" in results["counting"]
+    by_key = {f"{t['object']}/{t['trial_id']}": t["counts"] for t in results["trials"]}
+    # alice's latest rice_ball/trial_01 answer (appropriate) replaces her first (sliding)
+    assert by_key[rb1] == {"sliding": 0, "appropriate": 2, "excessive": 1}
+    assert by_key[sw2] == {"sliding": 0, "appropriate": 1, "excessive": 2}
+    assert all(sum(c.values()) == 3 for c in by_key.values())  # one answer per person
+    png = tmp_path / "old.png"
+    assert main(["survey", "report", "--db", str(db), "--json", "--png", str(png)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["trials"] == results["trials"] and report["repeat_submissions"] == 2
+    assert png.stat().st_size > 1000
+    assert main(["survey", "report", "--db", str(db)]) == 0
+    assert "3 participants" in capsys.readouterr().out

@@ -26,7 +26,12 @@ def plot_survey(results: dict[str, Any], path: str | Path) -> Path:
         ax.bar(labels, values, bottom=bottom, color=COLOURS[name], label=name)
         bottom = [b + v for b, v in zip(bottom, values, strict=True)]
     ax.set_ylabel("respondents")
-    ax.set_title(f"Survey: {results['participants']} participants")
+    if results.get("repeat_submissions"):  # from an older graspstate; see survey_store
+        ax.set_title(f"Survey: {results['participants']} participants\n"
+                     f"({results['repeat_submissions']} repeat submissions: latest answer "
+                     "per trial counts)", fontsize="medium")
+    else:
+        ax.set_title(f"Survey: {results['participants']} participants")
     ax.legend(loc="upper right", fontsize="small")
     ax.tick_params(axis="x", labelsize="small")
     fig.tight_layout()

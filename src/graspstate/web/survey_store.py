@@ -2,14 +2,32 @@
 
 One database is one survey. One row per (participant, trial) answer; a participant's
 submission is stored in one transaction, all answers or none. A submission must answer every
-trial of the survey, and a participant name (whitespace stripped) submits once: a repeat
-raises :class:`AlreadySubmitted` (the unique index ``ix_participant_name``, added in place to
-a database written before it existed). :func:`open_db` with ``create=False`` (reports) opens
-an existing survey database only.
+trial of the survey, and a participant submits once: a second submission under the same name
+raises :class:`AlreadySubmitted` (the web app answers 409). Names are compared by
+:func:`name_key` (whitespace stripped, case folded), so "Alice" and " alice" are one person;
+the name is stored as typed (stripped) next to its key ``participant.name_key``.
+
+Databases written by an older graspstate (no ``name_key`` column; its API let a name submit
+more than once, e.g. answering the trials in several goes or changing an answer) open as they
+are: :func:`open_db` adds and fills ``name_key`` in place, and adds the unique index
+``ix_participant_name_key`` when the stored names allow it (no two submissions share a key).
+Where they do not, the old submissions are kept untouched and the one-submission rule for new
+submissions is the check in :func:`record_submission` alone.
+
+Counting (:func:`survey_results`, ``survey report``): each participant (name key) counts once.
+For every trial, a participant's answer is the one from their latest submission that answered
+it (by ``created_at``, then row id); an earlier answer to the same trial is superseded and not
+counted, and a trial answered only in an earlier submission still counts. A database without
+repeats counts exactly as before. The results say what was found: ``submissions`` (rows),
+``repeat_submissions`` (submissions beyond each name's first), ``repeat_names`` (the names
+concerned), ``superseded_answers`` (answers replaced by a later one and left out) and
+``counting`` (this rule in one sentence). :func:`open_db` with ``create=False`` (reports) opens
+an existing survey database only, read-only: it neither migrates nor indexes.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections import defaultdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -25,7 +43,10 @@ from sqlalchemy import (
     create_engine,
     func,
     inspect,
+    or_,
     select,
+    text,
+    update,
 )
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
@@ -34,7 +55,11 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 from graspstate.errors import InputError
 from graspstate.states import APPROPRIATE, STATE_NAMES
 
-SURVEY_SCHEMA_VERSION = 2  # 2: participant names are unique
+SURVEY_SCHEMA_VERSION = 3  # 2: one submission per name; 3: names compared by name_key
+NAME_MAX = 200
+COUNTING_RULE = ("each participant (name, case and surrounding spaces ignored) counts once; "
+                 "per trial, their latest answer counts and earlier answers to it are "
+                 "superseded")
 
 
 class AlreadySubmitted(InputError):
@@ -47,9 +72,11 @@ class Base(DeclarativeBase):
 
 class Participant(Base):
     __tablename__ = "participant"
-    __table_args__ = (Index("ix_participant_name", "name", unique=True),)
+    __table_args__ = (Index("ix_participant_name_key", "name_key", unique=True),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    name: Mapped[str] = mapped_column(String(200))
+    name: Mapped[str] = mapped_column(String(NAME_MAX))
+    # casefolding can lengthen a name (ß -> ss), at most threefold
+    name_key: Mapped[str | None] = mapped_column(String(3 * NAME_MAX), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
@@ -63,6 +90,11 @@ class Rating(Base):
     state: Mapped[int] = mapped_column(Integer)
 
 
+def name_key(name: str | None) -> str:
+    """Who a name is, for the one-submission rule: stripped and case folded."""
+    return (name or "").strip().casefold()
+
+
 def db_url(db: str | Path) -> str:
     """A path becomes a SQLite URL; a URL is used as it is."""
     text = str(db)
@@ -71,7 +103,7 @@ def db_url(db: str | Path) -> str:
 
 def open_db(db: str | Path, *, create: bool = True) -> Engine:
     """The survey database; ``create=False`` requires an existing one (a SQLite file that
-    exists, with the survey's tables) instead of creating an empty one."""
+    exists, with the survey's tables) instead of creating an empty one, and changes nothing."""
     url = make_url(db_url(db))
     if not create and url.get_backend_name() == "sqlite":
         path = url.database
@@ -86,32 +118,49 @@ def open_db(db: str | Path, *, create: bool = True) -> Engine:
             raise InputError(f"not a survey database (no {missing[0]!r} table)", file=db)
         return engine
     Base.metadata.create_all(engine)
-    _add_unique_names(engine, db)
+    _upgrade(engine)
     return engine
 
 
-def _add_unique_names(engine: Engine, db: str | Path) -> None:
-    """Add ``ix_participant_name`` to a database written before it existed."""
-    (index,) = Participant.__table__.indexes
-    try:
+def _upgrade(engine: Engine) -> None:
+    """Bring a database from an older graspstate up to date in place: add and fill
+    ``name_key``, and add its unique index unless stored repeat submissions share a key."""
+    table = Participant.__table__
+    if "name_key" not in {c["name"] for c in inspect(engine).get_columns("participant")}:
+        column_type = table.c.name_key.type.compile(engine.dialect)
+        with engine.begin() as conn:
+            conn.execute(text(f"ALTER TABLE participant ADD COLUMN name_key {column_type}"))
+    with engine.begin() as conn:
+        rows = conn.execute(select(Participant.id, Participant.name)
+                            .where(Participant.name_key.is_(None))).all()
+        for pid, name in rows:
+            conn.execute(update(Participant).where(Participant.id == pid)
+                         .values(name_key=name_key(name)))
+    if "ix_participant_name_key" in {i["name"] for i in inspect(engine).get_indexes(
+            "participant")}:
+        return
+    with Session(engine) as session:
+        repeats = session.scalar(select(func.count()).select_from(
+            select(Participant.name_key).group_by(Participant.name_key)
+            .having(func.count() > 1).subquery()))
+    if repeats:
+        return  # old repeat submissions: record_submission's check keeps new ones out
+    (index,) = table.indexes
+    with contextlib.suppress(IntegrityError):  # a repeat stored since the count: as above
         index.create(engine, checkfirst=True)
-    except IntegrityError:
-        with Session(engine) as session:
-            names = session.scalars(select(Participant.name).group_by(Participant.name)
-                                    .having(func.count() > 1).order_by(Participant.name)).all()
-        engine.dispose()
-        raise InputError("participant names repeat (repeat submissions stored by an older "
-                         "graspstate); keep one submission per name: "
-                         + ", ".join(names), file=db, field="participant.name") from None
 
 
 def record_submission(engine: Engine, participant: str, answers: dict[tuple[str, str], int],
                       allowed: set[tuple[str, str]]) -> int:
     """Store one participant's answers, one for every trial in ``allowed``, atomically;
-    returns the participant id. Raises :class:`AlreadySubmitted` on a repeat submission."""
+    returns the participant id. Raises :class:`AlreadySubmitted` when a submission under the
+    same name (by :func:`name_key`) is stored already."""
     name = participant.strip()
     if not name:
         raise InputError("must not be empty", field="participant", value=participant)
+    if len(name) > NAME_MAX:
+        raise InputError(f"must be at most {NAME_MAX} characters", field="participant",
+                         value=name[:40] + "...")
     if not answers:
         raise InputError("no answers", field="answers")
     for key, state in answers.items():
@@ -125,12 +174,20 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
     if missing:
         raise InputError(f"no answer for {len(missing)} of the {len(allowed)} trials: "
                          + ", ".join(f"{o}/{t}" for o, t in missing), field="answers")
+    key = name_key(name)
     with Session(engine) as session, session.begin():
-        person = Participant(name=name, created_at=datetime.now(UTC))
+        # rows without a key were written by an older graspstate after open_db filled them
+        stored = session.execute(select(Participant.name, Participant.name_key).where(or_(
+            Participant.name_key == key, Participant.name_key.is_(None)))).all()
+        earlier = [n for n, k in stored if (k if k is not None else name_key(n)) == key]
+        if earlier:
+            raise AlreadySubmitted(f"has already submitted (as {earlier[0]!r}); each "
+                                   "participant answers once", field="participant", value=name)
+        person = Participant(name=name, name_key=key, created_at=datetime.now(UTC))
         session.add(person)
         try:
             session.flush()
-        except IntegrityError as exc:
+        except IntegrityError as exc:  # the unique index: a concurrent submission won
             raise AlreadySubmitted("has already submitted; each participant answers once",
                                    field="participant", value=name) from exc
         for (obj, tid), state in sorted(answers.items()):
@@ -140,22 +197,44 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
 
 
 def survey_results(engine: Engine) -> dict[str, Any]:
-    """Counts per trial and the share rating it appropriate (the paper's Fig. 8)."""
+    """Counts per trial and the share rating it appropriate (the paper's Fig. 8), each
+    participant counted once with their latest answer per trial (see the module doc)."""
     with Session(engine) as session:
-        rows = session.execute(select(Rating.object, Rating.trial_id, Rating.state,
-                                      func.count()).group_by(
-            Rating.object, Rating.trial_id, Rating.state)).all()
-        n_participants = session.scalar(select(func.count()).select_from(Participant)) or 0
+        people = session.execute(select(Participant.id, Participant.name,
+                                        Participant.created_at)).all()
+        ratings = session.execute(select(Rating.participant_id, Rating.object,
+                                         Rating.trial_id, Rating.state)).all()
+    # oldest submission first: by created_at (missing ones first), then row id
+    people = sorted(people, key=lambda p: (p.created_at is not None,
+                                           p.created_at or datetime.min, p.id))
+    rank = {p.id: i for i, p in enumerate(people)}
+    person = {p.id: name_key(p.name) for p in people}
+    submissions: dict[str, list[str]] = defaultdict(list)
+    for p in people:
+        submissions[person[p.id]].append(p.name)
+    latest: dict[tuple[Any, str, str], tuple[int, int]] = {}
+    for pid, obj, tid, state in ratings:
+        who = person.get(pid, ("unknown participant id", pid))  # orphans count on their own
+        cell = (who, obj, tid)
+        order = rank.get(pid, -1)
+        if cell not in latest or order > latest[cell][0]:
+            latest[cell] = (order, int(state))
     counts: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0, 0])
-    for obj, tid, state, n in rows:
-        counts[(obj, tid)][state] += int(n)
+    for (_, obj, tid), (_, state) in latest.items():
+        counts[(obj, tid)][state] += 1
     trials = []
     for (obj, tid), c in sorted(counts.items()):
         total = sum(c)
         trials.append({"object": obj, "trial_id": tid,
                        "counts": dict(zip(STATE_NAMES, c, strict=True)), "responses": total,
                        "appropriate_share": c[APPROPRIATE] / total if total else None})
-    return {"participants": int(n_participants), "trials": trials,
+    return {"participants": len(submissions), "trials": trials,
             "trials_over_90pct_appropriate": sum(
                 1 for t in trials if t["appropriate_share"] is not None
-                and t["appropriate_share"] > 0.9)}
+                and t["appropriate_share"] > 0.9),
+            "submissions": len(people),
+            "repeat_submissions": len(people) - len(submissions),
+            "repeat_names": sorted(names[-1] for names in submissions.values()
+                                   if len(names) > 1),
+            "superseded_answers": len(ratings) - len(latest),
+            "counting": COUNTING_RULE}

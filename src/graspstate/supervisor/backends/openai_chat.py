@@ -13,10 +13,12 @@ SDK's ``max_retries`` (429, 408, 409, 5xx and timeouts, with backoff); what surv
 becomes :class:`BackendError`.
 
 The server's ``base_url`` (normalised by :func:`normalise_base_url`: lower-case scheme and
-host, no credentials, no default port, no trailing slash) is the backend's ``endpoint``: it
-is in the response-cache key and in the annotation source
+host, no credentials, no default port, no trailing slash, no query string or fragment) is the
+backend's ``endpoint``: it is in the response-cache key and in the annotation source
 ``supervisor:openai:<model>@<base_url>``, so two servers serving one model name never share
-cached answers or labels.
+cached answers or labels. What the normalisation drops (a ``user:password@`` or a
+``?api_key=...`` some gateways take) never reaches a label or the cache; requests still go to
+the ``base_url`` as given.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ _DEFAULT_PORTS = {"http": 80, "https": 443}
 
 
 def normalise_base_url(url: str) -> str:
-    """``HTTP://User:pw@Host:80/v1/`` -> ``http://host/v1``: what identifies the server."""
+    """``HTTP://User:pw@Host:80/v1/?api_key=k#x`` -> ``http://host/v1``: what identifies the
+    server, without credentials (user, password, query string, fragment)."""
     parts = urlsplit(url.strip())
     scheme = parts.scheme.lower()
     host = (parts.hostname or "").lower()
@@ -53,7 +56,7 @@ def normalise_base_url(url: str) -> str:
         host = f"[{host}]"
     port = parts.port
     netloc = host if port is None or _DEFAULT_PORTS.get(scheme) == port else f"{host}:{port}"
-    return urlunsplit((scheme, netloc, parts.path.rstrip("/"), parts.query, ""))
+    return urlunsplit((scheme, netloc, parts.path.rstrip("/"), "", ""))
 
 
 def sample_times(times: np.ndarray, fps: float, max_frames: int) -> np.ndarray:
