@@ -264,4 +264,5 @@ def test_an_old_database_with_repeats_serves_and_reports_latest_answers(dataset,
     assert report["trials"] == results["trials"] and report["repeat_submissions"] == 2
     assert png.stat().st_size > 1000
     assert main(["survey", "report", "--db", str(db)]) == 0
-    assert "3 participants" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "3 participants" in text and "2 repeated submission(s)" in text

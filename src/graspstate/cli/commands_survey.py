@@ -68,6 +68,10 @@ def _run_report(args: argparse.Namespace, out: Output) -> int:
         console.print(table)
         console.print(f"trials rated appropriate by more than 90%: "
                       f"{results['trials_over_90pct_appropriate']} of {len(results['trials'])}")
+        if results.get("repeat_submissions"):
+            console.print(f"{results['repeat_submissions']} repeated submission(s) from an "
+                          f"older graspstate ({', '.join(results['repeat_names'])}): "
+                          f"{results['counting']}")
 
     out.emit(results, render)
     return 0
