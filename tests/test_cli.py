@@ -60,7 +60,8 @@ def test_parse_objects_accepts_spaces_and_commas():
     from graspstate.cli.app import parse_objects
     from graspstate.errors import InputError
 
-    for values in (["a", "b"], ["a,b"], ["a,", "b"], ["a", ",b"], "a, b"):
+    for values in (["a", "b"], ["a,b"], ["a,", "b"], ["a", ",b"], "a, b", "a b", " a\tb ",
+                   ["a b"]):
         assert parse_objects(values) == ["a", "b"]
     assert parse_objects(None, default=("x",)) == ["x"]
     with pytest.raises(InputError, match="at least one") as err:
@@ -73,22 +74,72 @@ def test_parse_objects_accepts_spaces_and_commas():
     assert (err.value.file, err.value.field, err.value.value) == ("DS", "--object", "c")
 
 
-def test_comma_commands_take_space_separated_objects_too(tmp_path, make_trial, capsys):
+def test_one_token_objects_do_not_swallow_the_positionals(tmp_path, make_trial, capsys):
+    """features / export csv take one --objects token, as at 6ae0bfb: ``--objects a DS``
+    leaves DS to the positional; commas (or spaces inside the token) separate names."""
+    import pytest
+
     from graspstate.data.store import Dataset
 
-    Dataset.create(tmp_path / "ds").add_trials(
+    ds = str(tmp_path / "ds")
+    Dataset.create(ds).add_trials(
         [make_trial(o, "trial_01") for o in ("rice_ball", "sandwich", "tofu_pack")])
-    for objects in (["rice_ball", "sandwich"], ["rice_ball,sandwich"], ["rice_ball,", "sandwich"]):
-        assert main(["features", str(tmp_path / "ds"), "--objects", *objects, "--json"]) == 0
-        assert list(json.loads(capsys.readouterr().out)["objects"]) == ["rice_ball", "sandwich"]
-    assert main(["export", "csv", str(tmp_path / "ds"), str(tmp_path / "out"), "--objects",
-                 "rice_ball", "sandwich", "--json"]) == 0
+    for value in ("rice_ball,sandwich", "rice_ball, sandwich", "rice_ball sandwich",
+                  "rice_ball,sandwich,"):
+        for argv in (["features", "--objects", value, ds], ["features", ds, "--objects", value]):
+            assert main([*argv, "--json"]) == 0, argv
+            assert list(json.loads(capsys.readouterr().out)["objects"]) == ["rice_ball",
+                                                                             "sandwich"]
+    assert main(["features", "--objects", "sandwich", ds, "--json"]) == 0
+    assert list(json.loads(capsys.readouterr().out)["objects"]) == ["sandwich"]
+    assert main(["export", "csv", "--objects", "rice_ball", ds, str(tmp_path / "out"),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["exported"] == 1
+    assert main(["export", "csv", ds, str(tmp_path / "out1"), "--objects", "rice_ball,sandwich",
+                 "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["exported"] == 2
-    for argv in (["features", str(tmp_path / "ds")],
-                 ["export", "csv", str(tmp_path / "ds"), str(tmp_path / "out2")]):
-        assert main([*argv, "--objects", "rice_ball", "teapot"]) == 2
+    for argv in (["features", ds], ["export", "csv", ds, str(tmp_path / "out2")]):
+        assert main([*argv, "--objects", "rice_ball,teapot"]) == 2
         assert "--objects='teapot'" in _one_error_line(capsys)
+        with pytest.raises(SystemExit) as exc:  # two tokens: "teapot" is no option's value
+            main([*argv, "--objects", "rice_ball", "teapot"])
+        assert exc.value.code == 2
+        assert "unrecognized arguments: teapot" in capsys.readouterr().err
     assert not (tmp_path / "out2").exists()
+
+
+ONE_TOKEN = [  # took one comma-separated token at 6ae0bfb
+    (["features", "--objects", "{}", "DS"], "dataset"),
+    (["export", "csv", "--objects", "{}", "DS", "OUT"], "out"),
+    (["evaluate", "stability", "--objects", "{}", "DS"], "dataset"),
+    (["simulate", "--objects", "{}", "--out", "DS"], "out"),
+    (["contact-sheet", "--objects", "{}", "--dataset", "DS"], "dataset"),
+    (["control", "--sim", "--object", "{}", "--dataset", "DS"], "dataset"),
+]
+SEVERAL_TOKENS = [  # took nargs="+" at 6ae0bfb
+    ["train", "DS", "--out", "M"], ["evaluate", "gsp", "DS"], ["video", "DS"],
+    ["label", "DS"], ["evaluate", "sg", "DS"],
+]
+
+
+def test_objects_option_parses_as_each_command_always_did():
+    import pytest
+
+    from graspstate.cli.app import parse_objects
+
+    parser = build_parser()
+    for argv, positional in ONE_TOKEN:
+        for value in ("a,b", "a, b", "a b", "a,b,"):
+            args = parser.parse_args([v.format(value) for v in argv])
+            assert parse_objects(args.objects) == ["a", "b"], argv
+            assert str(getattr(args, positional)) in ("DS", "OUT"), argv
+        with pytest.raises(SystemExit):
+            parser.parse_args([v.format("a") for v in argv] + ["b"])
+    for argv in SEVERAL_TOKENS:
+        for objects in (["a", "b"], ["a,b"], ["a,", "b"], ["a, b"]):
+            args = parser.parse_args([*argv, "--objects", *objects])
+            assert parse_objects(args.objects) == ["a", "b"], argv
+            assert str(args.dataset) == "DS"
 
 
 def test_simulate_into_a_regular_file_is_an_input_error(tmp_path, capsys):

@@ -327,17 +327,77 @@ def test_failed_closed_loop_commands_leave_no_runs_dataset(trained, tmp_path: Pa
     assert (runs / "dataset.json").is_file()
 
 
-def test_evaluate_stability_takes_objects_with_spaces_or_commas(trained, tmp_path: Path,
-                                                                capsys) -> None:
+def test_evaluate_stability_takes_one_comma_separated_objects_token(trained, tmp_path: Path,
+                                                                    capsys) -> None:
     ds, _ = trained
     runs = tmp_path / "R"
     assert main(["control", "--sim", "--objects", f"{OBJ},", "--dataset", str(ds.root),
                  "--runs", str(runs), "--trials", "1", "--json"]) == 0
     capsys.readouterr()
-    for objects in ([OBJ], [f"{OBJ},"]):
-        assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
-                     "--objects", *objects, "--json"]) == 0
+    for objects in (OBJ, f"{OBJ},", f" {OBJ} "):
+        # --objects before DATASET: one token, so it does not swallow the positional
+        assert main(["evaluate", "stability", "--objects", objects, str(ds.root), "--from-runs",
+                     "--runs", str(runs), "--json"]) == 0
         assert len(json.loads(capsys.readouterr().out)["trials"]) == 1
-    assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
-                 "--objects", OBJ, "sandwich"]) == 2
-    assert "--objects='sandwich'" in _one_error_line(capsys)
+    for objects in (f"{OBJ},sandwich", f"{OBJ} sandwich", f"{OBJ}, sandwich"):
+        assert main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
+                     "--objects", objects]) == 2
+        assert "--objects='sandwich'" in _one_error_line(capsys)
+    with pytest.raises(SystemExit) as exc:  # two tokens: the second is no option's value
+        main(["evaluate", "stability", str(ds.root), "--from-runs", "--runs", str(runs),
+              "--objects", OBJ, "sandwich"])
+    assert exc.value.code == 2
+    capsys.readouterr()
+
+
+def test_saved_closed_loop_trials_survive_a_failure_after_the_save(trained, tmp_path: Path,
+                                                                   capsys, monkeypatch) -> None:
+    """Ctrl-C (or any error) while the report or figure is made keeps the stored trials."""
+    from graspstate.evaluation import stability
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(stability, "stability_report", interrupted)
+    ds, _ = trained
+    runs = tmp_path / "R"
+    assert main(["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--runs",
+                 str(runs), "--trials", "2", "-q"]) == 130
+    assert len(Dataset(runs).trial_ids(OBJ)) == 2
+    capsys.readouterr()
+
+
+def test_trials_another_process_stored_in_a_new_runs_survive_a_failure(
+        trained, tmp_path: Path, capsys, monkeypatch) -> None:
+    """RUNS is new, another process records a trial into it, then this command fails."""
+    from graspstate.evaluation import stability
+
+    ds, _ = trained
+    runs = tmp_path / "R"
+    theirs = next(ds.trials(OBJ))
+
+    def other_writer_then_crash(*args, **kwargs):
+        Dataset(runs).add_trials([theirs])  # the other process's trial lands
+        raise RuntimeError("simulator crashed")
+
+    monkeypatch.setattr(stability, "run_closed_loop_sim", other_writer_then_crash)
+    with pytest.raises(RuntimeError):
+        main(["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--runs",
+              str(runs), "--trials", "1", "-q"])
+    assert Dataset(runs).trial_ids(OBJ) == [theirs.trial_id]
+
+
+def test_figure_under_a_file_is_refused_before_anything_runs(trained, tmp_path: Path,
+                                                             capsys) -> None:
+    ds, _ = trained
+    (tmp_path / "notadir").write_text("x")
+    runs = tmp_path / "R"
+    for argv in (["control", "--sim", "--object", OBJ, "--dataset", str(ds.root)],
+                 ["evaluate", "stability", str(ds.root), "--objects", OBJ]):
+        assert main([*argv, "--runs", str(runs), "--trials", "1",
+                     "--figure", str(tmp_path / "notadir" / "fig.png")]) == 2
+        assert "--figure=" in _one_error_line(capsys)
+        assert not runs.exists()
+    assert main(["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--runs",
+                 str(runs), "--trials", "1", "--figure", str(tmp_path)]) == 2
+    assert "--figure" in _one_error_line(capsys) and not runs.exists()

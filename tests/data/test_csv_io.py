@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from graspstate.cli import main
+from graspstate.data import store
 from graspstate.data.camera import write_mp4
 from graspstate.data.csv_io import SIGNAL_COLUMNS, export_trial, import_csv
 from graspstate.data.store import Dataset
@@ -217,3 +218,22 @@ def test_files_with_a_byte_order_mark_import(tmp_path, src):
         path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     trials = import_csv(src, tmp_path / "ds")
     assert [t.trial_id for t in trials] == ["trial_01", "trial_02"]
+
+
+def test_failed_import_keeps_a_folder_of_dot_files(tmp_path, src, monkeypatch):
+    """A failure while adding the trials never deletes a folder that was there (``.git``)."""
+    ds = tmp_path / "ds"
+    (ds / ".git").mkdir(parents=True)
+    (ds / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+
+    def disk_full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(store, "_write_trial_files", disk_full)
+    with pytest.raises(OSError):
+        import_csv(src, ds)
+    assert [p.name for p in ds.iterdir()] == [".git"]
+    assert (ds / ".git" / "HEAD").read_text() == "ref: refs/heads/main\n"
+    with pytest.raises(OSError):
+        import_csv(src, tmp_path / "new")
+    assert not (tmp_path / "new").exists()

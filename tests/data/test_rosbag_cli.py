@@ -35,3 +35,28 @@ def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
         main(["import", "rosbag", str(bag), "--dataset", str(tmp_path / "old_ds"),
               "--topics", str(topics)])
     assert (tmp_path / "old_ds" / "dataset.json").is_file()
+
+
+def test_failed_import_keeps_a_folder_of_dot_files_and_its_contents(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A dataset folder under version control (only ``.git``) survives a failed import."""
+    bag = tmp_path / "r.bag"
+    w = BagWriter(bag)
+    w.idle(w.ramp(T0), 5)
+    w.close()
+    topics = tmp_path / "topics.json"
+    topics.write_text('{"object": "cup", "tactile": "/xServTopic", "force": "/grip_force", '
+                      '"steps": "/force_step"}')
+    ds = tmp_path / "ds"
+    (ds / ".git").mkdir(parents=True)
+    (ds / ".git" / "config").write_text("[core]\n")
+    import graspstate.data.store as store
+
+    def disk_full(*a: object, **k: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(store, "_write_trial_files", disk_full)
+    with pytest.raises(OSError):
+        main(["import", "rosbag", str(bag), "--dataset", str(ds), "--topics", str(topics)])
+    assert [p.name for p in ds.iterdir()] == [".git"]
+    assert (ds / ".git" / "config").read_text() == "[core]\n"

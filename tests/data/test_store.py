@@ -209,3 +209,90 @@ def test_broken_trial_files_give_one_named_error_line(tmp_path, make_trial, caps
     assert main(["dataset", "info", str(ds.root)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and err.count("\n") == 0 and file in err
+
+
+# ------------------------------------------------- Dataset.writing: cleanup on failure
+class _Boom(Exception):
+    pass
+
+
+def test_writing_removes_a_brand_new_dataset_folder_when_the_block_fails(tmp_path):
+    root = tmp_path / "new" / "ds"
+    with pytest.raises(_Boom), Dataset.writing(root) as ds:
+        assert (ds.root / "dataset.json").is_file()
+        raise _Boom
+    assert not root.exists() and (tmp_path / "new").is_dir()
+
+
+def test_writing_keeps_a_folder_that_held_only_dot_files(tmp_path):
+    root = tmp_path / "ds"
+    (root / ".git").mkdir(parents=True)
+    (root / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    (root / ".gitattributes").write_text("*.npz filter=lfs\n")
+    with pytest.raises(_Boom), Dataset.writing(root):
+        raise _Boom
+    assert sorted(p.name for p in root.iterdir()) == [".git", ".gitattributes"]
+    assert (root / ".git" / "HEAD").read_text() == "ref: refs/heads/main\n"
+
+
+def test_writing_never_removes_trials_saved_before_the_failure(tmp_path, make_trial):
+    root = tmp_path / "runs"
+    with pytest.raises(KeyboardInterrupt), Dataset.writing(root) as ds:
+        ds.add_trials([make_trial(trial_id="trial_01")])
+        raise KeyboardInterrupt  # e.g. Ctrl-C while the figure is drawn
+    assert Dataset(root).trial_ids("rice_ball") == ["trial_01"]
+
+
+def test_writing_keeps_trials_another_writer_added_meanwhile(tmp_path, make_trial):
+    root = tmp_path / "runs"
+    with pytest.raises(_Boom), Dataset.writing(root):
+        Dataset(root).add_trials([make_trial(trial_id="theirs")])  # another process's trial
+        raise _Boom
+    assert Dataset(root).trial_ids("rice_ball") == ["theirs"]
+
+
+def test_writing_waits_for_a_writer_holding_the_dataset_lock(tmp_path, make_trial):
+    import threading
+    import time
+
+    from graspstate.data.atomic import file_lock
+
+    root = tmp_path / "runs"
+    locked, done = threading.Event(), threading.Event()
+
+    def other_writer() -> None:  # an add_trials of another process, mid-way
+        with file_lock(root / ".lock"):
+            locked.set()
+            time.sleep(0.3)
+            trial = root / "rice_ball" / "theirs"
+            trial.mkdir(parents=True)
+            (trial / "trial.json").write_text("{}")
+        done.set()
+
+    with pytest.raises(_Boom), Dataset.writing(root):
+        thread = threading.Thread(target=other_writer)
+        thread.start()
+        assert locked.wait(5)
+        raise _Boom
+    thread.join()
+    assert done.is_set()
+    assert (root / "dataset.json").is_file() and (root / "rice_ball" / "theirs").is_dir()
+
+
+def test_writing_leaves_an_existing_dataset_alone(tmp_path, make_trial):
+    root = tmp_path / "ds"
+    Dataset.create(root)
+    with pytest.raises(_Boom), Dataset.writing(root):
+        raise _Boom
+    assert (root / "dataset.json").is_file()
+    with Dataset.writing(root) as ds:
+        ds.add_trials([make_trial()])
+    assert Dataset(root).trial_ids("rice_ball") == ["trial_01"]
+
+
+def test_writing_never_deletes_other_files_of_a_new_folder(tmp_path):
+    root = tmp_path / "ds"
+    with pytest.raises(_Boom), Dataset.writing(root):
+        (root / ".notes").write_text("someone else's")
+        raise _Boom
+    assert [p.name for p in root.iterdir()] == [".notes"]

@@ -12,6 +12,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
@@ -72,13 +73,20 @@ def seed_value(text: str) -> int:
 
 
 def add_objects_option(p: argparse.ArgumentParser, help: str, *,
-                       flags: Sequence[str] = ("--objects",), required: bool = False) -> None:
-    """``--objects`` as every command spells it: ``a b``, ``a,b`` and ``a, b`` all work.
+                       flags: Sequence[str] = ("--objects",), required: bool = False,
+                       several_tokens: bool = False) -> None:
+    """``--objects``: one token of comma-separated names (``a,b``, ``"a, b"``), so it never
+    swallows the positionals after it (``features --objects a DS``).
 
-    Parse the value with :func:`parse_objects`.
+    ``several_tokens`` keeps the commands that always took ``--objects a b`` (``nargs="+"``);
+    each token may still hold commas. Parse the value with :func:`parse_objects`.
     """
-    p.add_argument(*flags, dest="objects", nargs="+", metavar="OBJECT", required=required,
-                   help=f"{help}; names separated by spaces or commas")
+    if several_tokens:
+        p.add_argument(*flags, dest="objects", nargs="+", metavar="OBJECT", required=required,
+                       help=f"{help}; names separated by spaces or commas")
+    else:
+        p.add_argument(*flags, dest="objects", metavar="OBJECTS", required=required,
+                       help=f"{help}; comma-separated names in one argument (a,b)")
 
 
 def parse_objects(values: Sequence[str] | str | None, *, known: Collection[str] | None = None,
@@ -86,8 +94,8 @@ def parse_objects(values: Sequence[str] | str | None, *, known: Collection[str] 
                   where: str | Path | None = None) -> list[str]:
     """The object names of an :func:`add_objects_option` value (``default`` when not given).
 
-    Each value may hold several comma-separated names. No names, a name given twice, or a
-    name not in ``known`` (when given; ``where`` is the dataset they come from) is an
+    Each value may hold several names separated by commas or spaces. No names, a name given
+    twice, or a name not in ``known`` (when given; ``where`` is the dataset they come from) is an
     :class:`InputError` naming ``option`` and the value.
     """
     if values is None:
@@ -95,7 +103,7 @@ def parse_objects(values: Sequence[str] | str | None, *, known: Collection[str] 
     if isinstance(values, str):
         values = [values]
     text = " ".join(values)
-    names = [n.strip() for v in values for n in v.split(",") if n.strip()]
+    names = [n for v in values for n in re.split(r"[,\s]+", v) if n]
     if not names:
         raise InputError("needs at least one object name", field=option, value=text)
     for i, name in enumerate(names):

@@ -7,7 +7,6 @@ import contextlib
 import math
 import shutil
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -104,24 +103,26 @@ def _check_max_force(value: float) -> None:
         raise InputError(str(exc), field="--max-force", value=value) from None
 
 
-@contextlib.contextmanager
-def _runs_dataset(root: Path) -> Iterator[Any]:
-    """``Dataset.create(root)``; if the block fails, remove what this call created (no empty
-    RUNS dataset is left behind, as the importers do)."""
+def _check_figure(path: Path | None) -> None:
+    """``--figure``: not a folder, and no part of its folder path is a file."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise InputError("is a folder; give the PNG file to write", file=path, field="--figure")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError("is not a folder, so the figure cannot be written under it",
+                                 file=parent, field="--figure", value=str(path))
+            break
+
+
+def _runs_dataset(root: Path) -> contextlib.AbstractContextManager[Any]:
+    """``Dataset.create(root)``; if the block fails before a trial is saved, the RUNS dataset
+    this call created is undone (saved trials are never removed: see ``Dataset.writing``)."""
     from graspstate.data.store import Dataset
 
-    existed = root.exists()
-    fresh = not (root / "dataset.json").exists()
-    runs = Dataset.create(root)
-    try:
-        yield runs
-    except BaseException:
-        if fresh and not existed:
-            shutil.rmtree(root, ignore_errors=True)
-        elif fresh:  # an empty folder the user gave: leave it empty again
-            for name in ("dataset.json", ".lock"):
-                (root / name).unlink(missing_ok=True)
-        raise
+    return Dataset.writing(root)
 
 
 def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
@@ -156,6 +157,7 @@ def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
     if args.trials < 1:
         raise InputError("must be at least 1", field="--trials", value=args.trials)
     _check_max_force(args.max_force)
+    _check_figure(args.figure)
     ds = Dataset(train_root) if train_root is not None else None
     runs_root = args.runs if args.runs is not None else train_root
     if runs_root is None:
@@ -272,6 +274,7 @@ def _run_stability(args: argparse.Namespace, out: Output) -> int:
         from graspstate.data.store import Dataset
         from graspstate.evaluation.stability import is_closed_loop, stability_report
 
+        _check_figure(args.figure)
         runs = Dataset(args.runs if args.runs is not None else args.dataset)
         known = runs.objects()
         objects = parse_objects(args.objects, known=known, default=known, where=runs.root)
@@ -355,15 +358,9 @@ def _run_import_rosbag(args: argparse.Namespace, out: Output) -> int:
     try:
         trials = read_rosbag(args.bag, topics, object_name=args.object,
                              trial_id=args.trial_id, camera_dir=scratch)
-        created = not (args.dataset / "dataset.json").exists()
-        ds = Dataset.create(args.dataset)
-        try:
+        with Dataset.writing(args.dataset) as ds:  # no empty dataset left if this fails
             ds.add_trials(trials, sources=[f"{args.bag}#{t.trial_id}" for t in trials],
                           move_camera=True)
-        except BaseException:
-            if created:  # leave no empty dataset behind, as import csv / xela do
-                shutil.rmtree(args.dataset, ignore_errors=True)
-            raise
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     payload = {"dataset": str(args.dataset), "bag": str(args.bag), "imported": len(trials),

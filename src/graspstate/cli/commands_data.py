@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 from pathlib import Path
 
 from rich.console import Console
@@ -104,14 +103,8 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
                                      object=args.object, trial_id=ep.name, rate_hz=rate,
                                      force_log=args.force_log,
                                      commanded_ramp=args.commanded_ramp, force_steps_N=steps))
-    created = not (args.dataset / "dataset.json").exists()
-    ds = Dataset.create(args.dataset)
-    try:
+    with Dataset.writing(args.dataset) as ds:
         ds.add_trials(trials)
-    except BaseException:
-        if created:
-            shutil.rmtree(args.dataset, ignore_errors=True)
-        raise
     payload = {"dataset": str(args.dataset), "imported": [
         {"object": t.object, "trial_id": t.trial_id, "samples": t.n_samples,
          "steps": t.n_steps, "duration_s": t.duration_s} for t in trials]}

@@ -27,7 +27,7 @@ def register(app: App) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="dataset folder")
-    add_objects_option(p, "only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)", several_tokens=True)
     p.add_argument("--params", type=Path, default=None,
                    help="hyperparameter file (default: the paper's Table II)")
     p.add_argument("--dtype", choices=DTYPE_CHOICES, default="float32",

@@ -41,7 +41,7 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video-url", action="store_true",
                    help="openai: send each video as one video_url part (vLLM)")
     p.add_argument("--timeout", type=float, help="seconds per HTTP request")
-    add_objects_option(p, "only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)", several_tokens=True)
     p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
     p.add_argument("--attempts", type=int, default=3,
                    help="answers tried per trial, each retry told why the last was rejected")

@@ -21,7 +21,7 @@ def register(app: App) -> None:
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="dataset folder")
-    add_objects_option(p, "only these objects (default: all)")
+    add_objects_option(p, "only these objects (default: all)", several_tokens=True)
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
 
 

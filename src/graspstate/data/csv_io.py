@@ -164,15 +164,8 @@ def import_csv(src: str | Path, dataset: str | Path) -> list[Trial]:
             raise InputError(f"does not match its folder {folder.parent.name}/{folder.name}",
                              file=folder / "trial.json", field="trial_id",
                              value=f"{trial.object}/{trial.trial_id}")
-    ds_path = Path(dataset)
-    created = not (ds_path / "dataset.json").exists()
-    ds = Dataset.create(ds_path)
-    try:
+    with Dataset.writing(dataset) as ds:
         ds.add_trials(trials, sources=[f / "signals.csv" for f in folders])
-    except BaseException:
-        if created:
-            shutil.rmtree(ds_path, ignore_errors=True)
-        raise
     return trials
 
 

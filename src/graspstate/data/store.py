@@ -81,6 +81,30 @@ class Dataset:
         atomic_write_json(meta, {"format": DATASET_FORMAT, "format_version": FORMAT_VERSION})
         return cls(root)
 
+    @classmethod
+    @contextlib.contextmanager
+    def writing(cls, root: str | Path) -> Iterator[Dataset]:
+        """``Dataset.create(root)`` for a command that adds trials; if the block fails, undo
+        only what this call wrote, and only while the dataset holds no trial.
+
+        Under the dataset's lock (the one :meth:`add_trials` takes), a dataset that this call
+        created and that holds no trial (none of ours, none another process added meanwhile)
+        loses the ``dataset.json`` and ``.lock`` this call made; the folder itself is removed
+        only if this call made it and it is empty (``rmdir``, never a recursive delete). A
+        dataset that existed before, or any trial, is never touched.
+        """
+        root = Path(root)
+        made_root = not root.exists()
+        made_meta = not (root / "dataset.json").exists()
+        made_lock = not (root / ".lock").exists()
+        ds = cls.create(root)
+        try:
+            yield ds
+        except BaseException:
+            if made_meta:
+                _undo_create(root, remove_lock=made_lock, remove_root=made_root)
+            raise
+
     # ------------------------------------------------------------- reading
     def objects(self) -> list[str]:
         return sorted((p.name for p in self.root.iterdir()
@@ -208,6 +232,32 @@ class Dataset:
             check_annotation_times(annotation.t_grasp_s, annotation.t_deform_s,
                                    trial.duration_s, folder / "annotations.json")
             _write_annotations(folder, [*trial.annotations, annotation])
+
+
+def _holds_trials(root: Path) -> bool:
+    """Any ``<object>/<trial>/trial.json`` under ``root``, whatever the names (conservative)."""
+    return any(root.glob("*/*/trial.json"))
+
+
+def _undo_create(root: Path, *, remove_lock: bool, remove_root: bool) -> None:
+    """Remove the ``dataset.json`` (and ``.lock``, folder) of a failed :meth:`Dataset.writing`.
+
+    Best effort: an error here never hides the command's own error.
+    """
+    lock = root / ".lock"
+    try:
+        if not root.is_dir():
+            return
+        with file_lock(lock):
+            if _holds_trials(root):
+                return
+            (root / "dataset.json").unlink(missing_ok=True)
+            if remove_lock:
+                lock.unlink(missing_ok=True)
+        if remove_root:
+            root.rmdir()  # only if empty: whatever else is there stays
+    except OSError:
+        pass
 
 
 def _write_trial_files(folder: Path, trial: Trial, *, move_camera: bool) -> None:
