@@ -2,8 +2,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from graspstate.cli import COMMAND_MODULES, build_parser, main
 from graspstate.data.csv_io import export_trial
+from graspstate.errors import InputError
 
 
 def test_every_subcommand_is_listed_and_has_help(capsys):
@@ -162,6 +165,28 @@ def test_demo_checks_its_options_before_creating_anything(tmp_path, capsys):
         assert field in _one_error_line(capsys)
         assert not out.exists(), argv
 
+
+
+def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path):
+    from graspstate.cli.commands_demo import DEMO_OUTPUTS, _prepare_out
+
+    out = tmp_path / "D"
+    out.mkdir()
+    (out / "demo.json").write_text("{}")
+    (out / "runs").mkdir()
+    (out / "runs" / "old").write_text("x")
+    (out / "stability.png").write_bytes(b"png")
+    (out / "my_notes.txt").write_text("keep me")
+    (out / ".git").mkdir()
+    _prepare_out(out)
+    assert sorted(p.name for p in out.iterdir()) == [".git", "my_notes.txt"]
+    assert not any((out / name).exists() for name in DEMO_OUTPUTS)
+    other = tmp_path / "E"
+    other.mkdir()
+    (other / "thesis.tex").write_text("x")
+    with pytest.raises(InputError, match="not an earlier demo output"):
+        _prepare_out(other)
+    assert (other / "thesis.tex").exists()
 
 
 def test_a_negative_or_non_integer_seed_is_refused_before_anything_runs(tmp_path, capsys):

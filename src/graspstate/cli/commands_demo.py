@@ -49,6 +49,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", type=Path, help="GSP hyperparameter file (default: the paper's)")
 
 
+#: What a demo writes into --out; a rerun replaces these and leaves anything else alone.
+DEMO_OUTPUTS = ("dataset", "field", "runs", "gsp_model", "stability.png", "demo.json")
+
+
 def _prepare_out(out: Path) -> None:
     if out.exists():
         if not out.is_dir():
@@ -56,8 +60,13 @@ def _prepare_out(out: Path) -> None:
         if not (out / "demo.json").exists() and any(out.iterdir()):
             raise InputError("exists and is not an earlier demo output; choose another --out",
                              file=out)
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+        for name in DEMO_OUTPUTS:  # an earlier demo's outputs, nothing a user put beside them
+            path = out / name
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            elif path.exists() or path.is_symlink():
+                path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int = 3,
