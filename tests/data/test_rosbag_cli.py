@@ -11,8 +11,8 @@ from graspstate.cli import main
 from graspstate.data.store import Dataset
 
 
-def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def _bag_and_topics(tmp_path: Path) -> tuple[Path, Path]:
+    """A one-ramp bag and its topics file."""
     bag = tmp_path / "r.bag"
     w = BagWriter(bag)
     w.idle(w.ramp(T0), 5)
@@ -20,6 +20,12 @@ def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
     topics = tmp_path / "topics.json"
     topics.write_text('{"object": "cup", "tactile": "/xServTopic", "force": "/grip_force", '
                       '"steps": "/force_step"}')
+    return bag, topics
+
+
+def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    bag, topics = _bag_and_topics(tmp_path)
 
     def disk_full(self: Dataset, *a: object, **k: object) -> list[Path]:
         raise OSError(28, "No space left on device")
@@ -40,13 +46,7 @@ def test_failed_import_removes_the_dataset_it_created(tmp_path: Path,
 def test_failed_import_keeps_a_folder_of_dot_files_and_its_contents(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A dataset folder under version control (only ``.git``) survives a failed import."""
-    bag = tmp_path / "r.bag"
-    w = BagWriter(bag)
-    w.idle(w.ramp(T0), 5)
-    w.close()
-    topics = tmp_path / "topics.json"
-    topics.write_text('{"object": "cup", "tactile": "/xServTopic", "force": "/grip_force", '
-                      '"steps": "/force_step"}')
+    bag, topics = _bag_and_topics(tmp_path)
     ds = tmp_path / "ds"
     (ds / ".git").mkdir(parents=True)
     (ds / ".git" / "config").write_text("[core]\n")
