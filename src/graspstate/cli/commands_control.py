@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import shutil
 import tempfile
@@ -117,14 +116,6 @@ def _check_figure(path: Path | None) -> None:
             break
 
 
-def _runs_dataset(root: Path) -> contextlib.AbstractContextManager[Any]:
-    """``Dataset.create(root)``; if the block fails before a trial is saved, the RUNS dataset
-    this call created is undone (saved trials are never removed: see ``Dataset.writing``)."""
-    from graspstate.data.store import Dataset
-
-    return Dataset.writing(root)
-
-
 def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
     from graspstate.evaluation.stability import fit_predictor
 
@@ -168,7 +159,7 @@ def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
                          field="--runs")
     model = _predictor(args, ds, objects)
     out.info(f"closed loop: {len(objects)} object(s) x {args.trials} fresh simulated trial(s)")
-    with _runs_dataset(runs_root) as runs:
+    with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
         report = run_stability(model, objects, args.trials, args.seed, runs=runs,
                                exclude_seeds=used_seeds(ds), figure=args.figure,
                                max_force_N=args.max_force, record_camera=args.camera)
@@ -225,7 +216,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                          field="--runs")
     model = _predictor(args, ds, [obj])
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
-    with _runs_dataset(runs_root) as runs:
+    with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
         gripper = HsrGripper(max_force_N=args.max_force)
         adjuster = ForceAdjuster(max_force_N=args.max_force,
                                  step_duration_s=args.step_duration,

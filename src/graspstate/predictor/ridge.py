@@ -64,14 +64,13 @@ def decode_scores(scores: np.ndarray, encoding: str) -> np.ndarray:
     raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
 
 
-def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float,
-               gram: np.ndarray | None = None,
-               x_sum: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(W, c) by the dual form; ``gram`` = X Xᵀ and ``x_sum`` = Σ x if already known."""
+def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
+    """(W, c) by the centred dual form (the fallback when the bordered factor cannot be
+    extended, see :func:`ridge_dual_factored`)."""
     n_samples = X.shape[0]
-    x_mean = (X.sum(axis=0) if x_sum is None else x_sum) / n_samples
+    x_mean = X.sum(axis=0) / n_samples
     y_mean = Y.mean(axis=0)
-    g = X @ X.T if gram is None else gram
+    g = X @ X.T
     r = g.sum(axis=1) / n_samples
     s = r.sum() / n_samples
     kc = g - r[:, None] - r[None, :] + s
