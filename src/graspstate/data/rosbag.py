@@ -261,9 +261,11 @@ def _header_ns(msg: Any) -> int | None:
     return int(sec) * 1_000_000_000 + int(nsec or 0)
 
 
-def _stamp_ns(msg: Any, bag_ns: int, source: str) -> int:
+def _stamp_ns(msg: Any, bag_ns: int, source: str) -> tuple[int, int | None]:
+    """(time on the chosen clock, header stamp minus receive time or None): ``header.stamp``
+    with ``"time": "header"`` where the message has one, else the receive time."""
     stamp = _header_ns(msg) if source == "header" else None
-    return int(bag_ns) if stamp is None else stamp
+    return (int(bag_ns), None) if stamp is None else (stamp, stamp - int(bag_ns))
 
 
 def _check_header_offset(offsets_ns: Sequence[int], topic: str, role: str,
@@ -441,8 +443,10 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
         if not segments:
             raise InputError("no tactile sample after both a force reading and a step marker",
                              file=bag, field="tactile.topic", value=topics.tactile_topic)
-        frame_ns = _camera_times(reader, conns[topics.camera_topic], topics, where) \
-            if topics.camera_topic else None
+        if topics.camera_topic and topics.time_source == "header":
+            # the stamps' clock is checked before any video is written; on bag time the
+            # frame times are needed only to explain a ramp without frames
+            _camera_times(reader, conns[topics.camera_topic], topics, where)
         trials = []
         cam_root = Path(camera_dir) if camera_dir is not None else Path(
             tempfile.mkdtemp(prefix="graspstate-rosbag-"))
@@ -453,7 +457,7 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
                 camera_path = _write_segment_video(reader, conns[topics.camera_topic], seg,
                                                    topics, cam_root / f"{obj}-{tid}.mp4", where)
                 if camera_path is None:
-                    assert frame_ns is not None
+                    frame_ns = _camera_times(reader, conns[topics.camera_topic], topics, where)
                     span = (f"its {frame_ns.size} frames span {frame_ns[0] / 1e9:.3f}.."
                             f"{frame_ns[-1] / 1e9:.3f} s" if frame_ns.size
                             else "it has no messages")
@@ -501,10 +505,9 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
     offsets: dict[str, list[int]] = {}
     for conn, bag_ns, raw in reader.messages(connections=wanted):
         msg = reader.deserialize(raw, conn.msgtype)
-        stamp = _header_ns(msg) if topics.time_source == "header" else None
-        t_ns = int(bag_ns) if stamp is None else stamp
-        if stamp is not None:
-            offsets.setdefault(conn.topic, []).append(stamp - int(bag_ns))
+        t_ns, offset = _stamp_ns(msg, bag_ns, topics.time_source)
+        if offset is not None:
+            offsets.setdefault(conn.topic, []).append(offset)
         if conn.topic == topics.force_topic:
             value = force_value(msg, force_type, topics.force_field, where=where)
             value *= topics.force_scale
@@ -566,7 +569,7 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
     return segments
 
 
-def _end_final_step(seg: _Segment, topics: TopicMap, where: str = "") -> None:
+def _end_final_step(seg: _Segment, topics: TopicMap, where: str) -> None:
     """Cut the samples after the ramp's last step is over (see the module docstring).
 
     The cut is recorded in ``seg.final_cut`` (the rule, the samples dropped, where the kept
@@ -606,7 +609,7 @@ def _end_final_step(seg: _Segment, topics: TopicMap, where: str = "") -> None:
                         "second ramp without markers of its own? Give each ramp markers "
                         "that start lower than the previous ramp's last, or publish an "
                         "off-ladder marker (e.g. 0 N) between ramps",
-                        file=where or None, field="steps.topic", value=topics.steps_topic)
+                        file=where, field="steps.topic", value=topics.steps_topic)
                 if cut < end:
                     end, rule = cut, "release_force_fraction"
     if end < t.size:
@@ -642,12 +645,13 @@ def _camera_times(reader: Any, conn: Any, topics: TopicMap, where: str) -> np.nd
     times: list[int] = []
     offsets: list[int] = []
     for c, bag_ns, raw in reader.messages(connections=[conn]):
-        stamp = None
         if topics.time_source == "header":
-            stamp = _header_ns(reader.deserialize(raw, c.msgtype))
-        if stamp is not None:
-            offsets.append(stamp - int(bag_ns))
-        times.append(int(bag_ns) if stamp is None else stamp)
+            t_ns, offset = _stamp_ns(reader.deserialize(raw, c.msgtype), bag_ns, "header")
+            if offset is not None:
+                offsets.append(offset)
+        else:
+            t_ns = int(bag_ns)
+        times.append(t_ns)
     _check_header_offset(offsets, conn.topic, "camera", topics, where)
     return np.sort(np.asarray(times, dtype=np.int64))
 
@@ -660,7 +664,7 @@ def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap
         last_ms = -1
         for c, bag_ns, raw in reader.messages(connections=[conn]):
             msg = reader.deserialize(raw, c.msgtype)
-            t_ns = _stamp_ns(msg, bag_ns, topics.time_source)
+            t_ns, _ = _stamp_ns(msg, bag_ns, topics.time_source)
             if t_ns < seg.start_ns or t_ns > seg.end_ns:
                 continue
             ms = (t_ns - seg.start_ns) // 1_000_000

@@ -14,6 +14,19 @@ import numpy as np
 from graspstate.errors import InputError
 
 
+def _decode_utf8(data: bytes, path: Path) -> str:
+    """``data`` decoded as UTF-8 with a leading byte-order mark dropped; a byte that is not
+    UTF-8 is an :class:`InputError` naming the file, the byte offset and the byte."""
+    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    try:
+        return data[skip:].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        offset = skip + exc.start
+        raise InputError(f"not UTF-8 text (byte 0x{data[offset]:02x}: {exc.reason}); "
+                         "save the file as UTF-8", file=path, field="byte_offset",
+                         value=offset) from None
+
+
 def read_text(path: str | Path) -> str:
     """A text file's contents, decoded as UTF-8 (a leading byte-order mark is dropped).
 
@@ -25,14 +38,7 @@ def read_text(path: str | Path) -> str:
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
-    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
-    try:
-        return data[skip:].decode("utf-8")
-    except UnicodeDecodeError as exc:
-        offset = skip + exc.start
-        raise InputError(f"not UTF-8 text (byte 0x{data[offset]:02x}: {exc.reason}); "
-                         "save the file as UTF-8", file=path, field="byte_offset",
-                         value=offset) from None
+    return _decode_utf8(data, path)
 
 
 def read_csv_header(path: str | Path) -> list[str] | None:
@@ -47,15 +53,7 @@ def read_csv_header(path: str | Path) -> list[str] | None:
             data = fh.readline()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
-    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
-    try:
-        line = data[skip:].decode("utf-8")
-    except UnicodeDecodeError as exc:
-        offset = skip + exc.start
-        raise InputError(f"not UTF-8 text (byte 0x{data[offset]:02x}: {exc.reason}); "
-                         "save the file as UTF-8", file=path, field="byte_offset",
-                         value=offset) from None
-    return next(csv.reader(io.StringIO(line, newline="")), None)
+    return next(csv.reader(io.StringIO(_decode_utf8(data, path), newline="")), None)
 
 
 def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,

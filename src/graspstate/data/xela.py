@@ -146,7 +146,7 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
 
 
 def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, ...],
-                    t0_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    t0_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Force (interpolated) and step of each tactile sample from a force log.
 
     The force log is on the tactile logger's clock: ``t0_s`` (the left log's first timestamp)
