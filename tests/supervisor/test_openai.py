@@ -9,6 +9,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 import pytest
@@ -172,13 +173,11 @@ def test_a_query_string_secret_reaches_neither_the_source_nor_the_cache(ds: Data
     assert key("http://127.0.0.1:9/v1/?api_key=OTHER#frag") == plain
     b = backend(server, base_url=server.url + "/v1?api_key=SECRET123")
     assert b.endpoint == f"{server.url}/v1" and "SECRET123" not in source_of(b)
-    assert "SECRET123" in str(b.client.base_url)  # the SDK's own URL is left as given
-    # the SDK appends the route after a base_url's query string, so route this run's
-    # requests to the plain URL; the backend's identity stays the one made from the secret URL
-    b.client = b.client.with_options(base_url=server.url + "/v1")
     summary = label_dataset(ds, b, shots=1, objects=["paper_cup"])
     assert (summary.requests, summary.labelled) == (1, 1)
-    assert len(server.calls("/v1/chat/completions")) == 1  # the requests still got there
+    (call,) = server.calls("/v1/chat/completions")  # the route, then the gateway's query
+    assert urlsplit(call.path).path == "/v1/chat/completions"
+    assert parse_qs(urlsplit(call.path).query) == {"api_key": ["SECRET123"]}
     (ann,) = ds.load("paper_cup", "new_4").annotations
     assert ann.source == f"supervisor:openai:qwen2.5-vl@{server.url}/v1"
     cached = list((ds.cache_dir("supervisor") / "responses").rglob("*.json"))
@@ -186,6 +185,21 @@ def test_a_query_string_secret_reaches_neither_the_source_nor_the_cache(ds: Data
                               for p in cached)
     again = label_dataset(ds, backend(server), shots=1, objects=["paper_cup"], relabel=True)
     assert (again.requests, again.cache_hits) == (0, 1)  # one server, one cache entry
+
+def test_a_base_url_query_is_sent_with_every_request(ds: Dataset, server: OpenAIServer,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    # Azure-style gateways need ?api-version=...; from OPENAI_BASE_URL as from base_url
+    monkeypatch.setenv("OPENAI_BASE_URL", server.url + "/v1/?api-version=2024-06-01&tag=a b")
+    b = OpenAIChatBackend("qwen2.5-vl", api_key="k", max_retries=0)
+    assert b.endpoint == f"{server.url}/v1"
+    assert b.label(request(ds)).label is not None
+    assert b.label(request(ds)).label is not None
+    calls = server.calls("/v1/chat/completions")
+    assert len(calls) == 2
+    for call in calls:
+        assert parse_qs(urlsplit(call.path).query) == {"api-version": ["2024-06-01"],
+                                                       "tag": ["a b"]}
+
 
 PEAK_RSS_SCRIPT = """
 import json, re, sys

@@ -17,8 +17,10 @@ host, no credentials, no default port, no trailing slash, no query string or fra
 backend's ``endpoint``: it is in the response-cache key and in the annotation source
 ``supervisor:openai:<model>@<base_url>``, so two servers serving one model name never share
 cached answers or labels. What the normalisation drops (a ``user:password@`` or a
-``?api_key=...`` some gateways take) never reaches a label or the cache; requests still go to
-the ``base_url`` as given.
+``?api_key=...`` some gateways take) never reaches a label or the cache. A query string in
+``base_url`` (or ``OPENAI_BASE_URL``), e.g. a gateway key or Azure's ``?api-version=...``, is
+sent with every request as the SDK's ``default_query`` (the SDK would otherwise append the
+route after it, ``/v1?k=v/chat/completions``).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import io
 import os
 import threading
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import parse_qsl, urlsplit, urlunsplit
 
 import numpy as np
 import openai
@@ -57,6 +59,15 @@ def normalise_base_url(url: str) -> str:
     port = parts.port
     netloc = host if port is None or _DEFAULT_PORTS.get(scheme) == port else f"{host}:{port}"
     return urlunsplit((scheme, netloc, parts.path.rstrip("/"), "", ""))
+
+
+def split_query(url: str) -> tuple[str, dict[str, str]]:
+    """``http://h/v1?api-version=2024-06-01#x`` -> (``http://h/v1``, ``{"api-version":
+    "2024-06-01"}``): the URL without query or fragment, and the query's parameters (the
+    last of repeated names)."""
+    parts = urlsplit(url.strip())
+    query = dict(parse_qsl(parts.query, keep_blank_values=True))
+    return urlunsplit((parts.scheme, parts.netloc, parts.path, "", "")), query
 
 
 def sample_times(times: np.ndarray, fps: float, max_frames: int) -> np.ndarray:
@@ -99,8 +110,12 @@ class OpenAIChatBackend(Backend):
         self.jpeg_quality = jpeg_quality
         self.max_completion_tokens = max_completion_tokens
         key = api_key or os.environ.get("OPENAI_API_KEY") or "not-needed"  # local servers
-        self.client = openai.OpenAI(api_key=key, base_url=base_url, timeout=timeout_s,
-                                    max_retries=max_retries)
+        url = base_url if base_url is not None else os.environ.get("OPENAI_BASE_URL")
+        query: dict[str, str] = {}
+        if url:
+            url, query = split_query(url)
+        self.client = openai.OpenAI(api_key=key, base_url=url or None, timeout=timeout_s,
+                                    max_retries=max_retries, default_query=query or None)
         # the SDK's resolved URL: base_url, else OPENAI_BASE_URL, else api.openai.com
         self.endpoint = normalise_base_url(str(self.client.base_url))
         self.frame_cache_videos = frame_cache_videos
