@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from graspstate.cli import main
-from graspstate.data import store
+from graspstate.data import csv_io, store
 from graspstate.data.camera import write_mp4
 from graspstate.data.csv_io import SIGNAL_COLUMNS, export_trial, import_csv
 from graspstate.data.store import Dataset
-from graspstate.data.trial import trials_equal
+from graspstate.data.trial import Annotation, trials_equal
 
 
 def snapshot(root: Path) -> dict[str, bytes]:
@@ -152,6 +152,17 @@ BAD_META = [
     ("bad trial id", lambda d: d.update(trial_id="../evil"), "trial_id", "must be"),
     ("annotation time not a number", lambda d: d["annotation"].update(t_grasp_s="1.0"),
      "annotation.t_grasp_s", "finite number"),
+    # types the store reads back: accepted here, they made the dataset unreadable
+    ("extra not an object", lambda d: d.update(extra=[1, 2]), "extra", "JSON object"),
+    ("notes not a string", lambda d: d.update(notes=5), "notes", "must be a string"),
+    ("sensor_model null", lambda d: d.update(sensor_model=None), "sensor_model",
+     "must be a string"),
+    ("reasoning not a string", lambda d: d["annotation"].update(reasoning=5),
+     "annotation.reasoning", "must be a string"),
+    ("created_at not a time", lambda d: d["annotation"].update(created_at="yesterday"),
+     "annotation.created_at", "ISO 8601"),
+    ("created_at without offset", lambda d: d["annotation"].update(
+        created_at="2026-03-01T21:00:00"), "annotation.created_at", "UTC offset"),
 ]
 
 
@@ -237,3 +248,59 @@ def test_failed_import_keeps_a_folder_of_dot_files(tmp_path, src, monkeypatch):
     with pytest.raises(OSError):
         import_csv(src, tmp_path / "new")
     assert not (tmp_path / "new").exists()
+
+
+def test_created_at_in_another_time_zone_is_stored_in_utc(tmp_path, src):
+    """Annotations are ordered by created_at: an imported 21:00+09:00 (12:00 UTC) label must
+    not stay active over a correction made at 13:00 UTC."""
+    _edit_meta(_meta(src), lambda d: d["annotation"].update(
+        created_at="2026-03-01T21:00:00+09:00"))
+    import_csv(src, tmp_path / "ds")
+    ds = Dataset(tmp_path / "ds")
+    imported = ds.load("rice_ball", "trial_01").human_annotation
+    assert imported is not None
+    assert imported.created_at == "2026-03-01T12:00:00.000000+00:00"
+    ds.add_annotation("rice_ball", "trial_01", Annotation(
+        0.5, 1.0, "human", "corrector", created_at="2026-03-01T13:00:00.000000+00:00"))
+    assert ds.load("rice_ball", "trial_01").active_annotation.author == "corrector"
+
+
+def test_export_into_a_folder_holding_one_of_the_trials_writes_nothing(tmp_path, make_trial,
+                                                                       capsys):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(object_name="apple", trial_id="t1"),
+                   make_trial(object_name="cup", trial_id="t1")])
+    out = tmp_path / "out"
+    (out / "cup" / "t1").mkdir(parents=True)  # exported before
+    assert main(["export", "csv", str(ds.root), str(out), "-q"]) == 2
+    assert "cup/t1: already exists" in capsys.readouterr().err
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == ["cup", "cup/t1"]
+
+
+def test_failed_export_removes_the_trials_it_wrote(tmp_path, make_trial, monkeypatch):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(trial_id="t1"), make_trial(trial_id="t2")])
+    real = csv_io.signals_csv_bytes
+
+    def disk_full_on_t2(trial):
+        if trial.trial_id == "t2":
+            raise OSError(28, "No space left on device")
+        return real(trial)
+
+    monkeypatch.setattr(csv_io, "signals_csv_bytes", disk_full_on_t2)
+    (tmp_path / "out").mkdir()
+    with pytest.raises(OSError):
+        csv_io.export_csv(ds.root, tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []
+    with pytest.raises(OSError):
+        csv_io.export_csv(ds.root, tmp_path / "new" / "out")
+    assert not (tmp_path / "new" / "out").exists()
+    monkeypatch.setattr(csv_io, "signals_csv_bytes", real)
+    assert csv_io.export_csv(ds.root, tmp_path / "out") == 2
+
+
+def test_hidden_folders_of_an_export_are_not_trials(tmp_path, src):
+    """A staging folder left by an export killed mid-rename is not imported."""
+    shutil.copytree(src / "rice_ball" / "trial_01", src / "rice_ball" / ".stage-trial_01-x")
+    trials = import_csv(src, tmp_path / "ds")
+    assert [t.trial_id for t in trials] == ["trial_01", "trial_02"]

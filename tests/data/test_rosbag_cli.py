@@ -60,3 +60,21 @@ def test_failed_import_keeps_a_folder_of_dot_files_and_its_contents(
         main(["import", "rosbag", str(bag), "--dataset", str(ds), "--topics", str(topics)])
     assert [p.name for p in ds.iterdir()] == [".git"]
     assert (ds / ".git" / "config").read_text() == "[core]\n"
+
+
+def test_topics_file_with_a_byte_order_mark_or_latin1_bytes(tmp_path: Path, capsys) -> None:
+    """A topics file saved by Windows Notepad (BOM) imports; a non-UTF-8 byte is named."""
+    bag, topics = _bag_and_topics(tmp_path)
+    text = topics.read_bytes()
+    topics.write_bytes(b"\xef\xbb\xbf" + text)
+    assert main(["import", "rosbag", str(bag), "--topics", str(topics), "--dataset",
+                 str(tmp_path / "ds"), "-q"]) == 0
+    assert Dataset(tmp_path / "ds").trial_ids("cup") == ["r"]
+    at = text.index(b"cup")
+    topics.write_bytes(text[:at] + b"caf\xe9" + text[at + 3:])  # Latin-1 e-acute
+    code = main(["import", "rosbag", str(bag), "--topics", str(topics), "--dataset",
+                 str(tmp_path / "ds2"), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0
+    assert err.startswith(f"error: {topics}: byte_offset={at + 3}: not UTF-8")
+    assert not (tmp_path / "ds2").exists()

@@ -170,6 +170,17 @@ def _truncate_npz(folder):
     path.write_bytes(path.read_bytes()[:200])
 
 
+def _resave(**edits):
+    """Rewrite samples.npz with some arrays changed, as another tool might write it."""
+    def edit(folder):
+        with np.load(folder / "samples.npz") as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        for key, fn in edits.items():
+            arrays[key] = fn(arrays[key])
+        np.savez(folder / "samples.npz", **arrays)
+    return edit
+
+
 def _npy_not_npz(folder):
     np.save(folder / "x.npy", np.zeros(3))
     (folder / "x.npy").replace(folder / "samples.npz")
@@ -190,6 +201,13 @@ BROKEN_TRIALS = [
     ("single .npy as samples.npz", _npy_not_npz, "samples.npz", "not an .npz archive"),
     ("non-UTF-8 trial.json", _write("trial.json", b'{"object": "r\xe9"}'), "trial.json",
      "byte_offset=13: not UTF-8"),
+    ("fractional step", _resave(step=lambda a: a + 0.5), "samples.npz",
+     r"step=0\.5: must be whole numbers \(sample 0\)"),
+    ("text time_s", _resave(time_s=lambda a: a.astype(str)), "samples.npz",
+     "time_s='<U.*must hold real numbers"),
+    ("annotations not a list", _write("annotations.json",
+                                      b'{"format_version": 1, "annotations": 5}'),
+     "annotations.json", "annotations=5: must be a JSON list"),
 ]
 
 

@@ -247,3 +247,59 @@ def test_xela_errors_name_the_problem(tmp_path):
     with pytest.raises(InputError, match="expected 48 taxel columns") as exc:
         read_xela_sensor_csv(bad)
     assert "bad.csv" in str(exc.value)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("object_name,frequency_hz\n7\n", "row 2 has 1 values, header has 2"),  # cut short
+    ("frequency_hz\n\n", "file has a header but no data rows"),
+    ("frequency_hz\nfast\n", "not a number"),
+])
+def test_bad_meta_data_csv_is_named(tmp_path, capsys, text, message):
+    ep = _episode(tmp_path / "ep")
+    (ep / "meta_data.csv").write_text(text)
+    with pytest.raises(InputError, match=message) as exc:
+        read_episode_rate(ep / "meta_data.csv")
+    assert exc.value.file == str(ep / "meta_data.csv") and exc.value.field == "frequency_hz"
+    code = main(["import", "xela", str(ep), "--object", "cup", "--dataset",
+                 str(tmp_path / "ds"), "--commanded-ramp", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "meta_data.csv" in err
+
+
+def test_meta_data_csv_with_spaces_after_commas(tmp_path):
+    meta = tmp_path / "meta_data.csv"
+    meta.write_text("object_name, frequency_hz, start_time\r\n7, 41.3, 0\r\n")
+    assert read_episode_rate(meta) == 41.3
+
+
+def _lines(data: bytes) -> list[bytes]:
+    return [line for line in data.split(b"\n") if line]
+
+
+REAL_LOG_VARIANTS = [
+    ("CRLF", lambda d: d.replace(b"\n", b"\r\n"), None),
+    ("BOM", lambda d: b"\xef\xbb\xbf" + d, None),
+    ("blank last lines", lambda d: d + b"\n\n", None),
+    ("spaces after commas", lambda d: d.replace(b",", b", "), None),
+    ("pandas index", lambda d: b"\n".join([b"," + _lines(d)[0]] + [
+        b"%d," % i + line for i, line in enumerate(_lines(d)[1:])]),
+     r"column 1: unnamed column \(a pandas index"),
+    ("trailing commas", lambda d: b"\n".join(line + b"," for line in _lines(d)),
+     "column 49: unnamed column"),
+    ("truncated last line", lambda d: d[:-30], r"row 697 has 45 values, header has 48"),
+    ("empty cell", lambda d: d.replace(b"\n49194.0,", b"\n,", 1), "txl1_x='': not a number"),
+]
+
+
+@pytest.mark.parametrize(("name", "edit", "error"), REAL_LOG_VARIANTS,
+                         ids=[v[0] for v in REAL_LOG_VARIANTS])
+def test_variants_of_a_real_xela_log(tmp_path, xela_sample_dir, name, edit, error):
+    real = sorted(xela_sample_dir.glob("*/xela_sensor1.csv"))[0]
+    path = tmp_path / "xela_sensor1.csv"
+    path.write_bytes(edit(real.read_bytes()))
+    if error is None:
+        np.testing.assert_array_equal(read_xela_sensor_csv(path), read_xela_sensor_csv(real))
+        return
+    with pytest.raises(InputError, match=error) as exc:
+        read_xela_sensor_csv(path)
+    assert exc.value.file == str(path)

@@ -8,16 +8,20 @@ export can be imported back bit for bit. See ``docs/dataset-format.md``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
+import os
 import shutil
+import tempfile
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
+from graspstate.data.atomic import DIR_MODE, atomic_write_bytes, atomic_write_json
 from graspstate.data.store import Dataset
 from graspstate.data.tabular import read_numeric_csv, read_text
 from graspstate.data.trial import (
@@ -115,6 +119,12 @@ def _read_meta(path: Path) -> dict[str, Any]:
             isinstance(v, int | float) and not isinstance(v, bool) for v in fs)):
         raise InputError("must be a non-empty list of numbers", file=path,
                          field="force_steps_N", value=fs, has_value=True)
+    # the types the store reads back (a wrong one would make the dataset unreadable)
+    for key, kind, what in (("sensor_model", str, "a string"), ("notes", str, "a string"),
+                            ("extra", dict, "a JSON object")):
+        if key in meta and not isinstance(meta[key], kind):
+            raise InputError(f"must be {what}", file=path, field=key, value=meta[key],
+                             has_value=True)
     ann = meta.get("annotation")
     if ann is not None:
         if not isinstance(ann, dict):
@@ -133,7 +143,28 @@ def _read_meta(path: Path) -> dict[str, Any]:
         if not isinstance(ann["author"], str) or not ann["author"]:
             raise InputError("must be a non-empty string", file=path, field="annotation.author",
                              value=ann["author"], has_value=True)
+        if ann.get("reasoning") is not None and not isinstance(ann["reasoning"], str):
+            raise InputError("must be a string", file=path, field="annotation.reasoning",
+                             value=ann["reasoning"], has_value=True)
+        if ann.get("created_at") is not None:
+            ann["created_at"] = _utc_timestamp(ann["created_at"], path)
     return meta
+
+
+def _utc_timestamp(value: Any, path: Path) -> str:
+    """``value`` (ISO 8601 with a UTC offset) as the store writes times: UTC, microseconds.
+
+    Annotations are ordered by this string, so ``21:00+09:00`` must become ``12:00+00:00``.
+    """
+    try:
+        when = datetime.fromisoformat(value) if isinstance(value, str) else None
+    except ValueError:
+        when = None
+    if when is None or when.tzinfo is None:
+        raise InputError("must be an ISO 8601 time with a UTC offset, e.g. "
+                         "2026-01-31T09:30:00+09:00", file=path, field="annotation.created_at",
+                         value=value, has_value=True)
+    return when.astimezone(UTC).isoformat(timespec="microseconds")
 
 
 def _read_signals(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -149,7 +180,8 @@ def find_trial_folders(src: str | Path) -> list[Path]:
     src = Path(src)
     if not src.is_dir():
         raise InputError("not a folder", file=src)
-    folders = sorted(p.parent for p in src.glob("*/*/trial.json"))
+    folders = sorted(p.parent for p in src.glob("*/*/trial.json")
+                     if not any(part.startswith(".") for part in p.relative_to(src).parts))
     if not folders:
         raise InputError("no <object>/<trial_id>/trial.json found", file=src)
     return folders
@@ -181,11 +213,15 @@ def signals_csv_bytes(trial: Trial) -> bytes:
 
 
 def export_trial(trial: Trial, out: str | Path) -> Path:
-    """Write one trial as ``out/<object>/<trial_id>/`` (human annotation only)."""
-    folder = Path(out) / trial.object / trial.trial_id
+    """Write one trial as ``out/<object>/<trial_id>/`` (human annotation only).
+
+    The files go into a hidden staging folder that is renamed into place once complete, so
+    a failure leaves no half-written trial folder.
+    """
+    parent = Path(out) / trial.object
+    folder = parent / trial.trial_id
     if folder.exists():
         raise InputError("already exists; export into an empty folder", file=folder)
-    folder.mkdir(parents=True)
     meta: dict[str, Any] = {"object": trial.object, "trial_id": trial.trial_id,
                             "tactile_units": trial.tactile_units,
                             "force_steps_N": list(trial.force_steps_N),
@@ -200,22 +236,50 @@ def export_trial(trial: Trial, out: str | Path) -> Path:
                               "author": human.author, "created_at": human.created_at}
         if human.reasoning is not None:
             meta["annotation"]["reasoning"] = human.reasoning
-    atomic_write_bytes(folder / "signals.csv", signals_csv_bytes(trial))
-    if trial.camera_path is not None:
-        shutil.copyfile(trial.camera_path, folder / "camera.mp4")
-    atomic_write_json(folder / "trial.json", meta)
+    parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".stage-{trial.trial_id}-", dir=parent))
+    try:
+        os.chmod(stage, DIR_MODE)  # mkdtemp makes it 0700
+        atomic_write_bytes(stage / "signals.csv", signals_csv_bytes(trial))
+        if trial.camera_path is not None:
+            shutil.copyfile(trial.camera_path, stage / "camera.mp4")
+        atomic_write_json(stage / "trial.json", meta)
+        os.rename(stage, folder)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
     return folder
 
 
 def export_csv(dataset: str | Path, out: str | Path, objects: list[str] | None = None) -> int:
-    """Export every trial (of ``objects``) of ``dataset`` to ``out``; returns the count."""
+    """Export every trial (of ``objects``) of ``dataset`` to ``out``; returns the count.
+
+    All or nothing: an existing ``out/<object>/<trial_id>`` is refused before anything is
+    written, and on any error the trial folders (and empty folders) this call made are removed.
+    """
     ds = Dataset(dataset)
-    count = 0
-    for obj in objects or ds.objects():
-        if obj not in ds.objects():
+    known = ds.objects()
+    for obj in objects or known:
+        if obj not in known:
             raise InputError("no such object in the dataset", file=ds.root, field="object",
                              value=obj)
-        for trial in ds.trials(obj):
-            export_trial(trial, out)
-            count += 1
-    return count
+    out = Path(out)
+    pairs = [(obj, tid) for obj in objects or known for tid in ds.trial_ids(obj)]
+    for obj, tid in pairs:
+        if (out / obj / tid).exists():
+            raise InputError("already exists; export into an empty folder",
+                             file=out / obj / tid)
+    made = [p for p in (out, *(out / obj for obj in dict.fromkeys(o for o, _ in pairs)))
+            if not p.exists()]
+    written: list[Path] = []
+    try:
+        for obj, tid in pairs:
+            written.append(export_trial(ds.load(obj, tid), out))
+    except BaseException:
+        for folder in written:
+            shutil.rmtree(folder, ignore_errors=True)
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if empty: whatever else is there stays
+        raise
+    return len(pairs)

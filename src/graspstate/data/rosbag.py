@@ -75,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from graspstate.data.camera import write_mp4
+from graspstate.data.tabular import read_text
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial, check_name
 from graspstate.errors import InputError
 
@@ -239,9 +240,7 @@ class TopicMap:
     def load(cls, path: str | Path) -> TopicMap:
         path = Path(path)
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise InputError(f"cannot read: {exc.strerror}", file=path) from exc
+            doc = json.loads(read_text(path))  # UTF-8, a byte-order mark dropped
         except json.JSONDecodeError as exc:
             raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", file=path) from exc
         return cls.from_json(doc, file=path)

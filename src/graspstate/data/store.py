@@ -167,7 +167,11 @@ class Dataset:
             return []
         doc = _read_json(path)
         _check_version(path, doc)
-        return [Annotation.from_json(a, file=path) for a in doc.get("annotations", [])]
+        items = doc.get("annotations", [])
+        if not isinstance(items, list):
+            raise InputError("must be a JSON list", file=path, field="annotations",
+                             value=items, has_value=True)
+        return [Annotation.from_json(a, file=path) for a in items]
 
     # ------------------------------------------------------------- writing
     def add_trials(self, trials: Sequence[Trial], *, sources: Sequence[str | Path] | None = None,
@@ -327,12 +331,29 @@ def _read_samples(path: Path) -> dict[str, np.ndarray]:
             missing = [k for k in SAMPLE_ARRAYS if k not in npz.files]
             if missing:
                 raise InputError("missing array", file=path, field=missing[0])
-            return {k: npz[k] for k in SAMPLE_ARRAYS}
+            arrays = {k: npz[k] for k in SAMPLE_ARRAYS}
     except InputError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"corrupt or unreadable .npz ({type(exc).__name__}: {exc})",
                          file=path) from None
+    _check_sample_dtypes(path, arrays)
+    return arrays
+
+
+def _check_sample_dtypes(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Real numbers in every array and whole numbers in ``step`` (a fractional step would be
+    truncated without a word when the Trial converts it to int64)."""
+    for name, arr in arrays.items():
+        if arr.dtype.kind not in "iuf":
+            raise InputError("must hold real numbers (an int or float dtype)", file=path,
+                             field=name, value=str(arr.dtype))
+    step = arrays["step"]
+    if step.dtype.kind == "f":
+        bad = np.flatnonzero(~np.isfinite(step) | (step != np.round(step)))
+        if bad.size:
+            raise InputError(f"must be whole numbers (sample {bad[0]})", file=path,
+                             field="step", value=float(step[bad[0]]))
 
 
 def _read_json(path: Path) -> dict[str, Any]:

@@ -75,7 +75,7 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
     except StopIteration:
         raise InputError("file is empty", file=path) from None
     header = [h.strip() for h in header]
-    dup = {h for h in header if header.count(h) > 1}
+    dup = {h for h in header if h and header.count(h) > 1}
     if dup:
         raise InputError("duplicate column", file=path, field=sorted(dup)[0])
     if required is not None:
@@ -84,9 +84,14 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
             raise InputError(f"missing column ({len(missing)} missing)", file=path,
                              field=missing[0])
         if exact:
-            extra = [c for c in header if c not in required and c not in optional]
+            extra = [(i, c) for i, c in enumerate(header)
+                     if c not in required and c not in optional]
+            if extra and not extra[0][1]:
+                raise InputError("unnamed column (a pandas index, or a comma at the end of "
+                                 "every line?); remove it", file=path,
+                                 field=f"column {extra[0][0] + 1}")
             if extra:
-                raise InputError("unexpected column", file=path, field=extra[0])
+                raise InputError("unexpected column", file=path, field=extra[0][1])
     flat = array.array("d")  # row after row: 8 bytes a value, not a Python float each
     for line_no, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):

@@ -85,14 +85,24 @@ def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
 def read_episode_rate(meta_path: str | Path) -> float:
     """``frequency_hz`` of an episode's ``meta_data.csv``."""
     meta_path = Path(meta_path)
-    rows = list(csv.DictReader(io.StringIO(read_text(meta_path), newline="")))
-    if not rows or "frequency_hz" not in rows[0]:
+    rows = list(csv.reader(io.StringIO(read_text(meta_path), newline="")))
+    rows = [r for r in rows if any(c.strip() for c in r)]
+    header = [h.strip() for h in rows[0]] if rows else []
+    if "frequency_hz" not in header:
         raise InputError("missing column", file=meta_path, field="frequency_hz")
+    if len(rows) < 2:
+        raise InputError("file has a header but no data rows", file=meta_path,
+                         field="frequency_hz")
+    col = header.index("frequency_hz")
+    if col >= len(rows[1]):
+        raise InputError(f"row 2 has {len(rows[1])} values, header has {len(header)}",
+                         file=meta_path, field="frequency_hz")
+    cell = rows[1][col]
     try:
-        rate = float(rows[0]["frequency_hz"])
+        rate = float(cell)
     except ValueError:
         raise InputError("not a number", file=meta_path, field="frequency_hz",
-                         value=rows[0]["frequency_hz"]) from None
+                         value=cell) from None
     if not np.isfinite(rate) or rate <= 0:
         raise InputError("must be positive", file=meta_path, field="frequency_hz", value=rate)
     return rate
