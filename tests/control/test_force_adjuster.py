@@ -22,7 +22,7 @@ from graspstate.control.force_adjuster import (
 )
 from graspstate.data.store import Dataset
 from graspstate.features import raw_step_features
-from graspstate.states import APPROPRIATE, EXCESSIVE
+from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
 
 from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
 
@@ -248,3 +248,74 @@ def test_a_jump_from_sliding_to_excessive_is_told_apart() -> None:
     assert res.predicted_states[-1] == EXCESSIVE
     assert res.chosen_force_N == pytest.approx(max(obj.commanded)) and max(obj.commanded) < 0.55
     assert "never predicted appropriate" in res.detail
+
+
+def test_top_of_a_lowered_ladder_predicted_sliding_is_not_carried() -> None:
+    """Ladder cut at 0.6 N: the prediction made at 0.5 N says 0.6 N slides, the one made at
+    0.6 N says the (absent) 0.7 N step would be appropriate. The held 0.6 N was foreseen as
+    sliding, so the ramp must not report a carryable hold."""
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.65), _scaled(5.0), force_scaler())
+    res = _run(obj, pred, max_force_N=0.6)
+    assert res.predicted_states[-2] == SLIDING and res.predicted_states[-1] == APPROPRIATE
+    assert res.stop_reason == SLIDING_AT_MAXIMUM and not res.holds_object
+    assert res.chosen_force_N == pytest.approx(0.6) and max(obj.commanded) <= 0.6
+
+
+def test_top_of_the_ladder_predicted_appropriate_is_carried() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.55), _scaled(5.0), force_scaler())
+    res = _run(obj, pred, max_force_N=0.6)
+    assert res.predicted_states[-2] == APPROPRIATE
+    assert res.stop_reason == REACHED_MAXIMUM and res.holds_object
+
+
+class NaNThenDropoutSensor(DropoutSensor):
+    """A failing fingertip: a non-finite reading, then the read raises (same step)."""
+
+    def __init__(self, inner: SpringObject, nan_at: int, ok: int, error: BaseException) -> None:
+        super().__init__(inner, ok, error)  # type: ignore[arg-type]
+        self.nan_at = nan_at
+
+    def read(self) -> np.ndarray:
+        out = super().read()
+        if self.count >= self.nan_at:
+            out[0, 3, 2] = np.nan
+        return out
+
+
+@pytest.mark.parametrize("error, reason", [(ConnectionError("unplugged"), SENSOR_FAULT),
+                                           (KeyboardInterrupt(), "interrupted")])
+def test_non_finite_sample_before_a_mid_step_fault_is_not_recorded(error: BaseException,
+                                                                   reason: str) -> None:
+    """Sample 10 (step 2, its second) is NaN and sample 11 raises: the run still ends in a
+    safe stop with a valid record of the samples before the NaN (it used to raise
+    InputError from Trial.validate and lose the run)."""
+    obj = SpringObject()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    res = _run(obj, pred, sensor=NaNThenDropoutSensor(obj, 10, 10, error))
+    _assert_safe_stop(obj, res, reason)
+    assert obj.commanded[-1] == pytest.approx(0.3)
+    assert res.trial is not None and res.trial.n_samples == 9
+    assert np.all(np.isfinite(res.trial.tactile))
+
+
+def test_non_finite_force_before_a_timeout_is_not_recorded() -> None:
+    obj = SpringObject()
+    clock = ManualClock()
+
+    class Gripper(StuckForceGripper):
+        def read_force(self) -> float:
+            self.count += 1
+            if self.count == 7:
+                return math.nan
+            if self.count == 8:
+                clock.sleep(2.0)
+            return self.inner.read_force()
+
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, read_timeout_s=0.5)
+    res = adjuster.run(pred, "sponge", Gripper(obj, 0), obj, clock=clock)
+    _assert_safe_stop(obj, res, SENSOR_TIMEOUT)
+    assert res.trial is not None and res.trial.n_samples == 6
+    assert np.all(np.isfinite(res.trial.force_N))

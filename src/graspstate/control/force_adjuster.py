@@ -15,7 +15,8 @@ appropriate. If ``F_k`` itself was never predicted appropriate (the prediction m
 level was foreseen as a good grasp, so the ramp stops there too but says so
 (``excessive_before_appropriate``) and the stability runner does not lift the object. When
 the top of the ladder is reached it stops there and says whether sliding was still
-predicted.
+predicted, for the step beyond it or for the held level itself (the prediction made at
+``k - 1``); either way the stability runner does not lift the object.
 
 Safety:
 
@@ -336,16 +337,22 @@ class _Run:
 
     def check_step(self, first: int) -> None:
         """Samples ``first..n-1`` are finite; else keep only those before the first bad one."""
+        what = self.trim_non_finite(first)
+        if what is not None:
+            raise SensorFault(what)
+
+    def trim_non_finite(self, first: int) -> str | None:
+        """Drop samples ``first..n-1`` from the first non-finite one on; say what it was."""
         tac = self.tac[first: self.n]
         force = self.force_N[first: self.n]
         if np.isfinite(tac).all() and np.isfinite(force).all():
-            return
+            return None
         bad_tac = ~np.isfinite(tac).reshape(tac.shape[0], -1).all(axis=1)
         bad = np.flatnonzero(bad_tac | ~np.isfinite(force))[0]
         what = "tactile reading holds a non-finite value" if bad_tac[bad] else \
             f"force reading is not finite: {float(force[bad])!r}"
         self.n = first + int(bad)
-        raise SensorFault(f"{what} (step {int(self.step[first])}, sample {int(bad)})")
+        return f"{what} (step {int(self.step[first])}, sample {int(bad)})"
 
     # --------------------------------------------------------------- the ramp
     def ramp(self, predictor: StatePredictor, scaler: FeatureScaler) -> tuple[str, str]:
@@ -362,7 +369,11 @@ class _Run:
                 return ACTUATOR_FAULT, f"{type(exc).__name__}: {exc}"
             first = self.n
             try:
-                self.sample_step(k, dt)
+                try:
+                    self.sample_step(k, dt)
+                except BaseException:  # a read failed mid-step: record only finite samples
+                    self.trim_non_finite(first)
+                    raise
                 self.check_step(first)
             except SensorTimeout as exc:
                 return SENSOR_TIMEOUT, str(exc)
@@ -403,6 +414,10 @@ class _Run:
                 if state == SLIDING:
                     return SLIDING_AT_MAXIMUM, (f"sliding still predicted at the maximum "
                                                 f"{force:g} N")
+                if k > 0 and self.steps[-2].predicted_next == SLIDING:
+                    # the prediction for the held level itself (made at step k - 1) is sliding
+                    return SLIDING_AT_MAXIMUM, (f"the maximum {force:g} N was predicted "
+                                                "sliding (only the step beyond it appropriate)")
                 return REACHED_MAXIMUM, f"reached the maximum {force:g} N without excess"
         raise AssertionError("unreachable")
 
