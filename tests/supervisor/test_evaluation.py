@@ -66,3 +66,28 @@ def test_unannotated_trials_are_never_targets_and_labels_are_not_written(ds: Dat
     assert result["per_object"]["paper_cup"]["2"]["steps"] == 4 * 2 * 14
     assert {(t.object, t.trial_id): t.annotations for t in ds.trials()} == before
     assert set(PAPER_TABLE) == {"rice_ball", "sandwich", "paper_cup"}
+
+
+def test_an_interrupted_evaluation_sends_no_further_requests(ds: Dataset) -> None:
+    calls = []
+
+    class Counting(HeuristicBackend):
+        def generate(self, request):  # type: ignore[no-untyped-def]
+            calls.append(request)
+            return super().generate(request)
+
+    def interrupt(_: int) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_sg(ds, Counting(), shots=(2,), objects=["paper_cup"], use_cache=False,
+                    advance=interrupt)
+    assert len(calls) <= 2          # of 8 distinct requests: nothing queued is sent
+
+
+def test_a_negative_number_of_references_is_an_error() -> None:
+    # it used to run as k = 0 and be reported as a "-1" row
+    with pytest.raises(InputError, match=">= 0"):
+        fold_plan(IDS, -1)
+    with pytest.raises(InputError, match=">= 1"):
+        fold_plan(IDS, 0, n_folds=0)

@@ -190,3 +190,58 @@ def test_evaluate_sg_through_gemini_sends_each_distinct_request_once(
     assert cell["targets_per_fold"] == 2 and cell["failed"] == 0
     again = evaluate_sg(ds, backend(server), shots=(0, 2), objects=["paper_cup"])
     assert again["requests"] == 0 and again["per_object"] == result["per_object"]
+
+
+class _FailedProcessingServer(GeminiServer):
+    """The Files API reports the upload as FAILED instead of ACTIVE."""
+
+    def _file(self, fid: str, state: str) -> dict:
+        doc = super()._file(fid, state)
+        if state == "ACTIVE":
+            doc.update(state="FAILED", error={"code": 3, "message": "unsupported video"})
+        return doc
+
+
+class _CancelledUploadServer(GeminiServer):
+    """The resumable upload ends without being finalised."""
+
+    def handle(self, h: object, req: object) -> None:
+        if "upload_id=" in req.path:  # type: ignore[attr-defined]
+            h.send_json(200, {}, {"X-Goog-Upload-Status": "cancelled"})  # type: ignore[attr-defined]
+            return
+        super().handle(h, req)
+
+
+@pytest.mark.parametrize(("server_class", "reason"), [
+    (_FailedProcessingServer, "could not process .*unsupported video"),
+    (_CancelledUploadServer, "upload of .* failed"),
+])
+def test_a_failed_file_upload_is_a_backend_error(ds: Dataset, server_class: type,
+                                                 reason: str) -> None:
+    with server_class() as s:
+        with pytest.raises(BackendError, match=reason):
+            backend(s, upload="files").label(request(ds, k=0))
+        assert not s.calls(":generateContent")
+
+
+def test_another_server_or_api_version_shares_no_cached_answer_or_label(
+        ds: Dataset, server: GeminiServer, monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspstate.supervisor.cache import cache_key
+    from graspstate.supervisor.runner import source_of
+
+    monkeypatch.delenv("GOOGLE_GEMINI_BASE_URL", raising=False)
+    req = request(ds, k=1)
+    here = backend(server)
+    with GeminiServer() as other:
+        there = backend(other)
+        assert cache_key(here, req) != cache_key(there, req)
+        assert source_of(here) != source_of(there)
+        assert source_of(here) == f"supervisor:gemini:{DEFAULT_MODEL}@{server.url}"
+    v1 = backend(server, api_version="v1")
+    assert cache_key(here, req) != cache_key(v1, req)
+    # Google's own endpoint keeps the plain source (and the keys of earlier runs)
+    google = GeminiBackend(api_key="k")
+    assert google.endpoint is None and source_of(google) == f"supervisor:gemini:{DEFAULT_MODEL}"
+    assert google.cache_identity() == {"temperature": 0.0, "max_output_tokens": None}
+    assert GeminiBackend(api_key="k", base_url="https://generativelanguage.googleapis.com/"
+                         ).endpoint is None

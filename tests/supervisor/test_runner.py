@@ -144,3 +144,28 @@ def test_concurrency_gives_the_same_labels(ds: Dataset, tmp_path) -> None:
         return {(t.object, t.trial_id): (t.active_annotation.t_grasp_s,
                                          t.active_annotation.t_deform_s) for t in d.trials()}
     assert times(ds) == times(Dataset(other))
+
+
+class _Counting(HeuristicBackend):
+    """Counts the requests that reach the backend."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def generate(self, request):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        return super().generate(request)
+
+
+def test_an_interrupted_run_sends_no_further_requests(ds: Dataset) -> None:
+    backend = _Counting()
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        label_dataset(ds, backend, shots=1, on_label=interrupt, use_cache=False)
+    # 3 targets: the first label, at most one request already in flight, nothing queued
+    assert backend.calls <= 2
+    assert sum(len(a) for a in _machine(ds).values()) == 1

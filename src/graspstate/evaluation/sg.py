@@ -52,6 +52,10 @@ def fold_plan(trial_ids: Sequence[str], k: int, n_folds: int = DEFAULT_FOLDS
               ) -> list[tuple[list[str], list[str]]]:
     """[(references, targets)] per fold, as in the module docstring."""
     n = len(trial_ids)
+    if k < 0:
+        raise InputError("must be >= 0", field="shots", value=k)
+    if n_folds < 1:
+        raise InputError("must be >= 1", field="folds", value=n_folds)
     if k >= n:
         raise InputError(f"needs more than {k} annotated trials per object, has {n}",
                          field="shots", value=k)

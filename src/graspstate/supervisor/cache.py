@@ -1,7 +1,8 @@
 """Persistent response cache: one JSON file per request, keyed on everything that matters.
 
 The key is the SHA-256 of a canonical JSON of: backend name, model, backend options (for
-the OpenAI backend these include the normalised ``base_url``), prompt version, schema (and
+the OpenAI backend, and the Gemini one off Google's endpoint, these include the normalised
+``base_url``), prompt version, schema (and
 its version), the object name, every video's content hash and fps in prompt order, the
 target's force steps, the reference times, and the retry feedback so far. Same key, same request,
 so a re-run answers from disk and sends nothing. Files are written atomically.

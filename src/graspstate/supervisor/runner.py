@@ -259,7 +259,8 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                 req = LabelRequest(obj, video_ref(t.trial_id, comps[t.trial_id]), ref_parts)
                 jobs.append((t, req, [r.trial_id for r in refs]))
         summary.targets = len(jobs)
-        with ThreadPoolExecutor(max_workers=concurrency) as pool:
+        pool = ThreadPoolExecutor(max_workers=concurrency)
+        try:
             futures = {pool.submit(labeller.label, req): (t, ref_ids) for t, req, ref_ids in jobs}
             for fut in as_completed(futures):
                 trial, ref_ids = futures[fut]
@@ -278,6 +279,10 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                                              "reason": outcome.error or "unknown"})
                 if advance is not None:
                     advance(1)
+        finally:
+            # an interrupt or an error stops the queue: requests not yet started are
+            # cancelled; those in flight finish (their replies go to the cache)
+            pool.shutdown(wait=True, cancel_futures=True)
     return summary
 
 

@@ -7,7 +7,11 @@ requests or on demand, a Files API upload (resumable upload, then polling
 rejected answer add the model's answer and the reason as further turns. Generation config:
 ``temperature=0``, ``response_mime_type="application/json"`` and ``response_json_schema``
 (the label schema). Transport retries (408, 429, 5xx, timeouts) are the SDK's
-``HttpRetryOptions``; what survives them becomes :class:`BackendError`.
+``HttpRetryOptions``; what survives them becomes :class:`BackendError`, as do upload
+failures. A ``base_url`` other than Google's (``--base-url`` or ``GOOGLE_GEMINI_BASE_URL``,
+normalised as the OpenAI backend's) is the backend's ``endpoint``: in the cache key and in the
+source ``supervisor:gemini:<model>@<base_url>``; so is an ``api_version`` other than the
+default in the cache key.
 """
 
 from __future__ import annotations
@@ -22,11 +26,13 @@ from google.genai import errors as genai_errors
 from google.genai import types
 
 from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
+from graspstate.supervisor.backends.openai_chat import normalise_base_url
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 
 DEFAULT_MODEL = "gemini-3.1-pro-preview"
 DEFAULT_API_VERSION = "v1beta"  # video_metadata and response_json_schema live here
+DEFAULT_BASE_URL = "https://generativelanguage.googleapis.com"
 INLINE_LIMIT_BYTES = 18 * 1024 * 1024  # the API takes requests up to 20 MB inline
 MAX_FPS = 24.0
 RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
@@ -51,6 +57,12 @@ class GeminiBackend(Backend):
             raise BackendError("no Gemini API key: set GEMINI_API_KEY or pass --api-key")
         self.model = model
         self.upload = upload
+        # another server (a proxy, a test server) is another supervisor: in the cache key
+        # and the annotation source; Google's own endpoint keeps the plain source
+        url = base_url or os.environ.get("GOOGLE_GEMINI_BASE_URL")
+        endpoint = normalise_base_url(url) if url else DEFAULT_BASE_URL
+        self.endpoint = endpoint if endpoint != DEFAULT_BASE_URL else None
+        self.api_version = api_version
         self.max_output_tokens = max_output_tokens
         self.file_poll_s = file_poll_s
         self.file_wait_s = file_wait_s
@@ -64,7 +76,12 @@ class GeminiBackend(Backend):
         self._lock = threading.Lock()
 
     def cache_identity(self) -> dict[str, Any]:
-        return {"temperature": 0.0, "max_output_tokens": self.max_output_tokens}
+        out: dict[str, Any] = {"temperature": 0.0, "max_output_tokens": self.max_output_tokens}
+        if self.endpoint is not None:
+            out["base_url"] = self.endpoint
+        if self.api_version != DEFAULT_API_VERSION:
+            out["api_version"] = self.api_version
+        return out
 
     # ------------------------------------------------------------- videos
     def _use_files(self, request: LabelRequest) -> bool:
@@ -80,13 +97,18 @@ class GeminiBackend(Backend):
             done = self._files.get(video.sha256)
             if done is not None:
                 return done
-            f = self.client.files.upload(file=video.path,
-                                         config=types.UploadFileConfig(mime_type="video/mp4"))
+            try:
+                f = self.client.files.upload(
+                    file=video.path, config=types.UploadFileConfig(mime_type="video/mp4"))
+            except (ValueError, KeyError) as exc:  # the SDK's own upload-protocol errors
+                raise BackendError(f"Files API upload of {video.path.name} failed: {exc}"
+                                   ) from exc
             deadline = time.monotonic() + self.file_wait_s
             while f.state != types.FileState.ACTIVE:
                 if f.state == types.FileState.FAILED:
-                    raise BackendError(f"Files API could not process {video.path.name}: "
-                                       f"{f.error}")
+                    why = f.error.message if f.error is not None and f.error.message \
+                        else f.error
+                    raise BackendError(f"Files API could not process {video.path.name}: {why}")
                 if time.monotonic() > deadline:
                     raise BackendError(f"{video.path.name} not ACTIVE after "
                                        f"{self.file_wait_s} s")
