@@ -9,6 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from graspstate.data.store import Dataset
+from graspstate.supervisor.backends import gemini
 from graspstate.supervisor.backends.base import BackendError
 from graspstate.supervisor.backends.gemini import DEFAULT_MODEL, GeminiBackend
 from graspstate.supervisor.prompt import LabelRequest, Reference
@@ -81,6 +82,24 @@ def _b64(data: str) -> bytes:
 def _mmss(t: float) -> str:
     from graspstate.video import format_mmss
     return format_mmss(t, 2)
+
+
+@pytest.mark.parametrize(("limit_of", "uploads"), [
+    (lambda raw: (4 * raw) // 3 + 8, 0),  # the base64 body fits: inline
+    (lambda raw: raw + 8, 2),             # the raw files would fit, their base64 does not
+])
+def test_auto_upload_weighs_the_base64_body(ds: Dataset, server: GeminiServer,
+                                            monkeypatch: pytest.MonkeyPatch,
+                                            limit_of: object, uploads: int) -> None:
+    req = request(ds, k=1)
+    raw = req.target.path.stat().st_size + req.references[0].video.path.stat().st_size
+    monkeypatch.setattr(gemini, "INLINE_LIMIT_BYTES", limit_of(raw))  # type: ignore[operator]
+    assert backend(server, upload="auto").label(req).label is not None
+    starts = [c for c in server.calls("/upload/v1beta/files")
+              if c.headers.get("x-goog-upload-command") == "start"]
+    assert len(starts) == uploads
+    parts = server.calls(":generateContent")[0].proto_json()["contents"][0]["parts"]
+    assert sum("inlineData" in p for p in parts) == 2 - uploads
 
 
 def test_files_api_upload_waits_for_active(ds: Dataset, server: GeminiServer) -> None:

@@ -33,13 +33,21 @@ from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 DEFAULT_MODEL = "gemini-3.1-pro-preview"
 DEFAULT_API_VERSION = "v1beta"  # video_metadata and response_json_schema live here
 DEFAULT_BASE_URL = "https://generativelanguage.googleapis.com"
-INLINE_LIMIT_BYTES = 18 * 1024 * 1024  # the API takes requests up to 20 MB inline
+# The API takes requests up to 20 MB, inline videos included as base64 (4 bytes per 3);
+# the rest is left for the prompt and the JSON around it.
+INLINE_LIMIT_BYTES = 18 * 1024 * 1024
+
+
+def inline_size(n_bytes: int) -> int:
+    """Bytes a file of ``n_bytes`` takes in the request body (base64, padded)."""
+    return 4 * -(-n_bytes // 3)
 MAX_FPS = 24.0
 RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
 
 
 class GeminiBackend(Backend):
-    """``upload`` is "auto" (inline unless the videos exceed ``INLINE_LIMIT_BYTES``),
+    """``upload`` is "auto" (inline unless the videos, base64-encoded, exceed
+    ``INLINE_LIMIT_BYTES``),
     "inline" or "files". ``timeout_s`` is per HTTP request; ``attempts`` counts the first."""
 
     name = "gemini"
@@ -88,7 +96,7 @@ class GeminiBackend(Backend):
         if self.upload != "auto":
             return self.upload == "files"
         videos = [request.target, *(r.video for r in request.references)]
-        return sum(v.path.stat().st_size for v in videos) > INLINE_LIMIT_BYTES
+        return sum(inline_size(v.path.stat().st_size) for v in videos) > INLINE_LIMIT_BYTES
 
     def _uploaded(self, video: VideoRef) -> types.File:
         """Upload once per content hash and wait until ACTIVE (one upload at a time, so
