@@ -303,3 +303,16 @@ def test_variants_of_a_real_xela_log(tmp_path, xela_sample_dir, name, edit, erro
     with pytest.raises(InputError, match=error) as exc:
         read_xela_sensor_csv(path)
     assert exc.value.file == str(path)
+
+
+@pytest.mark.parametrize(("scale", "unit"), [(1e3, "milliseconds"), (1e9, "nanoseconds")])
+def test_a_time_column_not_in_seconds_is_refused(tmp_path, scale, unit):
+    # e.g. ROS header stamps written as integer nanoseconds: 0.025 s apart reads as 2.5e7 s
+    path = tmp_path / "l.csv"
+    data = np.column_stack([np.arange(40) * 0.025 * scale, 37400 + np.zeros((40, 48))])
+    np.savetxt(path, data, delimiter=",", header=",".join(["timestamp", *XELA_COLUMNS]),
+               comments="", fmt="%.0f")
+    with pytest.raises(InputError, match=r"median sample interval .* expected seconds") as exc:
+        read_xela_log(path)
+    assert (exc.value.file, exc.value.field) == (str(path), "timestamp")
+    assert exc.value.value == pytest.approx(0.025 * scale)
