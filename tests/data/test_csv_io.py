@@ -102,6 +102,13 @@ def _bump_step(line):
     return ",".join(cells)
 
 
+
+def _times_ms(line):
+    cells = line.split(",")
+    cells[0] = repr(float(cells[0]) * 1000.0)
+    return ",".join(cells)
+
+
 BAD_SIGNALS = [
     ("missing column", lambda ls: _drop_col(ls, "right_txl3_y"), "right_txl3_y",
      "missing column"),
@@ -115,6 +122,8 @@ BAD_SIGNALS = [
     ("step not starting at 0", lambda ls: [ls[0]] + [_bump_step(x) for x in ls[1:]], "step",
      "start at 0"),
     ("short row", lambda ls: [*ls[:4], ls[4].rsplit(",", 1)[0], *ls[5:]], "row", "values"),
+    ("time in milliseconds", lambda ls: [ls[0]] + [_times_ms(x) for x in ls[1:]], "time_s",
+     "expected seconds"),
     ("empty file", lambda ls: [""], None, "empty"),
     ("header only", lambda ls: ls[:1], None, "no data rows"),
 ]

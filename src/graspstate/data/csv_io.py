@@ -23,7 +23,7 @@ import numpy as np
 
 from graspstate.data.atomic import DIR_MODE, atomic_write_bytes, atomic_write_json
 from graspstate.data.store import Dataset
-from graspstate.data.tabular import read_numeric_csv, read_text
+from graspstate.data.tabular import check_seconds, read_numeric_csv, read_text
 from graspstate.data.trial import (
     AXES,
     DEFAULT_FORCE_STEPS_N,
@@ -82,6 +82,7 @@ def read_trial_folder(folder: str | Path) -> Trial:
         camera_path=camera if camera.is_file() else None, extra=meta.get("extra", {}))
     try:
         trial.validate(signals_path)
+        check_seconds(signals_path, "time_s", trial.time_s)
     except InputError as exc:
         if exc.field is not None and exc.field.startswith("annotation"):
             raise InputError(exc.reason, file=meta_path, field=exc.field, value=exc.value,

@@ -115,3 +115,21 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
         raise InputError("file has a header but no data rows", file=path)
     table = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(header))
     return header, {name: table[:, i] for i, name in enumerate(header)}
+
+
+# Tactile loggers and force sensors sample at tens to a few hundred hertz; a median sample
+# interval outside this range means the time column is not in seconds (ROS stamps in ns, a
+# logger's ms).
+PLAUSIBLE_INTERVAL_S = (1e-4, 1.0)
+
+
+def check_seconds(path: str | Path, column: str, times: np.ndarray) -> None:
+    """Refuse a time column whose median sample interval is not a plausible number of seconds."""
+    if times.size < 2:
+        return
+    dt = float(np.median(np.diff(times)))
+    low, high = PLAUSIBLE_INTERVAL_S
+    if not low <= dt <= high:
+        raise InputError(f"median sample interval {dt:.6g}, expected seconds between {low:g} "
+                         f"and {high:g} (a time in milliseconds or nanoseconds? convert it to "
+                         "seconds)", file=path, field=column, value=dt)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspstate.data.tabular import read_csv_header, read_numeric_csv, read_text
+from graspstate.data.tabular import check_seconds, read_csv_header, read_numeric_csv, read_text
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial
 from graspstate.errors import InputError
 
@@ -74,24 +74,8 @@ def read_xela_log(path: str | Path) -> XelaLog:
         if bad.size:
             raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
                              field=time_cols[0], value=float(cols[time_cols[0]][bad[0] + 1]))
-        _check_seconds(path, time_cols[0], times)
+        check_seconds(path, time_cols[0], times)
     return XelaLog(counts, times, path, t0)
-
-
-# XELA servers stream at tens to a few hundred hertz; a median sample interval outside this
-# range means the time column is not in seconds (ROS stamps in ns, a logger's ms).
-PLAUSIBLE_INTERVAL_S = (1e-4, 1.0)
-
-
-def _check_seconds(path: Path, column: str, times: np.ndarray) -> None:
-    if times.size < 2:
-        return
-    dt = float(np.median(np.diff(times)))
-    low, high = PLAUSIBLE_INTERVAL_S
-    if not low <= dt <= high:
-        raise InputError(f"median sample interval {dt:.6g}, expected seconds between {low:g} "
-                         f"and {high:g} (a time in milliseconds or nanoseconds? convert it to "
-                         "seconds)", file=path, field=column, value=dt)
 
 
 def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
