@@ -19,6 +19,8 @@ from graspstate.supervisor.runner import (
     run_lock,
 )
 
+from .synthetic import make_trial
+
 SOURCE = "supervisor:heuristic:frames-v4"
 
 
@@ -169,3 +171,27 @@ def test_an_interrupted_run_sends_no_further_requests(ds: Dataset) -> None:
     # 3 targets: the first label, at most one request already in flight, nothing queued
     assert backend.calls <= 2
     assert sum(len(a) for a in _machine(ds).values()) == 1
+
+
+def test_a_trial_without_camera_is_labelled_under_its_own_prompt_version(
+        ds: Dataset, tmp_path) -> None:
+    bare = make_trial(tmp_path, "paper_cup", "bare_9", contact_step=2, deform_step=10,
+                      seed=7, camera=False, annotate=False)
+    ds.add_trials([bare])
+    label_dataset(ds, HeuristicBackend(), shots=2, objects=["paper_cup"])
+    versions = {t.trial_id: prompt_version_of(t.annotations[-1])
+                for t in ds.trials("paper_cup") if t.human_annotation is None}
+    assert versions == {"new_4": PROMPT_VERSION, "bare_9": PROMPT_VERSION + "+no-camera"}
+    # a label made with the camera wording does not count as done for a camera-less trial
+    ds2 = Dataset.create(tmp_path / "ds2")
+    ds2.add_trials([make_trial(tmp_path, "paper_cup", "bare_9", contact_step=2,
+                               deform_step=10, seed=7, camera=False, annotate=False)])
+    old = Annotation(1.0, 3.0, SOURCE, "graspstate-sg", meta=label_meta(0, []))
+    ds2.add_annotation("paper_cup", "bare_9", old)
+    (trial,) = ds2.trials("paper_cup")
+    assert already_labelled(trial, SOURCE) is not None                    # camera wording
+    assert already_labelled(trial, SOURCE, PROMPT_VERSION + "+no-camera") is None
+    summary = label_dataset(ds2, HeuristicBackend(), shots=0)
+    assert (summary.targets, summary.labelled) == (1, 1)
+    (trial,) = ds2.trials("paper_cup")
+    assert prompt_version_of(trial.annotations[-1]) == PROMPT_VERSION + "+no-camera"

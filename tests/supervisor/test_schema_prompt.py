@@ -6,18 +6,20 @@ from pathlib import Path
 
 import pytest
 
-from graspstate.supervisor import cache as cache_module
+from graspstate.supervisor import prompt as prompt_module
 from graspstate.supervisor.backends.base import BackendReply, check_reply
 from graspstate.supervisor.backends.heuristic import HeuristicBackend
 from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend
 from graspstate.supervisor.cache import ResponseCache, cache_key
 from graspstate.supervisor.prompt import (
+    NO_CAMERA_NOTE,
     PROMPT_VERSION,
     LabelRequest,
     Reference,
     TextPart,
     VideoPart,
     VideoRef,
+    prompt_version,
 )
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA, LabelError, parse_label, parse_mmss
 
@@ -88,8 +90,10 @@ def _video(name: str, sha: str, force_steps: tuple[float, ...] = ()) -> VideoRef
 
 def _request(ref_times: tuple[float, float] = (1.25, 3.5), fps: float = 15.0, *,
              obj: str = "sandwich", target_sha: str = "sha-t",
-             force_steps: tuple[float, ...] = (0.1, 0.2, 0.3)) -> LabelRequest:
-    target = VideoRef("t", Path("/x/t.mp4"), target_sha, fps, 6.0, force_steps_N=force_steps)
+             force_steps: tuple[float, ...] = (0.1, 0.2, 0.3),
+             target_camera: bool = True) -> LabelRequest:
+    target = VideoRef("t", Path("/x/t.mp4"), target_sha, fps, 6.0, force_steps_N=force_steps,
+                      has_camera=target_camera)
     refs = (Reference(_video("r1", "sha-1"), *ref_times), Reference(_video("r2", "sha-2"), 1.0,
                                                                      4.0))
     return LabelRequest(obj, target, refs)
@@ -106,6 +110,22 @@ def test_prompt_orders_references_before_the_target_each_with_its_times() -> Non
     assert "t_grasp = 00:01.25, t_deform = 00:03.50" in parts[i_r1 + 1].text
     assert "t_grasp = 00:01.00, t_deform = 00:04.00" in parts[parts.index(videos[1]) + 1].text
     assert isinstance(parts[-1], TextPart) and parts[-2] is videos[2]
+
+
+def test_a_video_without_camera_is_named_and_versioned_apart() -> None:
+    camera = _request()
+    texts = [p.text for p in camera.parts() if isinstance(p, TextPart)]
+    assert camera.prompt_version == PROMPT_VERSION
+    assert NO_CAMERA_NOTE not in texts and not any("no camera" in t for t in texts)
+    assert texts[1].endswith("annotated by a person (duration 00:06.0).")
+    assert texts[-2] == "Target video to annotate (duration 00:06.0):"
+    bare = _request(target_camera=False)
+    texts = [p.text for p in bare.parts() if isinstance(p, TextPart)]
+    assert bare.prompt_version == PROMPT_VERSION + "+no-camera"
+    assert texts[1] == NO_CAMERA_NOTE                         # right after the instructions
+    assert texts[2].endswith("annotated by a person (duration 00:06.0).")  # refs have one
+    assert texts[-2] == "Target video to annotate (duration 00:06.0, no camera):"
+    assert prompt_version([True, False]) == bare.prompt_version == prompt_version([False])
 
 
 def test_zero_shot_prompt_has_only_the_target() -> None:
@@ -141,8 +161,9 @@ def test_cache_key_changes_when_any_one_input_changes(monkeypatch: pytest.Monkey
         "target force steps": cache_key(_openai(), _request(force_steps=(0.05, 0.1, 0.15))),
         "base_url": cache_key(_openai(url="http://10.0.0.2:8000/v1"), _request()),
         "backend": cache_key(HeuristicBackend(), _request()),
+        "target without camera": cache_key(_openai(), _request(target_camera=False)),
     }
-    monkeypatch.setattr(cache_module, "PROMPT_VERSION", PROMPT_VERSION + "-next")
+    monkeypatch.setattr(prompt_module, "PROMPT_VERSION", PROMPT_VERSION + "-next")
     variants["prompt version"] = cache_key(_openai(), _request())
     assert [name for name, key in variants.items() if key == base] == []
     assert len(set(variants.values())) == len(variants)

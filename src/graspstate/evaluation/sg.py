@@ -166,6 +166,7 @@ def _score(jobs: list[_Job], outcomes: dict[str, Outcome], backend: Backend,
                 "steps": int(t.size), "failed": n_failed}
     mean = {str(k): {m: metrics.mean(per_object[o][str(k)][m] for o in objects)
                      for m in ("accuracy", "f1")} for k in shots}
-    return {"backend": backend.name, "model": backend.model, "prompt_version": PROMPT_VERSION,
+    versions = sorted({job.request.prompt_version for job in jobs}) or [PROMPT_VERSION]
+    return {"backend": backend.name, "model": backend.model, "prompt_version": ", ".join(versions),
             "shots": list(shots), "per_object": per_object, "mean": mean,
             "paper": PAPER_TABLE, "failures": failures, **totals}

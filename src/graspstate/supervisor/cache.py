@@ -17,7 +17,7 @@ from typing import Any
 
 from graspstate.data.atomic import atomic_write_json
 from graspstate.supervisor.backends.base import Backend, BackendReply
-from graspstate.supervisor.prompt import PROMPT_VERSION, LabelRequest
+from graspstate.supervisor.prompt import LabelRequest
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA, SCHEMA_VERSION
 
 CACHE_FORMAT_VERSION = 1
@@ -28,7 +28,7 @@ def request_identity(backend: Backend, request: LabelRequest) -> dict[str, Any]:
         "backend": backend.name,
         "model": backend.model,
         "options": backend.cache_identity(),
-        "prompt_version": PROMPT_VERSION,
+        "prompt_version": request.prompt_version,
         "schema_version": SCHEMA_VERSION,
         "schema": LABEL_JSON_SCHEMA,
         "object": request.object,

@@ -7,6 +7,13 @@ times, then the target video. Retries append the rejected answer and the reason
 (from its composite's sidecar, 3 significant digits), not an assumed 0.1 N ladder. Bump
 ``PROMPT_VERSION`` whenever the wording changes: it is part of the response-cache key and
 of every supervisor annotation's ``meta``.
+
+A trial without a camera has a heatmap-only composite. A request with such a video says
+``no camera`` in that video's introduction and adds :data:`NO_CAMERA_NOTE` after the instructions
+(which describe the camera panel); its version is ``PROMPT_VERSION + NO_CAMERA_SUFFIX``
+(:meth:`LabelRequest.prompt_version`), so its cached answers and labels are told apart from
+those of the camera wording. Requests whose videos all have a camera are worded, keyed and
+recorded exactly as before.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import numpy as np
 from graspstate.video import format_mmss
 
 PROMPT_VERSION = "sg-2"
+NO_CAMERA_SUFFIX = "+no-camera"
 
 INSTRUCTIONS = """\
 You annotate videos of a robot gripper grasping a deformable object ({object}).
@@ -43,11 +51,17 @@ Read both times from the header of the frame where the moment first appears.
 Answer with one JSON object only:
 {{"reasoning": "...", "t_grasp": "MM:SS.s", "t_deform": "MM:SS.s"}}."""
 
+NO_CAMERA_NOTE = (
+    'A video introduced with "no camera" has no camera panel: below its header there is only '
+    "the heatmap. For such a video, judge both moments from the tactile heatmap and the force, "
+    "as the person's times on the references show them.")
+NO_CAMERA_MARK = ", no camera"
+
 REFERENCE_INTRO = ("Reference example {i} of {k}: the same object ({object}), annotated by a "
-                   "person (duration {duration}).")
+                   "person (duration {duration}{camera}).")
 REFERENCE_TIMES = ("The person marked this reference: t_grasp = {t_grasp}, t_deform = "
                    "{t_deform}. Apply the same person's criteria to the target.")
-TARGET_INTRO = "Target video to annotate (duration {duration}):"
+TARGET_INTRO = "Target video to annotate (duration {duration}{camera}):"
 TARGET_ASK = ("Give t_grasp and t_deform for the target video as JSON "
               '{"reasoning", "t_grasp", "t_deform"}.')
 RETRY = ("Your previous answer was rejected: {reason}. Answer again with one valid JSON object "
@@ -69,6 +83,15 @@ def describe_force_steps(steps: Sequence[float]) -> str:
     return f"{fs.size} steps: " + ", ".join(f"{f:.3g}" for f in fs) + " N"
 
 
+def prompt_version(has_camera: Sequence[bool]) -> str:
+    """The prompt version of a request whose videos have (or lack) a camera panel."""
+    return PROMPT_VERSION if all(has_camera) else PROMPT_VERSION + NO_CAMERA_SUFFIX
+
+
+def _mark(video: VideoRef) -> str:
+    return "" if video.has_camera else NO_CAMERA_MARK
+
+
 @dataclass(frozen=True)
 class VideoRef:
     """One composite video: where it is, its content hash, its fps and duration, and the
@@ -81,6 +104,7 @@ class VideoRef:
     duration_s: float
     meta_path: Path | None = None
     force_steps_N: tuple[float, ...] = ()
+    has_camera: bool = True
 
 
 @dataclass(frozen=True)
@@ -117,18 +141,28 @@ class LabelRequest:
     def duration_s(self) -> float:
         return self.target.duration_s
 
+    @property
+    def prompt_version(self) -> str:
+        """``PROMPT_VERSION``, with ``NO_CAMERA_SUFFIX`` when a video has no camera panel."""
+        return prompt_version([self.target.has_camera,
+                               *(r.video.has_camera for r in self.references)])
+
     def parts(self) -> list[Part]:
         """The first user turn: instructions, each reference and its times, the target."""
         k = len(self.references)
         out: list[Part] = [TextPart(INSTRUCTIONS.format(
             object=self.object, force_steps=describe_force_steps(self.target.force_steps_N)))]
+        if self.prompt_version != PROMPT_VERSION:
+            out.append(TextPart(NO_CAMERA_NOTE))
         for i, ref in enumerate(self.references, start=1):
             out.append(TextPart(REFERENCE_INTRO.format(
-                i=i, k=k, object=self.object, duration=format_mmss(ref.video.duration_s))))
+                i=i, k=k, object=self.object, duration=format_mmss(ref.video.duration_s),
+                camera=_mark(ref.video))))
             out.append(VideoPart(ref.video, "reference"))
             out.append(TextPart(REFERENCE_TIMES.format(
                 t_grasp=format_mmss(ref.t_grasp_s, 2), t_deform=format_mmss(ref.t_deform_s, 2))))
-        out.append(TextPart(TARGET_INTRO.format(duration=format_mmss(self.target.duration_s))))
+        out.append(TextPart(TARGET_INTRO.format(duration=format_mmss(self.target.duration_s),
+                                                camera=_mark(self.target))))
         out.append(VideoPart(self.target, "target"))
         out.append(TextPart(TARGET_ASK))
         return out

@@ -33,7 +33,13 @@ from graspstate.data.trial import Annotation, Trial
 from graspstate.errors import InputError
 from graspstate.supervisor.backends.base import Backend, BackendError, LabelResult, check_reply
 from graspstate.supervisor.cache import ResponseCache, cache_key, request_identity
-from graspstate.supervisor.prompt import PROMPT_VERSION, LabelRequest, Reference, VideoRef
+from graspstate.supervisor.prompt import (
+    PROMPT_VERSION,
+    LabelRequest,
+    Reference,
+    VideoRef,
+    prompt_version,
+)
 from graspstate.supervisor.schema import ParsedLabel
 from graspstate.video import Composite, ensure_composites
 
@@ -49,10 +55,10 @@ def source_of(backend: Backend) -> str:
 AUTHOR = "graspstate-sg"
 
 
-def label_meta(shots: int, references: Sequence[str]) -> dict[str, Any]:
+def label_meta(shots: int, references: Sequence[str], version: str = PROMPT_VERSION
+               ) -> dict[str, Any]:
     """How a supervisor label was made: prompt version, shots and reference trial ids."""
-    return {"prompt_version": PROMPT_VERSION, "shots": int(shots),
-            "references": list(references)}
+    return {"prompt_version": version, "shots": int(shots), "references": list(references)}
 
 
 def prompt_version_of(annotation: Annotation) -> str | None:
@@ -64,25 +70,27 @@ HUMAN_SKIP = "human annotation"
 RELABEL_HINT = "; pass --relabel to add a new label"
 
 
-def already_labelled(trial: Trial, source: str) -> str | None:
+def already_labelled(trial: Trial, source: str, version: str = PROMPT_VERSION) -> str | None:
     """Why ``trial`` needs no label from ``source``: it has a human annotation, or one from
-    this source and prompt version (the newest, with its shots and references); else None."""
+    this source and prompt ``version`` (the newest, with its shots and references); else
+    None."""
     if any(a.is_human for a in trial.annotations):
         return HUMAN_SKIP
     same = [a for a in trial.annotations
-            if a.source == source and prompt_version_of(a) == PROMPT_VERSION]
+            if a.source == source and prompt_version_of(a) == version]
     if not same:
         return None
     meta = max(same, key=lambda a: a.created_at).meta or {}
     refs = meta.get("references")
     refs_text = ", ".join(map(str, refs)) if isinstance(refs, list) and refs else "none"
-    return (f"labelled by {source} (prompt {PROMPT_VERSION}, shots {meta.get('shots', '?')}, "
+    return (f"labelled by {source} (prompt {version}, shots {meta.get('shots', '?')}, "
             f"references {refs_text})")
 
 
 def video_ref(trial_id: str, composite: Composite) -> VideoRef:
     return VideoRef(trial_id, composite.video_path, composite.video_sha256, composite.fps,
-                    composite.duration_s, composite.meta_path, composite.force_steps_N)
+                    composite.duration_s, composite.meta_path, composite.force_steps_N,
+                    has_camera=composite.layout.camera is not None)
 
 
 @dataclass
@@ -241,7 +249,10 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
             refs = pick_references(trials, shots, references)
             todo = []
             for t in trials:
-                reason = already_labelled(t, source)
+                # a composite has a camera panel exactly when its trial has a camera
+                version = prompt_version([t.camera_path is not None,
+                                          *(r.camera_path is not None for r in refs)])
+                reason = already_labelled(t, source, version)
                 if reason is None or (relabel and reason != HUMAN_SKIP):
                     todo.append(t)
                 else:
@@ -261,15 +272,16 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
         summary.targets = len(jobs)
         pool = ThreadPoolExecutor(max_workers=concurrency)
         try:
-            futures = {pool.submit(labeller.label, req): (t, ref_ids) for t, req, ref_ids in jobs}
+            futures = {pool.submit(labeller.label, req): (t, req, ref_ids)
+                       for t, req, ref_ids in jobs}
             for fut in as_completed(futures):
-                trial, ref_ids = futures[fut]
+                trial, req, ref_ids = futures[fut]
                 outcome = fut.result()
                 summary.add(outcome)
                 if outcome.label is not None:
                     ann = Annotation(outcome.label.t_grasp_s, outcome.label.t_deform_s, source,
                                      AUTHOR, reasoning=outcome.label.reasoning,
-                                     meta=label_meta(shots, ref_ids))
+                                     meta=label_meta(shots, ref_ids, req.prompt_version))
                     dataset.add_annotation(trial.object, trial.trial_id, ann)
                     summary.labelled += 1
                     if on_label is not None:
