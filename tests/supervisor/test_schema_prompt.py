@@ -58,6 +58,9 @@ def test_parse_rejects_with_a_reason(text: str, reason: str) -> None:
 def test_time_just_past_the_end_is_clamped() -> None:
     lab = parse_label(answer(t_deform="00:05.0"), 4.96)
     assert lab.t_deform_s == 4.96
+    # the order is checked as answered: the clamp must not make 5.04 > 5.00 look equal
+    with pytest.raises(LabelError, match="before t_grasp"):
+        parse_label(answer(t_grasp="00:05.04", t_deform="00:05.00"), 4.96)
 
 
 def test_parse_mmss() -> None:

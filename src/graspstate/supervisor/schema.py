@@ -96,8 +96,7 @@ def parse_label(text: str, duration_s: float) -> ParsedLabel:
         if t > limit:
             raise LabelError(f"{name}={getattr(ans, name)} is after the end of the video "
                              f"({duration_s:.2f} s)")
-    t_grasp, t_deform = min(t_grasp, duration_s), min(t_deform, duration_s)
-    if t_deform < t_grasp:
+    if t_deform < t_grasp:  # as answered: the clamp below must not hide the wrong order
         raise LabelError(f"t_deform={ans.t_deform} is before t_grasp={ans.t_grasp}; "
                          "deformation cannot start before the grasp is complete")
-    return ParsedLabel(t_grasp, t_deform, ans.reasoning)
+    return ParsedLabel(min(t_grasp, duration_s), min(t_deform, duration_s), ans.reasoning)
