@@ -60,7 +60,7 @@ def test_time_just_past_the_end_is_clamped() -> None:
     assert lab.t_deform_s == 4.96
     # the order is checked as answered: the clamp must not make 5.04 > 5.00 look equal
     with pytest.raises(LabelError, match="before t_grasp"):
-        parse_label(answer(t_grasp="00:05.04", t_deform="00:05.00"), 4.96)
+        parse_label(answer(t_grasp="00:05.04", t_deform="00:05.00"), 5.0)
 
 
 def test_parse_mmss() -> None:
