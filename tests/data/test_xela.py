@@ -316,3 +316,17 @@ def test_a_time_column_not_in_seconds_is_refused(tmp_path, scale, unit):
         read_xela_log(path)
     assert (exc.value.file, exc.value.field) == (str(path), "timestamp")
     assert exc.value.value == pytest.approx(0.025 * scale)
+
+
+def test_left_and_right_logs_must_sample_together(tmp_path):
+    left = _write_log(tmp_path / "l.csv", time_col="timestamp")
+    right = _write_log(tmp_path / "r.csv", time_col="timestamp", seed=1, t0=T0 + 0.5)
+    with pytest.raises(InputError, match=r"row 2 is 0\.5 s away .* paired by position") as exc:
+        xela_trial(left, right, object="cup", trial_id="t1", commanded_ramp=True,
+                   force_steps_N=(0.1, 0.2))
+    assert (exc.value.file, exc.value.field) == (str(right), "timestamp")
+    # a few milliseconds of skew between two loggers is fine
+    skewed = _write_log(tmp_path / "s.csv", time_col="timestamp", seed=1, t0=T0 + 0.004)
+    trial = xela_trial(left, skewed, object="cup", trial_id="t1", commanded_ramp=True,
+                       force_steps_N=(0.1, 0.2))
+    assert trial.n_samples == 40

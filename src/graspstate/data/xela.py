@@ -47,6 +47,7 @@ class XelaLog:
     time_s: np.ndarray | None
     path: Path
     t0_s: float = 0.0
+    time_column: str | None = None
 
 
 def read_xela_log(path: str | Path) -> XelaLog:
@@ -75,7 +76,7 @@ def read_xela_log(path: str | Path) -> XelaLog:
             raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
                              field=time_cols[0], value=float(cols[time_cols[0]][bad[0] + 1]))
         check_seconds(path, time_cols[0], times)
-    return XelaLog(counts, times, path, t0)
+    return XelaLog(counts, times, path, t0, time_cols[0] if time_cols else None)
 
 
 def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
@@ -121,6 +122,7 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                          f"{rg.counts.shape[0]}", file=rg.path, field="rows",
                          value=rg.counts.shape[0])
     n = lg.counts.shape[0]
+    _check_rows_pair(lg, rg)
     if lg.time_s is not None:
         time_s = lg.time_s
     elif rate_hz is not None:
@@ -154,6 +156,22 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                   tactile=tactile, tactile_units="raw_counts", force_steps_N=force_steps_N,
                   sensor_model="xela_uskin_4x4", notes=note)
     return trial.validate(lg.path)
+
+
+def _check_rows_pair(left: XelaLog, right: XelaLog) -> None:
+    """Rows are paired by position; where both logs carry times, row i must be the same moment
+    in both (within half the left log's median sample interval)."""
+    if left.time_s is None or right.time_s is None or left.time_s.size < 2:
+        return
+    tol = 0.5 * float(np.median(np.diff(left.time_s)))
+    gap = np.abs((right.time_s + right.t0_s) - (left.time_s + left.t0_s))
+    bad = np.flatnonzero(gap > tol)
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(
+            f"row {i + 2} is {gap[i]:.6g} s away from the left log's row {i + 2} (tolerance "
+            f"{tol:.3g} s): rows are paired by position, so both logs must sample together",
+            file=right.path, field=right.time_column, value=float(right.time_s[i] + right.t0_s))
 
 
 def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, ...],
