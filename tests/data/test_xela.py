@@ -287,6 +287,8 @@ REAL_LOG_VARIANTS = [
     ("trailing commas", lambda d: b"\n".join(line + b"," for line in _lines(d)),
      "column 49: unnamed column"),
     ("truncated last line", lambda d: d[:-30], r"row 697 has 45 values, header has 48"),
+    ("blank line between rows", lambda d: d.replace(b"\n", b"\n\n", 3),
+     r"row=2: blank line 2 between data rows"),
     ("empty cell", lambda d: d.replace(b"\n49194.0,", b"\n,", 1), "txl1_x='': not a number"),
 ]
 

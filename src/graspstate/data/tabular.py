@@ -63,7 +63,8 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
 
     ``required`` columns must all be present; with ``exact`` any other column (other than
     ``optional`` ones) is an error. Empty files, short or long rows, non-numbers and
-    NaN/inf are errors naming the row (1-based, header is row 1) and the column.
+    NaN/inf are errors naming the row (1-based, header is row 1) and the column. Blank lines
+    may end the file but not sit between data rows, so row i of the columns is line i + 2.
     """
     path = Path(path)
     text = read_text(path)
@@ -93,9 +94,14 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
             if extra:
                 raise InputError("unexpected column", file=path, field=extra[0][1])
     flat = array.array("d")  # row after row: 8 bytes a value, not a Python float each
+    blank = None  # callers name rows by position (index + 2): a gap would shift them
     for line_no, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
+            blank = line_no if blank is None else blank
             continue
+        if blank is not None:
+            raise InputError(f"blank line {blank} between data rows (row numbers would not "
+                             "match the file); remove it", file=path, field="row", value=blank)
         if len(row) != len(header):
             raise InputError(f"row {line_no} has {len(row)} values, header has "
                              f"{len(header)}", file=path, field="row", value=line_no)
