@@ -97,6 +97,28 @@ def test_streaming_step_equals_batch_predict(trials):
     assert gsp.step(u[0])[0] == streamed[0][0]
 
 
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_step_input_is_refused_and_leaves_the_state(trials, encoding, dtype,
+                                                                 bad):
+    # float32 raised ZeroDivisionError from the kernel; float64 put NaN into the state until
+    # reset (ordinal: "cannot convert float NaN to integer"; onehot: state 0, NaN scores)
+    gsp = GraspStatePredictor(**SMALL, encoding=encoding, dtype=dtype).fit("cup", trials[:3])
+    gsp.use("cup")
+    u = gsp.scaler("cup").transform(raw_step_features(trials[3]))
+    ref = [gsp.step(u_t) for u_t in u[:3]]
+    gsp.reset()
+    gsp.step(u[0])
+    before = gsp.state_
+    with pytest.raises(ValueError, match="u_t must be finite"):
+        gsp.step(np.array([u[1][0], bad, u[1][2]]))
+    np.testing.assert_array_equal(gsp.state_, before)
+    state, scores = gsp.step(u[1])
+    assert state == ref[1][0]
+    np.testing.assert_array_equal(scores, ref[1][1])
+
+
 def test_objects_have_their_own_readouts_and_use_switches(trials, make_trial):
     soft = [make_trial("bun", f"b{i}", seed=10 + i, grasp_step=1, deform_step=4)
             for i in range(3)]
@@ -196,6 +218,19 @@ def _tamper(folder, **arrays):
     ("obj0_lengths", lambda a: np.array([10, 18, 14]), "states that go back"),
     ("obj0_states", lambda a: a["obj0_states"] + 3, "obj0_states"),
     ("obj0_coef", lambda a: np.full_like(a["obj0_coef"], np.nan), "non-finite"),
+    # the reservoir: the kernels read W's column indices unchecked (an index past n read
+    # outside the state vector, a large one crashed the process)
+    ("W_indices", lambda a: np.where(np.arange(a["W_indices"].size) == 5, 100,
+                                     a["W_indices"]), r"W_indices: column indices must be"),
+    ("W_indices", lambda a: np.where(np.arange(a["W_indices"].size) == 5, -3,
+                                     a["W_indices"]), r"W_indices: column indices must be"),
+    ("W_indptr", lambda a: a["W_indptr"][::-1].copy(), r"W_indptr: must rise from 0"),
+    ("W_indptr", lambda a: a["W_indptr"][:-1], r"W_indptr: has shape"),
+    ("W_data", lambda a: np.full_like(a["W_data"], np.nan), r"W_data: holds non-finite"),
+    ("W_in", lambda a: a["W_in"][:, :2], r"W_in: has shape \(100, 2\)"),
+    ("W_in", lambda a: np.hstack([a["W_in"], a["W_in"][:, :1]]), r"W_in: has shape"),
+    ("bias", lambda a: np.full_like(a["bias"], np.inf), r"bias: holds non-finite"),
+    ("bias", lambda a: a["bias"][:10], r"bias: has shape \(10,\)"),
 ])
 def test_tampered_model_arrays_are_refused_on_load(tmp_path, trials, name, make, message):
     # the streaming kernels do not bounds-check: a short coef read past its end (NaN)
@@ -206,6 +241,45 @@ def test_tampered_model_arrays_are_refused_on_load(tmp_path, trials, name, make,
     with pytest.raises(InputError, match=message) as exc:
         GraspStatePredictor.load(tmp_path / "m")
     assert exc.value.file == str(tmp_path / "m" / "gsp.npz")
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (lambda b: b[: len(b) // 2], "not a readable .npz archive"),
+    (lambda b: b"", "not a readable .npz archive"),
+    (lambda b: b"not an archive at all", "not a readable .npz archive"),
+])
+def test_a_truncated_or_foreign_npz_is_an_input_error(tmp_path, trials, content, message):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    npz = tmp_path / "m" / "gsp.npz"
+    npz.write_bytes(content(npz.read_bytes()))
+    with pytest.raises(InputError, match=message) as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(npz)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda m: m.update(objects=5), "objects: must be an array"),
+    (lambda m: m.update(params=[1]), "params: must be an object"),
+    (lambda m: m.update(esn="float32"), "esn: must be an object"),
+    (lambda m: m["objects"][0].pop("name"), r"objects\[0\]: must be an object with a"),
+    (lambda m: m["objects"][0].update(name=3), r"objects\[0\]: must be an object with a"),
+    (lambda m: m["objects"].append(dict(m["objects"][0])), r"objects\[1\]\.name.*twice"),
+    (lambda m: m["objects"][0].update(n_samples_seen="x"), r"n_samples_seen='x'"),
+    (lambda m: m["objects"][0].update(trial_ids=None), r"objects\[0\]\.trial_ids"),
+    (lambda m: m["objects"][0].update(scaler=[0, 1]), r"objects\[0\]\.scaler"),
+])
+def test_a_malformed_model_json_is_an_input_error(tmp_path, trials, edit, message):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    edit(meta)
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=message) as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(meta_path)
+    meta_path.write_bytes(b"\xff\xfe not text")
+    with pytest.raises(InputError, match="not UTF-8"):
+        GraspStatePredictor.load(tmp_path / "m")
 
 
 def test_a_bad_scaler_in_the_model_json_is_refused(tmp_path, trials):

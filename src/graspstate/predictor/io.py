@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +91,8 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc.msg})", file=meta_path) from None
+    except UnicodeDecodeError:
+        raise InputError("not UTF-8 text", file=meta_path) from None
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         raise InputError(f"not a GSP model (expected format {MODEL_FORMAT!r})", file=meta_path,
                          field="format", value=meta.get("format") if isinstance(meta, dict)
@@ -99,6 +103,10 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
             f"{meta_path}: format_version={version!r}: this graspstate {__version__} reads GSP "
             f"models of format_version {MODEL_FORMAT_VERSION} (written by graspstate "
             f"{meta.get('package_version', '?')}); retrain with 'graspstate train'")
+    for key, kind, name in (("params", dict, "an object"), ("esn", dict, "an object"),
+                            ("objects", list, "an array")):
+        if not isinstance(meta.get(key, kind()), kind):
+            raise InputError(f"must be {name}", file=meta_path, field=key)
     # a model saved before an optional key existed was trained with that key's old behaviour
     params = check_params({**PRE_KEY_DEFAULTS, **meta.get("params", {})}, file=meta_path)
     esn_meta = meta.get("esn", {})
@@ -109,9 +117,9 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
     npz_path = folder / NPZ_NAME
     if not npz_path.is_file():
         raise InputError("missing model arrays", file=npz_path)
-    with np.load(npz_path, allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
+    arrays = _read_npz(npz_path)
     n = params["n_units"]
+    _check_reservoir_arrays(npz_path, arrays, n)
     try:
         w = sp.csr_array((arrays["W_data"], arrays["W_indices"], arrays["W_indptr"]),
                          shape=(n, n))
@@ -129,6 +137,13 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
                                 esn=esn)
     n_out = 1 if params["encoding"] == "ordinal" else N_STATES
     for i, obj in enumerate(meta.get("objects", [])):
+        if not isinstance(obj, dict) or not isinstance(obj.get("name"), str):
+            raise InputError("must be an object with a \"name\" string", file=meta_path,
+                             field=f"objects[{i}]")
+        if obj["name"] in model.objects():
+            raise InputError("names an object twice", file=meta_path,
+                             field=f"objects[{i}].name", value=obj["name"])
+        _check_object_meta(meta_path, obj, i)
         try:
             _check_object_arrays(npz_path, arrays, i, n, n_out)
             lengths = arrays[f"obj{i}_lengths"]
@@ -161,6 +176,67 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
     if active is not None and active in model.objects():
         model.use(active)
     return model
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of the model's ``.npz``; InputError if it is not a readable archive
+    (truncated, empty, another kind of file)."""
+    try:
+        npz = np.load(path, allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError("a single array, not an .npz archive")
+        with npz:
+            return {k: npz[k] for k in npz.files}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+        raise InputError(f"not a readable .npz archive ({type(exc).__name__}: {exc})",
+                         file=path) from None
+
+
+def _check_reservoir_arrays(path: Path, arrays: dict[str, np.ndarray], n: int) -> None:
+    """W (CSR), W_in and b: shapes, index ranges and finite values (the kernels read W's
+    column indices unchecked, so one out of range reads outside the state vector)."""
+    for name in ("W_data", "W_indices", "W_indptr", "W_in", "bias"):
+        if name not in arrays:
+            raise InputError("missing array", file=path, field=name)
+
+    def need(name: str, ok: bool, expected: str) -> None:
+        if not ok:
+            raise InputError(f"has shape {arrays[name].shape} and dtype {arrays[name].dtype}, "
+                             f"expected {expected}", file=path, field=name)
+
+    data, indices, indptr = arrays["W_data"], arrays["W_indices"], arrays["W_indptr"]
+    need("W_data", data.ndim == 1 and data.dtype.kind == "f", "a 1-D float array")
+    need("W_indices", indices.shape == data.shape and indices.dtype.kind in "iu",
+         f"{data.shape} integers")
+    need("W_indptr", indptr.shape == (n + 1,) and indptr.dtype.kind in "iu",
+         f"({n + 1},) integers")
+    if indptr[0] != 0 or indptr[-1] != data.size or np.any(np.diff(indptr) < 0):
+        raise InputError(f"must rise from 0 to {data.size} (the number of non-zeros of W)",
+                         file=path, field="W_indptr")
+    if indices.size and (indices.min() < 0 or indices.max() >= n):
+        raise InputError(f"column indices must be in 0..{n - 1}", file=path, field="W_indices")
+    need("W_in", arrays["W_in"].shape == (n, N_FEATURES) and arrays["W_in"].dtype.kind == "f",
+         f"({n}, {N_FEATURES}) floats")
+    need("bias", arrays["bias"].shape == (n,) and arrays["bias"].dtype.kind == "f",
+         f"({n},) floats")
+    for name in ("W_data", "W_in", "bias"):
+        if not np.all(np.isfinite(arrays[name])):
+            raise InputError("holds non-finite values", file=path, field=name)
+
+
+def _check_object_meta(path: Path, obj: dict[str, Any], i: int) -> None:
+    """Types of one object's JSON entry (its arrays are checked by _check_object_arrays)."""
+    seen = obj.get("n_samples_seen")
+    if isinstance(seen, bool) or not isinstance(seen, int) or seen < 0:
+        raise InputError("must be an integer >= 0", file=path,
+                         field=f"objects[{i}].n_samples_seen", value=seen, has_value=True)
+    ids = obj.get("trial_ids")
+    if not isinstance(ids, list) or not all(isinstance(t, str) for t in ids):
+        raise InputError("must be an array of strings", file=path,
+                         field=f"objects[{i}].trial_ids")
+    if not isinstance(obj.get("scaler"), dict):
+        raise InputError("must be an object with \"low\" and \"high\"", file=path,
+                         field=f"objects[{i}].scaler")
 
 
 def _check_object_arrays(path: Path, arrays: dict[str, np.ndarray], i: int, n_units: int,
