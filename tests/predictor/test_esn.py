@@ -113,7 +113,10 @@ def test_perm_layout_kernel_and_spectral_radius():
 
 @pytest.mark.parametrize("kwargs", [{"leak_rate": 0.0}, {"leak_rate": 1.5},
                                     {"sparsity_meaning": "dense"}, {"n_units": 0},
-                                    {"sparsity": 1.0}, {"dtype": np.int32}])
+                                    {"sparsity": 1.0}, {"dtype": np.int32},
+                                    {"spectral_radius": np.inf}, {"spectral_radius": np.nan},
+                                    {"input_scaling": np.inf}, {"input_scaling": np.nan},
+                                    {"bias_scaling": np.inf}, {"bias_scaling": -1.0}])
 def test_bad_hyperparameters_raise(kwargs):
     with pytest.raises(ValueError):
         EchoStateNetwork(**{"n_units": 30, **kwargs})

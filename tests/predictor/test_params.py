@@ -73,3 +73,18 @@ def test_missing_key_and_version(tmp_path):
         load_params(tmp_path / "b.json")
     with pytest.raises(InputError, match="no such file"):
         load_params(tmp_path / "none.json")
+
+
+@pytest.mark.parametrize("key", ["input_scaling", "spectral_radius", "ridge", "bias_scaling"])
+@pytest.mark.parametrize("text", ["Infinity", "1e400", "NaN", "1" + "0" * 400])
+def test_non_finite_values_are_refused(tmp_path, key, text):
+    # json reads these as floats (or an int beyond float range); an infinite input scaling
+    # or spectral radius made the reservoir raise ZeroDivisionError, an infinite ridge made
+    # every prediction NaN and every decoded state -9223372036854775808
+    obj = {"format": "graspstate-gsp-params", "format_version": 1, **load_params(None),
+           key: 0.5}
+    text_obj = json.dumps(obj).replace(f'"{key}": 0.5', f'"{key}": {text}')
+    (tmp_path / "p.json").write_text(text_obj)
+    with pytest.raises(InputError, match=rf"{key}=.*must be a finite number") as err:
+        load_params(tmp_path / "p.json")
+    assert "p.json" in str(err.value)

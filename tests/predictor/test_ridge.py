@@ -113,6 +113,9 @@ def test_unfitted_and_shape_errors():
     r = RidgeReadout().fit(*data(10, 4))
     with pytest.raises(ValueError):
         r.partial_fit(np.zeros((2, 5)), np.array([0, 1]))
+    for ridge in (-1.0, np.inf, np.nan):  # inf made every output NaN
+        with pytest.raises(ValueError, match="ridge must be finite and >= 0"):
+            RidgeReadout(ridge).fit(*data(10, 4))
 
 
 def test_partial_fit_refuses_a_loaded_solution_it_cannot_extend():

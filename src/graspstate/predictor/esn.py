@@ -34,6 +34,7 @@ has it, else on a dense layout. ``docs/performance.md`` has the figures.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -451,8 +452,10 @@ def _check_hyperparameters(esn: EchoStateNetwork) -> None:
         raise ValueError(f"n_units must be a positive integer, got {esn.n_units!r}")
     if not 0.0 < esn.leak_rate <= 1.0:
         raise ValueError(f"leak_rate must be in (0, 1], got {esn.leak_rate!r}")
-    if esn.spectral_radius < 0 or esn.input_scaling < 0:
-        raise ValueError("spectral_radius and input_scaling must be >= 0")
+    for name in ("spectral_radius", "input_scaling", "bias_scaling"):
+        value = getattr(esn, name)
+        if not 0.0 <= value < math.inf:  # NaN fails too
+            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
     if esn.sparsity_meaning not in SPARSITY_MEANINGS:
         raise ValueError(f"sparsity_meaning must be one of {SPARSITY_MEANINGS}, "
                          f"got {esn.sparsity_meaning!r}")

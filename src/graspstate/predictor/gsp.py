@@ -32,6 +32,7 @@ off for a gripper whose two fingers differ (one fixed jaw, different pads or sen
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -361,10 +362,15 @@ class GraspStatePredictor:
         """Feed one scaled sensor vector u_t (3,); returns (state of step t + 1, outputs).
 
         Outputs are the raw readout values (1 for ordinal, 3 for onehot), a fresh array.
+        A non-finite u_t raises ValueError and leaves the reservoir state as it was.
         """
         entry = self._active
         if entry is None:
             raise RuntimeError("no active object: call use(object) first")
+        values = np.asarray(u_t).ravel().tolist()
+        if not all(map(math.isfinite, values)):
+            # NaN would otherwise stay in the state until reset (float32: ZeroDivisionError)
+            raise ValueError(f"u_t must be finite, got {values}")
         self.esn_.step(u_t, self._x, self._pre)
         kernels.readout(entry.readout.coef_, entry.readout.intercept_, self._x, self._scores)
         s = self._scores

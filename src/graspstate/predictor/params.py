@@ -25,6 +25,7 @@ Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are kept and ignor
 from __future__ import annotations
 
 import json
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -128,9 +129,16 @@ def _int(obj: dict[str, Any], key: str, file: Any, low: int) -> int:
 def _float(obj: dict[str, Any], key: str, file: Any, low: float, high: float | None,
            low_open: bool) -> float:
     v = obj[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or v != v:
+    if isinstance(v, bool) or not isinstance(v, int | float):
         raise InputError("must be a number", file=file, field=key, value=v, has_value=True)
-    v = float(v)
+    try:
+        as_float = float(v)
+    except OverflowError:  # an integer beyond float range
+        as_float = math.inf
+    if not math.isfinite(as_float):  # json reads Infinity, NaN and 1e400 as floats
+        raise InputError("must be a finite number", file=file, field=key, value=v,
+                         has_value=True)
+    v = as_float
     if v < low or (low_open and v == low) or (high is not None and v > high):
         rng = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}"
         rng += "]" if high is not None else ")"

@@ -169,8 +169,8 @@ class RidgeReadout:
         Y = encode_states(states, self.encoding)
         if X.ndim != 2 or X.shape[0] != Y.shape[0]:
             raise ValueError(f"X must be (N, n) with N = len(states), got {X.shape}")
-        if self.ridge < 0:
-            raise ValueError(f"ridge must be >= 0, got {self.ridge}")
+        if not 0 <= self.ridge < np.inf:  # NaN fails too
+            raise ValueError(f"ridge must be finite and >= 0, got {self.ridge}")
         if getattr(self, "solver_", None) == "loaded":
             raise RuntimeError("this readout holds a loaded solution without its sufficient "
                                "statistics; partial_fit cannot add to it: call fit with all "
