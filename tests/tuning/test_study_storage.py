@@ -104,6 +104,25 @@ def test_unsupported_storage_is_an_input_error(spec):
         open_storage(spec)
 
 
+def test_a_file_that_is_not_a_journal_is_an_input_error(tmp_path):
+    # an SQLite database from an earlier Optuna run, given as a path: Optuna's journal reader
+    # failed on it with a bare UnicodeDecodeError (any other file: a JSONDecodeError)
+    db = tmp_path / "study.db"
+    optuna.create_study(storage=f"sqlite:///{db}", study_name="s")
+    with pytest.raises(InputError, match=r"--storage=.*study\.db.*is an SQLite database"):
+        prepare_study(_request(tmp_path, db, n_trials=1, workers=1), {"objects": ["a"]})
+    other = tmp_path / "notes.txt"
+    other.write_text("not a journal\n")
+    with pytest.raises(InputError, match="not an Optuna journal file"):
+        open_storage(str(other))
+    # an empty file, or a journal, opens as before
+    (tmp_path / "empty.journal").write_bytes(b"")
+    open_storage(str(tmp_path / "empty.journal")).close()
+    journal = tmp_path / "j.journal"
+    prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["a"]})
+    prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["a"]})
+
+
 def test_trials_of_dead_workers_do_not_block_the_budget(tmp_path):
     journal = tmp_path / "j.journal"
     request = _request(tmp_path, journal, n_trials=5, workers=1)

@@ -35,6 +35,7 @@ from graspstate.errors import InputError
 POSTGRES_SCHEMES = ("postgresql://", "postgresql+psycopg2://", "postgres://")
 HEARTBEAT_INTERVAL_S = 20
 HEARTBEAT_GRACE_S = 120
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 class FlushedJournalFileBackend(JournalFileBackend):
@@ -173,9 +174,36 @@ def open_storage(spec: str | Path) -> StudyStorage:
     if path.is_dir():
         raise InputError("storage is a folder; give a journal file path inside it",
                          field="--storage", value=spec)
+    _check_journal_file(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     backend = FlushedJournalFileBackend(str(path))
     return StudyStorage(spec=str(path), storage=JournalStorage(backend), _journal=backend)
+
+
+def _check_journal_file(path: Path) -> None:
+    """Refuse an existing file that is not an Optuna journal (an SQLite database from an
+    earlier Optuna run, say), which Optuna's reader would fail on with a bare decoding error.
+    Judged by the first line only, and only once it is complete."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.readline(1 << 20)
+    except FileNotFoundError:
+        return
+    if head.startswith(SQLITE_MAGIC):
+        raise InputError("is an SQLite database; tune stores a study in an Optuna journal "
+                         "file or PostgreSQL (Optuna advises against SQLite for parallel "
+                         "workers): give a new journal file path", field="--storage",
+                         value=str(path))
+    if not head.endswith(b"\n"):
+        return  # empty, or its first record still being written
+    try:
+        first = json.loads(head)
+    except ValueError:  # also UnicodeDecodeError
+        first = None
+    if not isinstance(first, dict) or "op_code" not in first:
+        raise InputError("exists and is not an Optuna journal file (give a new path or a "
+                         "journal written by graspstate tune)", field="--storage",
+                         value=str(path))
 
 
 def _open_postgres(spec: str) -> StudyStorage:
