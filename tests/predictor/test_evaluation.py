@@ -48,6 +48,21 @@ def test_logistic_regression_matches_sklearn():
     np.testing.assert_array_equal(ours.predict(U), ref.predict(U))
 
 
+@pytest.mark.parametrize("classes", [(0, 1), (1, 2), (0, 2)])
+def test_logistic_regression_with_two_training_classes_matches_sklearn(classes):
+    # a training fold without one state (e.g. no trial reached excessive): scikit-learn fits
+    # the binomial model; a free softmax pair was regularised half as much (0.08 apart)
+    linear = pytest.importorskip("sklearn.linear_model")
+    rng = np.random.default_rng(3)
+    U = rng.random((60, 3))
+    y = np.where(U[:, 2] + 0.3 * rng.normal(size=60) > 0.5, classes[1], classes[0])
+    ours = LogisticRegressionBaseline(C=1.0).fit(U, y)
+    ref = linear.LogisticRegression(C=1.0, tol=1e-10, max_iter=5000).fit(U, y)
+    np.testing.assert_allclose(ours.predict_proba(U), ref.predict_proba(U), atol=1e-5)
+    np.testing.assert_array_equal(ours.predict(U), ref.predict(U))
+    np.testing.assert_array_equal(ours.classes_, ref.classes_)
+
+
 def test_force_threshold_is_the_best_pair_by_brute_force():
     rng = np.random.default_rng(1)
     f = np.round(rng.random(40), 2)

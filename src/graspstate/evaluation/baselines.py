@@ -11,7 +11,8 @@ reservoir, no history), trained on the pairs (u_t, s_{t+1}) of the training tria
   approach of the paper's introduction, learned.
 - :class:`LogisticRegressionBaseline`: multinomial logistic regression on u_t,
   ``p(s | u) = softmax(Wᵀu + c)``, minimising ``Σ −log p(s_i | u_i) + ‖W‖²/(2C)`` (intercept
-  not penalised; scikit-learn's ``LogisticRegression(C=1.0)`` objective) with L-BFGS.
+  not penalised; scikit-learn's ``LogisticRegression(C=1.0)`` objective) with L-BFGS; with
+  two training classes the binomial model (class 0's logit fixed at 0), as scikit-learn.
   Classes absent from the training data are never predicted.
 """
 
@@ -83,23 +84,32 @@ class LogisticRegressionBaseline:
             return self
         onehot = (y[:, None] == self.classes_[None, :]).astype(np.float64)
         lam = 1.0 / self.C
+        # two classes: the binomial model (class 0's logit fixed at 0), as scikit-learn fits
+        # it; a free softmax pair would be penalised ‖w₀‖² + ‖w₁‖² = ‖w₁ − w₀‖²/2 at the
+        # optimum, i.e. regularised half as much
+        free = np.arange(1, 2) if k == 2 else np.arange(k)
+        m = free.size
 
         def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            w = theta[: k * d].reshape(k, d)
-            c = theta[k * d:]
+            w = np.zeros((k, d))
+            c = np.zeros(k)
+            w[free] = theta[: m * d].reshape(m, d)
+            c[free] = theta[m * d:]
             z = X @ w.T + c
             lse = logsumexp(z, axis=1)
             p = np.exp(z - lse[:, None])
             value = float(np.sum(lse - np.sum(onehot * z, axis=1)) + 0.5 * lam * np.sum(w * w))
-            g = p - onehot
-            grad_w = g.T @ X + lam * w
+            g = (p - onehot)[:, free]
+            grad_w = g.T @ X + lam * w[free]
             return value, np.r_[grad_w.ravel(), g.sum(axis=0)]
 
-        res = scipy.optimize.minimize(loss, np.zeros(k * d + k), jac=True, method="L-BFGS-B",
+        res = scipy.optimize.minimize(loss, np.zeros(m * d + m), jac=True, method="L-BFGS-B",
                                       options={"maxiter": self.max_iter, "gtol": self.tol,
                                                "ftol": 1e-15})
-        self.coef_ = res.x[: k * d].reshape(k, d)
-        self.intercept_ = res.x[k * d:]
+        self.coef_ = np.zeros((k, d))
+        self.intercept_ = np.zeros(k)
+        self.coef_[free] = res.x[: m * d].reshape(m, d)
+        self.intercept_[free] = res.x[m * d:]
         return self
 
     def predict_proba(self, U: np.ndarray) -> np.ndarray:
