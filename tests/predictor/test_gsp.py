@@ -99,9 +99,9 @@ def test_streaming_step_equals_batch_predict(trials):
 
 @pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_a_non_finite_step_input_is_refused_and_leaves_the_state(trials, encoding, dtype,
-                                                                 bad):
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1.5, -0.25, 812.0])
+def test_a_step_input_outside_the_scaled_range_is_refused_and_leaves_the_state(
+        trials, encoding, dtype, bad):
     # float32 raised ZeroDivisionError from the kernel; float64 put NaN into the state until
     # reset (ordinal: "cannot convert float NaN to integer"; onehot: state 0, NaN scores)
     gsp = GraspStatePredictor(**SMALL, encoding=encoding, dtype=dtype).fit("cup", trials[:3])
@@ -111,7 +111,8 @@ def test_a_non_finite_step_input_is_refused_and_leaves_the_state(trials, encodin
     gsp.reset()
     gsp.step(u[0])
     before = gsp.state_
-    with pytest.raises(ValueError, match="u_t must be finite"):
+    # (812: a raw reading passed without the scaler)
+    with pytest.raises(ValueError, match=r"u_t must be scaled features in \[0, 1\]"):
         gsp.step(np.array([u[1][0], bad, u[1][2]]))
     np.testing.assert_array_equal(gsp.state_, before)
     state, scores = gsp.step(u[1])

@@ -362,15 +362,20 @@ class GraspStatePredictor:
         """Feed one scaled sensor vector u_t (3,); returns (state of step t + 1, outputs).
 
         Outputs are the raw readout values (1 for ordinal, 3 for onehot), a fresh array.
-        A non-finite u_t raises ValueError and leaves the reservoir state as it was.
+        u_t must be finite and in [0, 1], as :meth:`FeatureScaler.transform` (``scaler(obj)``)
+        returns it: anything else (NaN, raw counts) raises ValueError and leaves the reservoir
+        state as it was.
         """
         entry = self._active
         if entry is None:
             raise RuntimeError("no active object: call use(object) first")
         values = np.asarray(u_t).ravel().tolist()
-        if not all(map(math.isfinite, values)):
-            # NaN would otherwise stay in the state until reset (float32: ZeroDivisionError)
-            raise ValueError(f"u_t must be finite, got {values}")
+        if not all(0.0 <= v <= 1.0 for v in values):  # False for NaN too
+            # NaN would stay in the state until reset (float32: ZeroDivisionError), and raw
+            # features would drive the reservoir far outside what the readout was fitted on
+            what = "finite" if all(map(math.isfinite, values)) else "not finite"
+            raise ValueError(f"u_t must be scaled features in [0, 1] (scaler(obj).transform), "
+                             f"got {values} ({what})")
         self.esn_.step(u_t, self._x, self._pre)
         kernels.readout(entry.readout.coef_, entry.readout.intercept_, self._x, self._scores)
         s = self._scores
