@@ -266,3 +266,112 @@ def test_an_old_database_with_repeats_serves_and_reports_latest_answers(dataset,
     assert main(["survey", "report", "--db", str(db)]) == 0
     text = capsys.readouterr().out
     assert "3 participants" in text and "2 repeated submission(s)" in text
+
+
+def _error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    return err
+
+
+def test_a_file_that_is_not_a_database_is_an_input_error(dataset, tmp_path, capsys):
+    junk = tmp_path / "notes.sqlite"
+    junk.write_text("not a database\n")
+    for argv in (["survey", "report", "--db", str(junk)],
+                 ["survey", "serve", str(dataset.root), "--db", str(junk)],
+                 ["survey", "serve", str(dataset.root), "--db",
+                  str(tmp_path / "no_such_folder" / "s.sqlite")]):
+        assert main(argv) == 2, argv
+        assert "cannot open the survey database" in _error_line(capsys)
+    assert junk.read_text() == "not a database\n"
+    assert not (tmp_path / "no_such_folder").exists()
+
+
+def test_serve_options_are_checked_by_the_parser(dataset, tmp_path, capsys):
+    for option, value in (("--seed", "-1"), ("--port", "70000"), ("--port", "0"), ("--port", "x")):
+        with pytest.raises(SystemExit) as exc:
+            main(["survey", "serve", str(dataset.root), "--db", str(tmp_path / "s.sqlite"),
+                  option, value])
+        assert exc.value.code == 2
+        assert f"argument {option}: must be" in capsys.readouterr().err
+    assert not (tmp_path / "s.sqlite").exists()
+
+
+def test_report_png_into_a_folder_is_an_input_error(tmp_path, capsys):
+    db = tmp_path / "s.sqlite"
+    record_submission(open_db(db), "ann", {("cup", "t1"): 1}, {("cup", "t1")})
+    assert main(["survey", "report", "--db", str(db), "--png", str(tmp_path), "--json"]) == 2
+    err = _error_line(capsys)
+    assert "--png" in err and str(tmp_path) in err
+
+
+def test_trial_selection_may_have_spaces_after_the_commas(dataset):
+    from graspstate.web.survey_app import survey_trials
+
+    assert survey_trials(dataset, ["sandwich/trial_02", " rice_ball", ""]) == [
+        ("sandwich", "trial_02"), ("rice_ball", "trial_01"), ("rice_ball", "trial_02")]
+
+
+def test_a_name_with_control_characters_is_refused(tmp_path):
+    engine = open_db(tmp_path / "s.sqlite")
+    for name in ("eve\x00", "a\nb", "x\x1b[31m"):
+        with pytest.raises(InputError, match="control characters"):
+            record_submission(engine, name, {("cup", "t1"): 1}, {("cup", "t1")})
+    assert survey_results(engine)["participants"] == 0
+
+
+@pytest.mark.postgres
+def test_the_survey_on_postgresql(dataset, postgres_url, capsys):
+    """A plain ``postgresql://`` URL (SQLAlchemy 2.1 would pick psycopg 3, not installed):
+    concurrent submissions, a repeat, a name PostgreSQL cannot store, the report; errors
+    never show the password."""
+    import uuid
+
+    import sqlalchemy
+
+    schema = f"survey_{uuid.uuid4().hex[:12]}"
+    base = postgres_url.replace("postgresql://", "postgresql+psycopg2://", 1)
+    admin = sqlalchemy.create_engine(base)
+    with admin.begin() as conn:
+        conn.execute(sqlalchemy.text(f"CREATE SCHEMA {schema}"))
+    url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    password = postgres_url.split("://", 1)[1].split("@", 1)[0].split(":", 1)[1]
+    try:
+        assert main(["survey", "report", "--db", url]) == 2
+        err = _error_line(capsys)
+        assert "not a survey database" in err and password not in err and "***" in err
+        with _serving(create_app(dataset.root, url)) as server:
+            codes: list[int] = []
+
+            def submit(name: str) -> None:
+                try:
+                    _post(server + "/api/submit", {"participant": name,
+                                                   "answers": dict.fromkeys(KEYS, 1)})
+                    codes.append(200)
+                except urllib.error.HTTPError as exc:
+                    codes.append(exc.code)
+
+            threads = [threading.Thread(target=submit, args=(name,))
+                       for name in [f"p{i}" for i in range(6)] + ["Sam"] * 6]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            assert sorted(codes) == [200] * 7 + [409] * 5
+            with pytest.raises(urllib.error.HTTPError) as exc:
+                _post(server + "/api/submit", {"participant": "eve\x00",
+                                               "answers": dict.fromkeys(KEYS, 1)})
+            assert exc.value.code == 422
+            results = _results(server)
+        assert results["participants"] == 7
+        assert {t["responses"] for t in results["trials"]} == {7}
+        assert main(["survey", "report", "--db", url, "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["trials"] == results["trials"]
+        wrong = url.replace(f":{password}@", ":wrong-password@")
+        assert main(["survey", "report", "--db", wrong]) == 2
+        err = _error_line(capsys)
+        assert "cannot open the survey database" in err and "wrong-password" not in err
+    finally:
+        with admin.begin() as conn:
+            conn.execute(sqlalchemy.text(f"DROP SCHEMA {schema} CASCADE"))
+        admin.dispose()

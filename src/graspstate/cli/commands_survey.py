@@ -8,7 +8,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output
+from graspstate.cli.app import App, Output, seed_value
+from graspstate.errors import InputError
 
 
 def register(app: App) -> None:
@@ -25,8 +26,20 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trials", help="comma-separated object or object/trial_id "
                    "(default: every trial with a camera video)")
     p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--seed", type=int, default=0, help="seed of the per-page trial order")
+    p.add_argument("--port", type=_port, default=8000, help="TCP port (default 8000)")
+    p.add_argument("--seed", type=seed_value, default=0,
+                   help="seed of the per-page trial order (default 0)")
+
+
+def _port(text: str) -> int:
+    """argparse type of ``--port``: 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer 1..65535, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be 1..65535, got {value}")
+    return value
 
 
 def _run_serve(args: argparse.Namespace, out: Output) -> int:
@@ -50,6 +63,9 @@ def _configure_report(p: argparse.ArgumentParser) -> None:
 def _run_report(args: argparse.Namespace, out: Output) -> int:
     from graspstate.web.survey_store import open_db, survey_results
 
+    if args.png is not None and args.png.is_dir():
+        raise InputError("is a folder; give the PNG file to write", file=args.png,
+                         field="--png")
     results = survey_results(open_db(args.db, create=False))
     if args.png:
         from graspstate.web.survey_figure import plot_survey

@@ -34,9 +34,11 @@ class Submission(BaseModel):
 
 
 def survey_trials(ds: Dataset, selection: list[str] | None = None) -> list[tuple[str, str]]:
-    """The trials shown: ``selection`` ("obj/tid" or "obj"), default every trial with video."""
+    """The trials shown: ``selection`` ("obj/tid" or "obj"; surrounding spaces and empty items
+    ignored), default every trial with video."""
     keys = [(o, t) for o in ds.objects() for t in ds.trial_ids(o)
             if (ds.trial_dir(o, t) / "camera.mp4").is_file()]
+    selection = [item.strip() for item in selection or () if item.strip()]
     if selection:
         chosen = []
         for item in selection:

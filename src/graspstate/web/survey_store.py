@@ -23,11 +23,16 @@ repeats counts exactly as before. The results say what was found: ``submissions`
 concerned), ``superseded_answers`` (answers replaced by a later one and left out) and
 ``counting`` (this rule in one sentence). :func:`open_db` with ``create=False`` (reports) opens
 an existing survey database only, read-only: it neither migrates nor indexes.
+
+A ``postgresql://`` (or ``postgres://``) URL without a driver opens with psycopg2 (the
+``postgres`` extra), as ``graspstate tune`` does, not SQLAlchemy 2.1's default psycopg 3. A
+database that cannot be opened is an :class:`InputError` naming it, its password hidden.
 """
 
 from __future__ import annotations
 
 import contextlib
+import unicodedata
 from collections import defaultdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -48,8 +53,8 @@ from sqlalchemy import (
     text,
     update,
 )
-from sqlalchemy.engine import Engine, make_url
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.engine import URL, Engine, make_url
+from sqlalchemy.exc import ArgumentError, DatabaseError, IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from graspstate.errors import InputError
@@ -96,30 +101,73 @@ def name_key(name: str | None) -> str:
 
 
 def db_url(db: str | Path) -> str:
-    """A path becomes a SQLite URL; a URL is used as it is."""
+    """A path becomes a SQLite URL; a URL is used as it is, except that PostgreSQL without a
+    driver (``postgresql://``, libpq's ``postgres://``) gets psycopg2."""
     text = str(db)
-    return text if "://" in text else f"sqlite:///{Path(text).resolve()}"
+    if "://" not in text:
+        return f"sqlite:///{Path(text).resolve()}"
+    for scheme in ("postgres://", "postgresql://"):
+        if text.startswith(scheme):
+            return "postgresql+psycopg2://" + text[len(scheme):]
+    return text
+
+
+def shown_db(db: str | Path) -> str:
+    """``db`` for messages: a URL's password replaced by ``***``."""
+    text = str(db)
+    if "://" not in text:
+        return text
+    try:
+        return make_url(text).render_as_string(hide_password=True)
+    except (ArgumentError, ValueError):  # unparsable: the scheme only, never a password
+        return text.split("://", 1)[0] + "://***"
 
 
 def open_db(db: str | Path, *, create: bool = True) -> Engine:
     """The survey database; ``create=False`` requires an existing one (a SQLite file that
     exists, with the survey's tables) instead of creating an empty one, and changes nothing."""
-    url = make_url(db_url(db))
+    try:
+        url = make_url(db_url(db))
+    except (ArgumentError, ValueError):
+        raise InputError("not a file path or an SQLAlchemy URL", file=shown_db(db),
+                         field="--db") from None
     if not create and url.get_backend_name() == "sqlite":
         path = url.database
         if not path or path == ":memory:" or not Path(path).is_file():
-            raise InputError("no such survey database", file=path or str(db))
-    engine = create_engine(url)
-    if not create:
-        names = inspect(engine).get_table_names()
-        missing = [t for t in Base.metadata.tables if t not in names]
-        if missing:
-            engine.dispose()
-            raise InputError(f"not a survey database (no {missing[0]!r} table)", file=db)
-        return engine
-    Base.metadata.create_all(engine)
-    _upgrade(engine)
+            raise InputError("no such survey database", file=path or shown_db(db))
+    engine = _engine(url, db)
+    try:
+        if not create:
+            names = inspect(engine).get_table_names()
+            missing = [t for t in Base.metadata.tables if t not in names]
+            if missing:
+                raise InputError(f"not a survey database (no {missing[0]!r} table)",
+                                 file=shown_db(db))
+            return engine
+        Base.metadata.create_all(engine)
+        _upgrade(engine)
+    except DatabaseError as exc:  # not a database, no such folder, refused login...
+        engine.dispose()
+        reason = str(exc.orig or exc).strip().splitlines()
+        raise InputError("cannot open the survey database: "
+                         + (reason[0] if reason else type(exc.orig).__name__),
+                         file=shown_db(db)) from None
+    except InputError:
+        engine.dispose()
+        raise
     return engine
+
+
+def _engine(url: URL, db: str | Path) -> Engine:
+    try:
+        return create_engine(url)
+    except ArgumentError as exc:  # an unknown dialect
+        raise InputError(f"cannot open the survey database: {exc}", file=shown_db(db)) from None
+    except ImportError as exc:  # its driver is not installed
+        hint = (" (pip install 'graspstate[postgres]')"
+                if url.get_backend_name() == "postgresql" else "")
+        raise InputError(f"cannot open the survey database: no driver, {exc}{hint}",
+                         file=shown_db(db)) from None
 
 
 def _upgrade(engine: Engine) -> None:
@@ -158,6 +206,9 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
     name = participant.strip()
     if not name:
         raise InputError("must not be empty", field="participant", value=participant)
+    if any(unicodedata.category(c) == "Cc" for c in name):  # PostgreSQL stores no NUL
+        raise InputError("must not contain control characters", field="participant",
+                         value=name[:40])
     if len(name) > NAME_MAX:
         raise InputError(f"must be at most {NAME_MAX} characters", field="participant",
                          value=name[:40] + "...")
