@@ -204,3 +204,61 @@ def test_a_negative_or_non_integer_seed_is_refused_before_anything_runs(tmp_path
             raise AssertionError(f"{argv} was accepted")
         assert "argument --seed: must be" in capsys.readouterr().err
         assert not out.exists()
+
+
+def test_backend_options_of_another_backend_are_refused(tmp_path, make_trial, capsys):
+    from graspstate.data.store import Dataset
+
+    ds = tmp_path / "ds"
+    Dataset.create(ds).add_trials([make_trial(trial_id=f"trial_0{i}", seed=i,
+                                              annotate=i < 3) for i in range(1, 5)])
+    for argv, shown in (
+            (["label", str(ds), "--api-key", "sk-secret"], "--api-key:"),
+            (["label", str(ds), "--timeout", "5"], "--timeout=5.0"),
+            (["label", str(ds), "--timeout", "0"], "--timeout=0.0"),
+            (["label", str(ds), "--base-url", "http://h/v1"], "--base-url='http://h/v1'"),
+            (["label", str(ds), "--backend", "openai", "--upload", "files"], "--upload='files'"),
+            (["evaluate", "sg", str(ds), "--backend", "openai", "--api-version", "v1"],
+             "--api-version='v1'"),
+            (["label", str(ds), "--backend", "gemini", "--max-frames", "8"], "--max-frames=8")):
+        assert main([*argv, "-q"]) == 2, argv
+        err = _one_error_line(capsys)
+        assert shown in err and "only for --backend" in err and "sk-secret" not in err, err
+    assert [len(t.annotations) for t in Dataset(ds).trials("rice_ball")] == [1, 1, 0, 0]
+
+
+def test_control_options_of_the_other_mode_are_refused(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    common = ["control", "--object", "rice_ball", "--model", str(tmp_path / "m"),
+              "--runs", str(runs)]
+    for mode, extra, field in (
+            ("--robot", ["--camera"], "--camera"),
+            ("--robot", ["--figure", "f.png"], "--figure='f.png'"),
+            ("--robot", ["--trials", "2"], "--trials=2"),
+            ("--robot", ["--trials", "0"], "--trials=0"),
+            ("--sim", ["--trial-id", "x"], "--trial-id='x'"),
+            ("--sim", ["--xela-url", "ws://h:1"], "--xela-url='ws://h:1'"),
+            ("--sim", ["--xela-sensors", "3,4"], "--xela-sensors='3,4'"),
+            ("--sim", ["--step-duration", "0.5"], "--step-duration=0.5"),
+            ("--sim", ["--samples-per-step", "4"], "--samples-per-step=4")):
+        argv = [*common, *([mode, "hsr"] if mode == "--robot" else [mode]), *extra]
+        assert main(argv) == 2, argv
+        err = _one_error_line(capsys)
+        assert field in err and f"only with {'--sim' if mode == '--robot' else '--robot'}" \
+            in err, err
+    assert not runs.exists()
+
+
+def test_robot_without_hsrb_interface_is_a_one_line_error(tmp_path, make_trial, capsys,
+                                                          monkeypatch):
+    from graspstate.predictor.gsp import GraspStatePredictor
+
+    monkeypatch.setitem(sys.modules, "hsrb_interface", None)  # import raises ImportError
+    GraspStatePredictor(n_units=40).fit("rice_ball", [make_trial(), make_trial(seed=2)]).save(
+        tmp_path / "model")
+    runs = tmp_path / "runs"
+    assert main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+                 str(tmp_path / "model"), "--runs", str(runs)]) == 2
+    err = _one_error_line(capsys)
+    assert "--robot='hsr'" in err and "hsrb_interface" in err
+    assert not runs.exists()

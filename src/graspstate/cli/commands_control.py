@@ -54,6 +54,13 @@ def _common_closed_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figure", type=Path, help="write the paper-style PNG here")
 
 
+#: ``control`` options of one mode only, with their defaults in that mode.
+ROBOT_DEFAULTS: dict[str, Any] = {"xela_url": "ws://127.0.0.1:5000", "xela_sensors": "1,2",
+                                  "step_duration": 1.0, "samples_per_step": 10,
+                                  "trial_id": None}
+SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None}
+
+
 def _configure_control(p: argparse.ArgumentParser) -> None:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--sim", action="store_true",
@@ -61,17 +68,23 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
     where.add_argument("--robot", choices=("hsr",),
                        help="run one grasp on a real Toyota HSR (hsrb_interface) with XELA "
                             "fingertips from xela_server; no transport (your motion code)")
-    p.add_argument("--xela-url", default="ws://127.0.0.1:5000", help="--robot: xela_server")
-    p.add_argument("--xela-sensors", default="1,2",
-                   help="--robot: XELA sensor numbers of the left,right fingertips")
-    p.add_argument("--step-duration", type=float, default=1.0,
-                   help="--robot: seconds each force step is held")
-    p.add_argument("--samples-per-step", type=int, default=10,
-                   help="--robot: sensor samples per step (the last one is the step's value)")
+    # mode-only options default to None so that one given to the other mode is an error
+    p.add_argument("--xela-url",
+                   help=f"--robot: xela_server (default {ROBOT_DEFAULTS['xela_url']})")
+    p.add_argument("--xela-sensors",
+                   help="--robot: XELA sensor numbers of the left,right fingertips "
+                        f"(default {ROBOT_DEFAULTS['xela_sensors']})")
+    p.add_argument("--step-duration", type=float,
+                   help="--robot: seconds each force step is held "
+                        f"(default {ROBOT_DEFAULTS['step_duration']})")
+    p.add_argument("--samples-per-step", type=int,
+                   help="--robot: sensor samples per step (the last one is the step's value; "
+                        f"default {ROBOT_DEFAULTS['samples_per_step']})")
     p.add_argument("--trial-id", help="--robot: id of the recorded trial")
     add_objects_option(p, "the object(s) to grasp", flags=("--object", "--objects"),
                        required=True)
-    p.add_argument("--trials", type=int, default=3, help="closed-loop trials per object")
+    p.add_argument("--trials", type=int,
+                   help=f"--sim: closed-loop trials per object (default {SIM_DEFAULTS['trials']})")
     p.add_argument("--dataset", type=Path,
                    help="train each object's readout on this dataset's labelled trials")
     _common_closed_loop(p)
@@ -174,6 +187,17 @@ def _sim_objects(values: list[str] | None, default: tuple[str, ...], option: str
 
 
 def _run_control(args: argparse.Namespace, out: Output) -> int:
+    mine, other = ((ROBOT_DEFAULTS, SIM_DEFAULTS) if args.robot
+                   else (SIM_DEFAULTS, ROBOT_DEFAULTS))
+    for name in other:
+        value = getattr(args, name)
+        if value is not None and value is not False:
+            raise InputError(f"only with {'--sim' if args.robot else '--robot'}",
+                             field="--" + name.replace("_", "-"),
+                             value=str(value) if isinstance(value, Path) else value)
+    for name, default in mine.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     if args.robot:
         return _real_robot(args, out)
     return _closed_loop(args, out, args.dataset, _sim_objects(args.objects, (), "--object"))
@@ -217,7 +241,13 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     model = _predictor(args, ds, [obj])
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
-        gripper = HsrGripper(max_force_N=args.max_force)
+        try:
+            gripper = HsrGripper(max_force_N=args.max_force)
+        except ModuleNotFoundError as exc:
+            if exc.name != "hsrb_interface":
+                raise
+            raise InputError("needs the HSR's hsrb_interface (run on the robot's ROS "
+                             "environment)", field="--robot", value=args.robot) from None
         adjuster = ForceAdjuster(max_force_N=args.max_force,
                                  step_duration_s=args.step_duration,
                                  samples_per_step=args.samples_per_step,

@@ -48,7 +48,20 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true", help="ignore the response cache")
 
 
+#: Options that only some backends use; given to another backend they are an error.
+BACKEND_ONLY = {"--api-key": ("gemini", "openai"), "--base-url": ("gemini", "openai"),
+                "--timeout": ("gemini", "openai"), "--api-version": ("gemini",),
+                "--upload": ("gemini",), "--frame-fps": ("openai",),
+                "--max-frames": ("openai",), "--video-url": ("openai",)}
+
+
 def make_cli_backend(args: argparse.Namespace) -> Backend:
+    for option, backends in BACKEND_ONLY.items():
+        value = getattr(args, option[2:].replace("-", "_"))
+        if value is not None and value is not False and args.backend not in backends:
+            raise InputError(f"only for --backend {' or '.join(backends)} (this is "
+                             f"--backend {args.backend})", field=option,
+                             value=None if option == "--api-key" else value)
     opts: dict[str, Any] = {"model": args.model}
     if args.backend in ("gemini", "openai"):
         opts.update(api_key=args.api_key, base_url=args.base_url, timeout_s=args.timeout)
@@ -57,8 +70,6 @@ def make_cli_backend(args: argparse.Namespace) -> Backend:
     if args.backend == "openai":
         opts.update(frame_fps=args.frame_fps, max_frames=args.max_frames,
                     video="video_url" if args.video_url else None)
-    elif args.video_url or args.frame_fps or args.max_frames:
-        raise InputError("only for --backend openai", field="--frame-fps/--max-frames/--video-url")
     try:
         return make_backend(args.backend, **opts)
     except (BackendError, ValueError) as exc:
