@@ -369,13 +369,15 @@ class GraspStatePredictor:
         entry = self._active
         if entry is None:
             raise RuntimeError("no active object: call use(object) first")
-        values = np.asarray(u_t).ravel().tolist()
-        if not all(0.0 <= v <= 1.0 for v in values):  # False for NaN too
-            # NaN would stay in the state until reset (float32: ZeroDivisionError), and raw
-            # features would drive the reservoir far outside what the readout was fitted on
-            what = "finite" if all(map(math.isfinite, values)) else "not finite"
-            raise ValueError(f"u_t must be scaled features in [0, 1] (scaler(obj).transform), "
-                             f"got {values} ({what})")
+        values = (u_t.tolist() if type(u_t) is np.ndarray and u_t.ndim == 1
+                  else np.asarray(u_t).ravel().tolist())  # tolist: ~0.2 µs on the hot path
+        for v in values:
+            if not 0.0 <= v <= 1.0:  # NaN too
+                # NaN would stay in the state until reset (float32: ZeroDivisionError), and
+                # raw features would drive the reservoir far from what the readout was fit on
+                what = "finite" if all(map(math.isfinite, values)) else "not finite"
+                raise ValueError("u_t must be scaled features in [0, 1] "
+                                 f"(scaler(obj).transform), got {values} ({what})")
         self.esn_.step(u_t, self._x, self._pre)
         kernels.readout(entry.readout.coef_, entry.readout.intercept_, self._x, self._scores)
         s = self._scores
