@@ -309,7 +309,8 @@ def build_objective(dataset: str | Path, radius: str = "circular") -> Predictabi
     """The objective on every annotated trial of the dataset at ``dataset``.
 
     ``radius="arpack"`` gives exactly :func:`graspstate.evaluation.gsp.predictability_rmse`
-    (the predictor's own reservoir); the default cheap radius is what the search uses.
+    (the predictor's own reservoir) when every object has at least 4 annotated trials; the
+    default cheap radius is what the search uses.
     """
     return PredictabilityObjective(labelled_sequences(list(Dataset(dataset).trials())),
                                    radius=radius)
