@@ -126,3 +126,12 @@ def test_partial_fit_refuses_a_loaded_solution_it_cannot_extend():
     with pytest.raises(RuntimeError, match="call fit with all the samples"):
         loaded.partial_fit(X[20:], s[20:])
     assert loaded.fit(X, s).n_samples_seen_ == 30
+
+
+@pytest.mark.parametrize("encoding", ["ordinal", "onehot"])
+def test_non_finite_scores_do_not_decode_to_a_state(encoding):
+    # NaN used to become -9223372036854775808 (ordinal) or state 0 (onehot)
+    scores = np.array([[0.2, 0.9, 0.1], [np.nan, 0.0, 0.0]])[:, : 1 if encoding == "ordinal"
+                                                              else 3]
+    with pytest.raises(ValueError, match="not finite"):
+        decode_scores(scores, encoding)

@@ -55,8 +55,13 @@ def encode_states(states: np.ndarray, encoding: str) -> np.ndarray:
 
 
 def decode_scores(scores: np.ndarray, encoding: str) -> np.ndarray:
-    """States (N,) from readout outputs (N, m): rounded-and-clipped or argmax."""
+    """States (N,) from readout outputs (N, m): rounded-and-clipped or argmax.
+
+    Non-finite outputs raise ValueError (NaN would otherwise decode to -2**63, or argmax 0).
+    """
     y = np.asarray(scores, dtype=np.float64)
+    if not np.isfinite(y).all():
+        raise ValueError("readout outputs are not finite (non-finite input features?)")
     if encoding == "ordinal":
         return np.clip(np.rint(y[..., 0]), 0, N_STATES - 1).astype(np.int64)
     if encoding == "onehot":
