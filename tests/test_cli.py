@@ -262,3 +262,141 @@ def test_robot_without_hsrb_interface_is_a_one_line_error(tmp_path, make_trial, 
     err = _one_error_line(capsys)
     assert "--robot='hsr'" in err and "hsrb_interface" in err
     assert not runs.exists()
+
+
+def _unannotated_dataset(tmp_path, make_trial, n=3):
+    from graspstate.data.store import Dataset
+
+    ds = tmp_path / "ds"
+    Dataset.create(ds).add_trials([make_trial("box", f"ep_{i}", seed=i, annotate=False)
+                                   for i in range(1, n + 1)])
+    return ds
+
+
+def test_annotate_adds_the_human_label_that_train_and_label_use(tmp_path, make_trial, capsys):
+    """Imported recordings (XELA, rosbag) carry no annotation: the CLI must be able to add
+    the human one, without an export / edit trial.json / re-import round trip."""
+    from graspstate.data.store import Dataset
+
+    ds = _unannotated_dataset(tmp_path, make_trial)
+    # step k of the synthetic trial ends at 1.0 * (k + 1) s (5 samples of 0.2 s)
+    assert main(["annotate", str(ds), "box", "ep_1", "--t-grasp", "3.5", "--t-deform", "9.5",
+                 "--author", "ana", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["annotation"]["source"] == "human" and doc["annotation"]["author"] == "ana"
+    assert doc["states"] == [0] * 3 + [1] * 6 + [2] * 5
+    assert main(["annotate", str(ds), "box", "ep_2", "--t-grasp", "2.5", "--t-deform", "10.5",
+                 "--author", "ana", "-q"]) == 0
+    assert "human annotation by ana" in capsys.readouterr().out
+    # a correction is a new annotation; the newest human one is the label
+    assert main(["annotate", str(ds), "box", "ep_2", "--t-grasp", "3.5", "--t-deform", "9.5",
+                 "--author", "ana", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["human_annotations"] == 2
+    assert main(["dataset", "info", str(ds), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["objects"]["box"]["trials"]
+    assert [r["label_source"] for r in rows] == ["human", "human", None]
+    assert rows[1]["states"] == [0] * 3 + [1] * 6 + [2] * 5
+    assert main(["train", str(ds), "--out", str(tmp_path / "m"), "-q", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["objects"]["box"]["label_sources"] == {
+        "human": 2}
+    before = [len(t.annotations) for t in Dataset(ds).trials("box")]
+    for obj, tid, t_grasp, t_deform, shown in (
+            ("boxx", "ep_1", "3.5", "9.5", "object='boxx': no such object in the dataset "
+                                           "(known: box)"),
+            ("box", "ep_9", "3.5", "9.5", "trial_id='ep_9': no such trial of 'box' (known: "
+                                          "ep_1, ep_2, ep_3)"),
+            ("box", "ep_1", "3.5", "99", "--t-deform=99.0: outside the trial"),
+            ("box", "ep_1", "-1", "9.5", "--t-grasp=-1.0: outside the trial"),
+            ("box", "ep_1", "3.5", "1.0", "--t-deform=1.0: t_deform_s is before")):
+        assert main(["annotate", str(ds), obj, tid, "--t-grasp", t_grasp, "--t-deform",
+                     t_deform, "--author", "ana"]) == 2, (obj, tid)
+        err = _one_error_line(capsys)
+        assert shown in err, err
+    assert [len(t.annotations) for t in Dataset(ds).trials("box")] == before
+
+
+def test_missing_labels_errors_name_the_command_that_adds_them(tmp_path, make_trial, capsys):
+    ds = _unannotated_dataset(tmp_path, make_trial)
+    assert main(["label", str(ds), "-q"]) == 2
+    err = _one_error_line(capsys)
+    assert "graspstate annotate" in err and "--shots=2" in err and "--shots 0" in err, err
+    assert main(["train", str(ds), "--out", str(tmp_path / "m"), "-q"]) == 2
+    assert "graspstate annotate" in _one_error_line(capsys)
+    assert main(["evaluate", "gsp", str(ds), "-q"]) == 2
+    assert "graspstate annotate" in _one_error_line(capsys)
+    for tid in ("ep_1", "ep_2", "ep_3"):
+        assert main(["annotate", str(ds), "box", tid, "--t-grasp", "3.5", "--t-deform", "9.5",
+                     "--author", "ana", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", "gsp", str(ds), "-q"]) == 2  # 3 trials, 4 folds by default
+    err = _one_error_line(capsys)
+    assert "trials=3" in err and "--folds 3" in err, err
+
+
+def _xela_episode(folder, rows=42):
+    import numpy as np
+
+    folder.mkdir(parents=True)
+    header = ",".join(f"txl{i}_{a}" for i in range(1, 17) for a in "xyz")
+    rng = np.random.default_rng(0)
+    for name in ("xela_sensor1.csv", "xela_sensor2.csv"):
+        data = 37400 + rng.integers(-3, 4, size=(rows, 48))
+        (folder / name).write_text(header + "\n" + "\n".join(
+            ",".join(str(v) for v in row) for row in data) + "\n")
+    (folder / "meta_data.csv").write_text("object_name,frequency_hz\n7,40.0\n")
+    return folder
+
+
+def test_import_xela_mistakes_name_the_options_to_use(tmp_path, capsys):
+    root = tmp_path / "logs"
+    _xela_episode(root / "ep_a")
+    _xela_episode(root / "ep_b")
+    ds = tmp_path / "ds"
+    common = ["import", "xela", "--object", "box", "--dataset", str(ds)]
+    for argv, shown in (
+            ([str(root / "ep_a")], ["--force-log", "--commanded-ramp"]),
+            ([str(root / "ep_a"), "--commanded-ramp", "--force-log", "f.csv"],
+             ["--force-log='f.csv'", "not both"]),
+            ([str(root / "ep_a"), "--commanded-ramp", "--rate-hz", "0"], ["--rate-hz=0.0"]),
+            ([str(root), "--commanded-ramp"], ["2 episode folder(s)", "ep_a, ep_b"]),
+            ([str(root / "ep_c"), "--commanded-ramp"], ["no such episode folder"]),
+            ([str(root / "ep_a" / "meta_data.csv"), "--commanded-ramp"], ["not a folder"])):
+        assert main([*common, *argv]) == 2, argv
+        err = _one_error_line(capsys)
+        assert all(s in err for s in shown), err
+    assert not ds.exists()
+    assert main([*common, str(root / "ep_a"), str(root / "ep_b"), "--commanded-ramp",
+                 "--json"]) == 0
+    assert [t["steps"] for t in json.loads(capsys.readouterr().out)["imported"]] == [14, 14]
+
+
+def test_a_mistyped_option_gets_the_subcommands_usage_and_a_suggestion(tmp_path, capsys):
+    for argv, usage, hint in (
+            (["import", "xela", "EP", "--object", "box", "--dataset", "DS", "--comanded-ramp"],
+             "usage: graspstate import xela", "did you mean --commanded-ramp?"),
+            (["dataset", "info", "DS", "--jsn"], "usage: graspstate dataset info",
+             "did you mean --json?"),
+            (["features", "DS", "extra"], "usage: graspstate features", None)):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert usage in err and "unrecognized arguments" in err, err
+        assert hint is None or hint in err, err
+    assert not (tmp_path / "DS").exists()
+
+
+def test_export_csv_says_which_supervisor_labels_it_leaves_out(tmp_path, make_trial, capsys):
+    from graspstate.data.store import Dataset
+    from graspstate.data.trial import Annotation
+
+    ds = tmp_path / "ds"
+    Dataset.create(ds).add_trials([make_trial("box", "ep_1"),
+                                   make_trial("box", "ep_2", annotate=False)])
+    Dataset(ds).add_annotation("box", "ep_2", Annotation(3.5, 9.5, "supervisor:heuristic:x",
+                                                         "graspstate"))
+    assert main(["export", "csv", str(ds), str(tmp_path / "out"), "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert doc["exported"] == 2 and doc["supervisor_labels_not_exported"] == ["box/ep_2"]
+    assert "box/ep_2" in captured.err and "human annotation only" in captured.err

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from graspstate import __version__
-from graspstate.cli.app import App, Output
+from graspstate.cli.app import App, Output, reject_unknown
 from graspstate.errors import FormatVersionError, InputError
 
 # Each module registers its commands; the order is the order of ``graspstate --help``.
@@ -44,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:  # with the subcommand's usage, not the top-level one
+        reject_unknown(getattr(args, "_parser", parser), extras)
     run = getattr(args, "_run", None)
     if run is None:
         parser.print_help()

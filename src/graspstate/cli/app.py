@@ -58,7 +58,29 @@ class App:
             sub.add_argument("--json", action="store_true",
                              help="print exactly one JSON object on stdout")
         sub.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-        sub.set_defaults(_run=run)
+        sub.set_defaults(_run=run, _parser=sub)
+
+
+def reject_unknown(parser: argparse.ArgumentParser, extras: Sequence[str]) -> None:
+    """Exit 2 with the subcommand's own usage for arguments it does not know.
+
+    argparse reports them from the top-level parser (``usage: graspstate [-h] ... COMMAND``),
+    which does not show the options the user was looking for; an option close to a known one
+    is named (``--comanded-ramp``: did you mean ``--commanded-ramp``?).
+    """
+    import difflib
+
+    known = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
+    hints = []
+    for arg in extras:
+        if arg.startswith("--"):
+            close = difflib.get_close_matches(arg.split("=", 1)[0], known, n=1, cutoff=0.7)
+            if close:
+                hints.append(f"{arg.split('=', 1)[0]}: did you mean {close[0]}?")
+    message = "unrecognized arguments: " + " ".join(extras)
+    if hints:
+        message += " (" + "; ".join(hints) + ")"
+    parser.error(message)
 
 
 def seed_value(text: str) -> int:

@@ -11,7 +11,12 @@ from rich.table import Table
 from graspstate.cli.app import App, Output, add_objects_option, parse_objects
 from graspstate.data.csv_io import export_csv, import_csv
 from graspstate.data.store import Dataset
-from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+from graspstate.data.trial import (
+    DEFAULT_FORCE_STEPS_N,
+    HUMAN,
+    Annotation,
+    check_annotation_times,
+)
 from graspstate.data.xela import read_episode_rate, xela_trial
 from graspstate.errors import InputError
 from graspstate.features import FeatureScaler, raw_step_features, step_times, trial_states
@@ -29,6 +34,22 @@ def register(app: App) -> None:
                 _configure_info, _run_info, group="dataset")
     app.command("features", "per-step features u_t (raw and scaled to [0, 1]) and states",
                 _configure_features, _run_features)
+    app.command("annotate", "add a human annotation (t_grasp, t_deform) to a trial; the "
+                "newest human annotation is the trial's label",
+                _configure_annotate, _run_annotate)
+
+
+def _trial_dir_or_error(ds: Dataset, obj: str, trial_id: str) -> None:
+    """An :class:`InputError` naming the known objects / trial ids when one is not there."""
+    known = ds.objects()
+    if obj not in known:
+        raise InputError(f"no such object in the dataset (known: {', '.join(known) or 'none'})",
+                         file=ds.root, field="object", value=obj)
+    ids = ds.trial_ids(obj)
+    if trial_id not in ids:
+        shown = ", ".join(ids[:10]) + (f", ... ({len(ids)} trials)" if len(ids) > 10 else "")
+        raise InputError(f"no such trial of {obj!r} (known: {shown or 'none'})",
+                         file=ds.root / obj, field="trial_id", value=trial_id)
 
 
 # ----------------------------------------------------------------- import csv
@@ -60,7 +81,8 @@ def _configure_import_xela(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", "-d", type=Path, required=True)
     p.add_argument("--rate-hz", type=float, help="row rate when the logs have no time column")
     p.add_argument("--force-log", type=Path,
-                   help="CSV time_s,force_N[,step] on the same clock (for --left/--right)")
+                   help="CSV time_s,force_N[,step] on the tactile loggers' clock (for "
+                        "--left/--right or one episode)")
     p.add_argument("--commanded-ramp", action="store_true",
                    help="no force log: split the recording into equal steps of the commanded "
                         "force ramp (recorded as such in the trial notes)")
@@ -76,6 +98,16 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
         except ValueError:
             raise InputError("must be comma-separated numbers", field="--force-steps",
                              value=args.force_steps) from None
+    if args.force_log is None and not args.commanded_ramp:
+        raise InputError("XELA logs carry no force: give --force-log FILE (CSV time_s,"
+                         "force_N[,step]) or --commanded-ramp (equal steps of the commanded "
+                         "ramp)", field="--force-log")
+    if args.force_log is not None and args.commanded_ramp:
+        raise InputError("give --force-log or --commanded-ramp, not both", field="--force-log",
+                         value=str(args.force_log))
+    if args.rate_hz is not None and not (args.rate_hz > 0 and args.rate_hz < float("inf")):
+        raise InputError("must be a positive number of rows per second", field="--rate-hz",
+                         value=args.rate_hz)
     trials = []
     if args.left or args.right:
         if not (args.left and args.right and args.trial_id):
@@ -96,6 +128,7 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
                              "import each episode separately with its own --force-log",
                              field="--force-log", value=str(args.force_log))
         for ep in args.episodes:
+            _check_episode_folder(ep)
             meta = ep / "meta_data.csv"
             rate = args.rate_hz if args.rate_hz else (
                 read_episode_rate(meta) if meta.is_file() else None)
@@ -112,6 +145,21 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
     return 0
 
 
+def _check_episode_folder(ep: Path) -> None:
+    """A missing folder, or a folder of episodes given as one episode, named as such."""
+    if not ep.is_dir():
+        raise InputError("no such episode folder" if not ep.exists() else
+                         "not a folder (give episode folders, or --left/--right for files)",
+                         file=ep, field="episodes")
+    if (ep / "xela_sensor1.csv").exists():
+        return
+    inner = sorted(p.name for p in ep.iterdir() if (p / "xela_sensor1.csv").is_file())
+    if inner:
+        shown = ", ".join(inner[:3]) + (", ..." if len(inner) > 3 else "")
+        raise InputError(f"holds no xela_sensor1.csv but {len(inner)} episode folder(s) "
+                         f"({shown}): give those, e.g. {ep}/*", file=ep, field="episodes")
+
+
 # ----------------------------------------------------------------- export csv
 def _configure_export_csv(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path)
@@ -122,8 +170,15 @@ def _configure_export_csv(p: argparse.ArgumentParser) -> None:
 def _run_export_csv(args: argparse.Namespace, out: Output) -> int:
     known = Dataset(args.dataset).objects()
     objects = parse_objects(args.objects, known=known, default=known, where=args.dataset)
+    ds = Dataset(args.dataset)
+    machine = [f"{o}/{tid}" for o in objects for tid in ds.trial_ids(o)
+               if any(not a.is_human for a in ds.annotations(o, tid))]
     n = export_csv(args.dataset, args.out, objects)
-    out.emit({"exported": n, "out": str(args.out)},
+    if machine:
+        out.info(f"not exported: the supervisor labels of {len(machine)} trial(s) "
+                 f"({', '.join(machine[:3])}{', ...' if len(machine) > 3 else ''}); the CSV "
+                 "layout carries the human annotation only")
+    out.emit({"exported": n, "out": str(args.out), "supervisor_labels_not_exported": machine},
              lambda c: c.print(f"exported {n} trial(s) to {args.out}"))
     return 0
 
@@ -165,6 +220,50 @@ def _run_info(args: argparse.Namespace, out: Output) -> int:
         console.print(table)
 
     out.emit(info, render)
+    return 0
+
+
+# ------------------------------------------------------------------- annotate
+def _configure_annotate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path)
+    p.add_argument("object", help="object name (as in 'graspstate dataset info')")
+    p.add_argument("trial_id", help="trial id")
+    p.add_argument("--t-grasp", type=float, required=True, metavar="SECONDS",
+                   help="t_grasp_s: first time the object is held with no gap (seconds from "
+                        "trial start; steps from here on are appropriate)")
+    p.add_argument("--t-deform", type=float, required=True, metavar="SECONDS",
+                   help="t_deform_s: first time visible deformation begins (steps from here "
+                        "on are excessive)")
+    p.add_argument("--author", required=True, help="who marked the times (a person's name)")
+
+
+def _run_annotate(args: argparse.Namespace, out: Output) -> int:
+    ds = Dataset(args.dataset)
+    _trial_dir_or_error(ds, args.object, args.trial_id)
+    if not args.author.strip():
+        raise InputError("must name who annotated", field="--author", value=args.author)
+    ann = Annotation(t_grasp_s=args.t_grasp, t_deform_s=args.t_deform, source=HUMAN,
+                     author=args.author)
+    duration = ds.load(args.object, args.trial_id).duration_s
+    try:
+        check_annotation_times(ann.t_grasp_s, ann.t_deform_s, duration,
+                               ds.trial_dir(args.object, args.trial_id))
+    except InputError as exc:  # name the options the user typed
+        option = {"annotation.t_grasp_s": "--t-grasp", "annotation.t_deform_s": "--t-deform"}
+        raise InputError(exc.reason, file=exc.file, field=option.get(exc.field, exc.field),
+                         value=exc.value) from None
+    ds.add_annotation(args.object, args.trial_id, ann)
+    trial = ds.load(args.object, args.trial_id)
+    states = trial_states(trial)
+    payload = {"dataset": str(args.dataset), "object": args.object,
+               "trial_id": args.trial_id, "annotation": ann.to_json(),
+               "annotations": len(trial.annotations), "human_annotations":
+               sum(a.is_human for a in trial.annotations),
+               "states": None if states is None else states.tolist()}
+    out.emit(payload, lambda c: c.print(
+        f"{args.object}/{args.trial_id}: human annotation by {args.author} "
+        f"(t_grasp {args.t_grasp:g} s, t_deform {args.t_deform:g} s) → states "
+        + "".join("SAE"[s] for s in payload["states"])))
     return 0
 
 

@@ -54,15 +54,18 @@ def _load_trials(args: argparse.Namespace, out: Output, *, require_all: bool
         labelled = [t for t in trials if t.active_annotation is not None]
         missing = [t.trial_id for t in trials if t.active_annotation is None]
         if missing and require_all:
-            raise InputError("every trial needs a label for this protocol (annotate or run "
-                             "'graspstate label')", file=ds.trial_dir(obj, missing[0]),
-                             field="annotations")
+            raise InputError(f"every trial needs a label for this protocol ({len(missing)} "
+                             f"of {len(trials)} have none): add a human one with 'graspstate "
+                             "annotate' or label the rest with 'graspstate label'",
+                             file=ds.trial_dir(obj, missing[0]), field="annotations")
         if missing:
             out.info(f"{obj}: skipping {len(missing)} unlabelled trial(s): "
                      f"{', '.join(missing)}")
         if not labelled:
-            raise InputError("object has no labelled trial to train on",
-                             file=args.dataset / obj, field="annotations")
+            raise InputError("object has no labelled trial to train on: add human "
+                             "annotations with 'graspstate annotate' (and label the rest "
+                             "with 'graspstate label')", file=args.dataset / obj,
+                             field="annotations")
         by_object[obj] = labelled
     return by_object
 
@@ -162,8 +165,11 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
             raise InputError("must be at least 2", field="--folds", value=args.folds)
         for obj, trials in by_object.items():
             if len(trials) < args.folds:
-                raise InputError(f"{args.folds}-fold CV needs at least {args.folds} trials",
-                                 file=args.dataset / obj, field="trials", value=len(trials))
+                hint = (f"give --folds {len(trials)} or fewer" if len(trials) >= 2
+                        else "annotate or label more trials")
+                raise InputError(f"{args.folds}-fold CV needs at least {args.folds} labelled "
+                                 f"trials ({hint})", file=args.dataset / obj, field="trials",
+                                 value=len(trials))
         result = ev.predictability(by_object, params, n_folds=args.folds, dtype=dtype,
                                    baselines=baselines)
         if baselines:

@@ -96,6 +96,16 @@ def _run_label(args: argparse.Namespace, out: Output) -> int:
     known = ds.objects()
     objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
     backend = make_cli_backend(args)
+    if not args.references:
+        for obj in objects:
+            humans = sum(any(a.is_human for a in ds.annotations(obj, tid))
+                         for tid in ds.trial_ids(obj))
+            if humans < args.shots:
+                raise InputError(
+                    f"object {obj!r} has {humans} human-annotated trial(s), fewer than the "
+                    f"references asked for: annotate some with 'graspstate annotate "
+                    f"{args.dataset} {obj} TRIAL_ID --t-grasp S --t-deform S --author NAME', "
+                    f"or give --shots {humans}", field="--shots", value=args.shots)
     total = sum(len(ds.trial_ids(o)) for o in objects)
     with out.progress(f"labelling with {backend.name}", total) as advance:
         summary = label_dataset(ds, backend, shots=args.shots, objects=objects,
