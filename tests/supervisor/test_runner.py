@@ -178,7 +178,8 @@ def test_a_trial_without_camera_is_labelled_under_its_own_prompt_version(
     bare = make_trial(tmp_path, "paper_cup", "bare_9", contact_step=2, deform_step=10,
                       seed=7, camera=False, annotate=False)
     ds.add_trials([bare])
-    label_dataset(ds, HeuristicBackend(), shots=2, objects=["paper_cup"])
+    summary = label_dataset(ds, HeuristicBackend(), shots=2, objects=["paper_cup"])
+    assert summary.prompt_version == f"{PROMPT_VERSION}, {PROMPT_VERSION}+no-camera"
     versions = {t.trial_id: prompt_version_of(t.annotations[-1])
                 for t in ds.trials("paper_cup") if t.human_annotation is None}
     assert versions == {"new_4": PROMPT_VERSION, "bare_9": PROMPT_VERSION + "+no-camera"}
@@ -193,5 +194,6 @@ def test_a_trial_without_camera_is_labelled_under_its_own_prompt_version(
     assert already_labelled(trial, SOURCE, PROMPT_VERSION + "+no-camera") is None
     summary = label_dataset(ds2, HeuristicBackend(), shots=0)
     assert (summary.targets, summary.labelled) == (1, 1)
+    assert summary.prompt_version == PROMPT_VERSION + "+no-camera"
     (trial,) = ds2.trials("paper_cup")
     assert prompt_version_of(trial.annotations[-1]) == PROMPT_VERSION + "+no-camera"

@@ -152,7 +152,7 @@ class RunSummary:
     backend: str
     model: str
     shots: int
-    prompt_version: str = PROMPT_VERSION
+    prompt_version: str = PROMPT_VERSION  # of the requests sent (", "-joined when they differ)
     targets: int = 0
     labelled: int = 0
     skipped: int = 0
@@ -270,6 +270,8 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                 req = LabelRequest(obj, video_ref(t.trial_id, comps[t.trial_id]), ref_parts)
                 jobs.append((t, req, [r.trial_id for r in refs]))
         summary.targets = len(jobs)
+        if jobs:  # the versions this run's requests carry (sg-2+no-camera for camera-less ones)
+            summary.prompt_version = ", ".join(sorted({req.prompt_version for _, req, _ in jobs}))
         pool = ThreadPoolExecutor(max_workers=concurrency)
         try:
             futures = {pool.submit(labeller.label, req): (t, req, ref_ids)
