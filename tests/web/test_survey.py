@@ -297,6 +297,23 @@ def test_serve_options_are_checked_by_the_parser(dataset, tmp_path, capsys):
     assert not (tmp_path / "s.sqlite").exists()
 
 
+def test_serve_on_a_busy_port_is_an_input_error_and_creates_no_database(dataset, tmp_path,
+                                                                          capsys):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        code = main(["survey", "serve", str(dataset.root), "--db", str(tmp_path / "s.sqlite"),
+                     "--port", str(port)])
+    assert code == 2
+    err = _error_line(capsys)
+    assert f"--port={port}" in err and "cannot listen on" in err
+    assert not (tmp_path / "s.sqlite").exists()
+    code = main(["survey", "serve", str(dataset.root), "--db", str(tmp_path / "s.sqlite"),
+                 "--host", "no-such-host.invalid"])
+    assert code == 2 and "--host='no-such-host.invalid'" in _error_line(capsys)
+
+
 def test_report_png_into_a_folder_is_an_input_error(tmp_path, capsys):
     db = tmp_path / "s.sqlite"
     record_submission(open_db(db), "ann", {("cup", "t1"): 1}, {("cup", "t1")})

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import socket
 from pathlib import Path
 
 from rich.console import Console
@@ -31,6 +32,23 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
                    help="seed of the per-page trial order (default 0)")
 
 
+def _check_bindable(host: str, port: int) -> None:
+    """InputError when ``host:port`` cannot be listened on (port in use, unknown host);
+    uvicorn would print its own message and exit 3 after the app was built."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise InputError(f"cannot resolve: {exc.strerror}", field="--host", value=host) from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+        try:
+            sock.bind(addr)
+        except OSError as exc:
+            raise InputError(f"cannot listen on {host}:{port}: {exc.strerror}",
+                             field="--port", value=port) from None
+
+
 def _port(text: str) -> int:
     """argparse type of ``--port``: 1..65535."""
     try:
@@ -47,6 +65,7 @@ def _run_serve(args: argparse.Namespace, out: Output) -> int:
 
     from graspstate.web.survey_app import create_app
 
+    _check_bindable(args.host, args.port)  # before the database is created or touched
     app = create_app(args.dataset, args.db, args.trials.split(",") if args.trials else None,
                      seed=args.seed)
     out.info(f"survey at http://{args.host}:{args.port}/ (Ctrl-C to stop)")
