@@ -143,3 +143,33 @@ def test_physics_ignores_reads_and_noise_follows_the_call_sequence() -> None:
         assert not np.array_equal(later_a, later_b)
     assert not all(np.array_equal(a, b) for a, b in zip(base["frames"][cut:],
                                                         extra["frames"][cut:], strict=True))
+
+
+def test_ground_truth_max_visible_deformation_is_the_maximum() -> None:
+    """``max_visible_deformation_mm`` is the deepest visible dent of the episode so far, not
+    the current one: after the grip is released the elastic part of the dent recovers."""
+    robot = SimRobot("sandwich", seed=3)
+    peak = 0.0
+    for k in range(1, 15):
+        robot.apply_force(0.1 * k)
+        for _ in range(10):
+            robot.sleep(0.1)
+            peak = max(peak, robot.mechanics.visible_deformation_mm)
+    robot.apply_force(0.1)
+    robot.sleep(3.0)
+    gt = robot.ground_truth()
+    now = robot.object_state().visible_deformation_mm
+    assert now < peak - 1.0                                   # the grip let go
+    assert gt["max_visible_deformation_mm"] == pytest.approx(peak, abs=1e-9)
+    assert gt["visible_deformation_mm"] == now
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_bad_sleep_is_refused(bad: float) -> None:
+    """A non-finite sleep is refused (``inf`` looped forever, NaN passed no time silently);
+    the clock and the physics stay where they were."""
+    robot = SimRobot("rice_ball", seed=0)
+    robot.sleep(0.5)
+    with pytest.raises(ValueError, match="sleep"):
+        robot.sleep(bad)
+    assert robot.now() == 0.5

@@ -220,6 +220,7 @@ class GripMechanics:
         self.t_grasp_s: float | None = None
         self.t_deform_s: float | None = None
         self.t_first_contact_s: float | None = None
+        self.max_visible_deformation_mm = 0.0  # deepest visible dent at any tick so far
 
     # -------------------------------------------------------------- geometry
     def face_x(self, side: int) -> float:
@@ -382,6 +383,8 @@ class GripMechanics:
                 1.0 - math.exp(-dt / obj.plastic_tau_s))
 
     def _update_ground_truth(self) -> None:
+        self.max_visible_deformation_mm = max(self.max_visible_deformation_mm,
+                                              self.visible_deformation_mm)
         if self.t_first_contact_s is None and (self.force_left_N > 0 or self.force_right_N > 0):
             self.t_first_contact_s = self.time_s
         if self.t_grasp_s is None and self.full_contact:

@@ -146,8 +146,12 @@ class SimRobot:
     def sleep(self, seconds: float) -> None:
         """Let simulated time pass. The physics ticks on a fixed grid of ``physics_dt_s``
         (state held between ticks), so the physics does not depend on when sensors are read
-        (their noise does: see the class doc)."""
-        target = self._time + max(0.0, float(seconds))
+        (their noise does: see the class doc). A negative ``seconds`` passes no time; a
+        non-finite one is refused (``ValueError``)."""
+        s = float(seconds)
+        if not math.isfinite(s):
+            raise ValueError(f"sleep needs a finite number of seconds, got {seconds!r}")
+        target = self._time + max(0.0, s)
         dt = self.physics_dt_s
         while (self._ticks + 1) * dt <= target + 1e-9:
             self._ticks += 1
@@ -202,7 +206,8 @@ class SimRobot:
             "mass_kg": self.object.mass_kg,
             "seed": self.seed,
             "visual_threshold_mm": self.object.visual_threshold_mm,
-            "max_visible_deformation_mm": m.visible_deformation_mm,
+            "max_visible_deformation_mm": m.max_visible_deformation_mm,
+            "visible_deformation_mm": m.visible_deformation_mm,
             "plastic_dent_mm": [m.left.plastic_mm, m.right.plastic_mm],
             "conditions": self.conditions.to_json(),
         }

@@ -154,7 +154,7 @@ def _ground_truth(trial: Trial, gt: dict[str, Any], steps: tuple[float, ...]) ->
         "friction": gt["friction"], "mass_kg": gt["mass_kg"], "seed": gt["seed"],
         "visual_threshold_mm": gt["visual_threshold_mm"],
         "gap_visible_mm": GAP_VISIBLE_MM,
-        "final_visible_deformation_mm": gt["max_visible_deformation_mm"],
+        "final_visible_deformation_mm": gt["visible_deformation_mm"],
         "plastic_dent_mm": gt["plastic_dent_mm"],
         "stiffness_factor": cond["stiffness_factor"], "temperature_C": cond["temperature_C"],
         "offset_x_mm": cond["offset_x_mm"], "tilt_deg": cond["tilt_deg"],
