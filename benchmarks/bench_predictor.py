@@ -82,7 +82,7 @@ def main() -> int:
     from graspstate.predictor.esn import EchoStateNetwork, connectivity_from_sparsity
     from graspstate.predictor.gsp import GraspStatePredictor, labelled_steps
     from graspstate.predictor.params import load_params
-    from graspstate.predictor.ridge import encode_states
+    from graspstate.predictor.ridge import decode_scores, encode_states
     from graspstate.sim import simulate_dataset
 
     params = load_params(None)
@@ -207,9 +207,21 @@ def main() -> int:
     rows.append(("14-step run (reservoir)", per_call_s(lambda: esn32.run(U32), calls // 10,
                                                        rounds),
                  per_call_s(lambda: rp_single.run(U), calls // 10, rounds)))
-    rows.append(("predict 14 steps", per_call_s(lambda: g32.predict(trials[3]), calls // 20,
-                                                rounds),
-                 per_call_s(lambda: rp_model.run(U), calls // 20, rounds)))
+    # features -> states on both sides: the raw step features of a held-out trial, scaled,
+    # run through reservoir and readout, decoded (the step features themselves, ~50 µs, are
+    # not timed: the peer never computes them)
+    raw_test = labelled_steps(trials[3])[0]
+    scaler32 = g32.scaler(obj)
+
+    def ours_predict() -> np.ndarray:
+        return decode_scores(g32.scores_from_features(obj, raw_test), "ordinal")
+
+    def rpy_predict() -> np.ndarray:
+        return decode_scores(rp_model.run(scaler32.transform(raw_test)), "ordinal")
+
+    assert np.array_equal(ours_predict(), g32.predict(trials[3]))
+    rows.append(("predict 14 steps", per_call_s(ours_predict, calls // 20, rounds),
+                 per_call_s(rpy_predict, calls // 20, rounds)))
 
     def refit() -> None:
         g32m.fit(obj, trials[:3])
@@ -345,8 +357,6 @@ def main() -> int:
                     x_a = g_a.esn_.run(g_a.scaler(o).transform(items[i].raw))
                     x_b = g_b.esn_.run(g_b.scaler(o).transform(items[i].raw))
                     worst = max(worst, float(np.max(np.abs(x_a - x_b))))
-                    from graspstate.predictor.ridge import decode_scores
-
                     if not np.array_equal(decode_scores(s_a, "ordinal"),
                                           decode_scores(s_b, "ordinal")):
                         same = False
