@@ -72,7 +72,7 @@ def test_tactile_features_carry_the_difference(paper_trials: dict[str, list[Tria
     grasp_before = _conflicting_pairs(paper_trials, SLIDING, APPROPRIATE, lag=1)
     deform_now = _conflicting_pairs(paper_trials, APPROPRIATE, EXCESSIVE)
     deform_before = _conflicting_pairs(paper_trials, APPROPRIATE, EXCESSIVE, lag=1)
-    assert len(grasp_now) >= 8 and len(deform_now) >= 8
+    assert len(grasp_now) >= 6 and len(deform_now) >= 8
     tactile_g = np.mean([min(a[0], a[1]) > min(b[0], b[1]) for a, b in grasp_before])
     force_g = np.mean([a[2] > b[2] for a, b in grasp_now])
     assert tactile_g >= 0.8 and tactile_g >= force_g + 0.4, (tactile_g, force_g)

@@ -173,3 +173,21 @@ def test_bad_sleep_is_refused(bad: float) -> None:
     with pytest.raises(ValueError, match="sleep"):
         robot.sleep(bad)
     assert robot.now() == 0.5
+
+
+def test_the_object_does_not_move_before_a_finger_touches_it():
+    # the table shift was solved at the quasi-static stroke (fingers deep in the object)
+    # before the free-closing limit: seed-0 paper cups slid 0.86-1.30 mm untouched
+    from graspstate.sim import trial_seed
+
+    robot = SimRobot("paper_cup", seed=trial_seed(0, "paper_cup", 0))
+    m = robot.mechanics
+    untouched = 0.0
+    robot.apply_force(0.1)
+    while m.force_left_N <= 0.0 and m.force_right_N <= 0.0:
+        x = m.object_x_mm
+        robot.sleep(0.01)
+        if m.force_left_N <= 0.0 and m.force_right_N <= 0.0:
+            untouched += abs(m.object_x_mm - x)
+        assert m.time_s < 5.0
+    assert untouched == 0.0

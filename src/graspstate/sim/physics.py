@@ -310,13 +310,15 @@ class GripMechanics:
         self.drive_N += (target - self.drive_N) * (1.0 - math.exp(-dt / DRIVE_TAU_S))
         prev_stroke = self.stroke_mm
         limit = obj.table_friction * obj.weight_N
-        stroke = self._solve_stroke(0.0)
+        # free closing (no finger touched last tick): the fingers travel at most this far, and
+        # the object is pushed only by what they reach, not by the quasi-static stroke
+        free = self.force_left_N <= 0.0 and self.force_right_N <= 0.0
+        reach = prev_stroke + CLOSING_SPEED_MM_S * dt if free else math.inf
+        stroke = min(self._solve_stroke(0.0), reach)
         shift = self._solve_shift(stroke, limit)
         if shift:
             self.object_x_mm += shift
-            stroke = self._solve_stroke(0.0)
-        if self.force_left_N <= 0.0 and self.force_right_N <= 0.0:
-            stroke = min(stroke, prev_stroke + CLOSING_SPEED_MM_S * dt)   # free closing
+            stroke = min(self._solve_stroke(0.0), reach)
         self.stroke_mm = stroke
         self.stroke_speed_mm_s = (stroke - prev_stroke) / dt
         fl, fr = self._forces(stroke, 0.0)
