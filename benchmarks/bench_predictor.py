@@ -335,9 +335,14 @@ def main() -> int:
             f"{o}: acc {r['accuracy']:.3f} IoU {r['iou_appropriate']:.3f}"
             for o, r in res["per_object"].items())
             + f"  | all: acc {res['all_objects']['accuracy']:.3f}")
-    better = max(preds, key=lambda e: (preds[e]["all_objects"]["accuracy"],
-                                       preds[e]["all_objects"]["iou_appropriate"]))
-    print(f"  better on this dataset: {better}")
+    def rank(e: str) -> tuple[float, float]:
+        return (preds[e]["all_objects"]["accuracy"], preds[e]["all_objects"]["iou_appropriate"])
+
+    better = max(preds, key=rank)
+    if all(rank(e) == rank(better) for e in preds):
+        print("  better on this dataset: neither (a tie in accuracy and IoU)")
+    else:
+        print(f"  better on this dataset: {better}")
 
     print("\nfloat32 vs float64 on every evaluation split (predictability + adaptability):")
     same = True
