@@ -134,7 +134,8 @@ def _configure_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--folds", type=int, default=4, help="predictability: folds per object")
     p.add_argument("--figure", type=Path, default=None,
                    help="adaptability: PNG of GT vs prediction, 1 vs 3 training trials "
-                        "(default gsp_adaptability.png)")
+                        "(1 vs n - 1 for an object with fewer than 4 trials; default "
+                        "gsp_adaptability.png in the current folder)")
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines")
 
 
