@@ -236,6 +236,7 @@ def test_control_options_of_the_other_mode_are_refused(tmp_path, capsys):
             ("--robot", ["--figure", "f.png"], "--figure='f.png'"),
             ("--robot", ["--trials", "2"], "--trials=2"),
             ("--robot", ["--trials", "0"], "--trials=0"),
+            ("--robot", ["--seed", "3"], "--seed=3"),
             ("--sim", ["--trial-id", "x"], "--trial-id='x'"),
             ("--sim", ["--xela-url", "ws://h:1"], "--xela-url='ws://h:1'"),
             ("--sim", ["--xela-sensors", "3,4"], "--xela-sensors='3,4'"),

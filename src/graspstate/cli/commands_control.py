@@ -37,10 +37,11 @@ def register(app: App) -> None:
 
 
 # -------------------------------------------------------------------- control
-def _common_closed_loop(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=seed_value, default=0,
+def _common_closed_loop(p: argparse.ArgumentParser, seed_default: int | None = 0) -> None:
+    # control takes None so that --seed given with --robot is an error (SIM_DEFAULTS fills 0)
+    p.add_argument("--seed", type=seed_value, default=seed_default,
                    help="seed of the fresh simulated trials (the simulator's fresh stream: "
-                        "never a dataset's trials)")
+                        "never a dataset's trials; default 0)")
     p.add_argument("--model", type=Path, help="a saved GSP folder (instead of training)")
     p.add_argument("--params", type=Path,
                    help="GSP hyperparameter file when training (default: the paper's)")
@@ -58,7 +59,7 @@ def _common_closed_loop(p: argparse.ArgumentParser) -> None:
 ROBOT_DEFAULTS: dict[str, Any] = {"xela_url": "ws://127.0.0.1:5000", "xela_sensors": "1,2",
                                   "step_duration": 1.0, "samples_per_step": 10,
                                   "trial_id": None}
-SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None}
+SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None, "seed": 0}
 
 
 def _configure_control(p: argparse.ArgumentParser) -> None:
@@ -87,7 +88,7 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
                    help=f"--sim: closed-loop trials per object (default {SIM_DEFAULTS['trials']})")
     p.add_argument("--dataset", type=Path,
                    help="train each object's readout on this dataset's labelled trials")
-    _common_closed_loop(p)
+    _common_closed_loop(p, seed_default=None)
 
 
 def _configure_stability(p: argparse.ArgumentParser) -> None:
