@@ -365,6 +365,9 @@ def test_import_xela_mistakes_name_the_options_to_use(tmp_path, capsys):
         assert main([*common, *argv]) == 2, argv
         err = _one_error_line(capsys)
         assert all(s in err for s in shown), err
+    assert main(["import", "xela", "--object", "rice ball", "--dataset", str(ds),
+                 str(root / "ep_a"), "--commanded-ramp"]) == 2
+    assert "--object='rice ball'" in _one_error_line(capsys)
     assert not ds.exists()
     assert main([*common, str(root / "ep_a"), str(root / "ep_b"), "--commanded-ramp",
                  "--json"]) == 0

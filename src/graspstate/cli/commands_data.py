@@ -16,6 +16,7 @@ from graspstate.data.trial import (
     HUMAN,
     Annotation,
     check_annotation_times,
+    check_name,
 )
 from graspstate.data.xela import read_episode_rate, xela_trial
 from graspstate.errors import InputError
@@ -91,6 +92,7 @@ def _configure_import_xela(p: argparse.ArgumentParser) -> None:
 
 
 def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
+    check_name(args.object, None, "--object")  # before any log is read
     steps = DEFAULT_FORCE_STEPS_N
     if args.force_steps:
         try:
