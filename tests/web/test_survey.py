@@ -78,7 +78,13 @@ def test_participants_rate_videos_and_the_tally_is_right(server, tmp_path, capsy
         page = resp.read().decode()
     assert page.count("<video") == 4 and "no_video" not in page
     with urllib.request.urlopen(server + "/video/rice_ball/trial_01", timeout=5) as resp:
-        assert resp.headers["content-type"] == "video/mp4" and len(resp.read()) > 100
+        assert resp.headers["content-type"] == "video/mp4"
+        body = resp.read()
+        assert len(body) > 100
+    head = urllib.request.Request(server + "/video/rice_ball/trial_01", method="HEAD")
+    with urllib.request.urlopen(head, timeout=5) as resp:  # was 405
+        assert resp.status == 200 and resp.read() == b""
+        assert int(resp.headers["content-length"]) == len(body)
     keys = ["rice_ball/trial_01", "rice_ball/trial_02", "sandwich/trial_01",
             "sandwich/trial_02"]
     for person, ratings in (("p1", [1, 1, 1, 2]), ("p2", [1, 0, 1, 2]), ("p3", [1, 1, 1, 1])):

@@ -68,7 +68,7 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
         order = [trials[i] for i in rng.permutation(len(trials))]
         return _page(order)
 
-    @app.get("/video/{obj}/{trial_id}")
+    @app.api_route("/video/{obj}/{trial_id}", methods=["GET", "HEAD"])  # HEAD: size probes
     def video(obj: str, trial_id: str) -> FileResponse:
         if (obj, trial_id) not in allowed:
             raise HTTPException(404, "no such trial in this survey")
