@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from graspstate.control.force_adjuster import (
+    ACTUATOR_FAULT,
     EXCESSIVE_BEFORE_APPROPRIATE,
     EXCESSIVE_NEXT,
     FORCE_STUCK,
@@ -319,3 +320,29 @@ def test_non_finite_force_before_a_timeout_is_not_recorded() -> None:
     _assert_safe_stop(obj, res, SENSOR_TIMEOUT)
     assert res.trial is not None and res.trial.n_samples == 6
     assert np.all(np.isfinite(res.trial.force_N))
+
+
+class FailsAfterSending:
+    """The SDK sends the goal, then raises (an action timeout with sync=True, say)."""
+
+    def __init__(self, inner: SpringObject, fail_at: int) -> None:
+        self.inner, self.fail_at, self.calls = inner, fail_at, 0
+
+    def apply_force(self, newtons: float) -> None:
+        self.calls += 1
+        self.inner.apply_force(newtons)
+        if self.calls == self.fail_at:
+            raise TimeoutError("Timed out waiting for the gripper action")
+
+    def read_force(self) -> float:
+        return self.inner.read_force()
+
+
+def test_a_command_that_raised_after_sending_counts_in_max_commanded() -> None:
+    obj = SpringObject()
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    res = _run(obj, pred, gripper=FailsAfterSending(obj, fail_at=4))
+    assert res.stop_reason == ACTUATOR_FAULT and "Timed out" in res.detail
+    assert obj.commanded[-1] == pytest.approx(0.4)            # the gripper got it
+    assert res.max_commanded_N == pytest.approx(0.4)          # was 0.3: understated
+    assert res.chosen_force_N == pytest.approx(0.3) and res.commands_N[-1] == pytest.approx(0.3)

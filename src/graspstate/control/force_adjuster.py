@@ -220,7 +220,8 @@ class ForceAdjuster:
             reason, detail = INTERRUPTED, "interrupted by the user; holding the last command"
         chosen = run.commands[-1] if run.commands else None
         result = ControlResult(object=object_name, chosen_force_N=chosen,
-                               max_commanded_N=max(run.commands, default=0.0),
+                               max_commanded_N=max(run.attempted_max,
+                                                   max(run.commands, default=0.0)),
                                stop_reason=reason, detail=detail, steps=run.steps,
                                trial=None, commands_N=list(run.commands),
                                clock_start_s=float(run.t0))
@@ -249,6 +250,7 @@ class _Run:
         self.frame_times: list[float] = []
         self.steps: list[StepRecord] = []
         self.commands: list[float] = []
+        self.attempted_max = 0.0
         self.baseline: np.ndarray | None = None
         self.settled_force: list[float] = []
         self.next_frame_t = 0.0
@@ -259,6 +261,9 @@ class _Run:
         if not (math.isfinite(force) and 0 <= force <= self.cfg.max_force_N + 1e-9):
             raise ActuatorFault(f"refusing to command {force!r} N (maximum "
                                 f"{self.cfg.max_force_N:g} N)")
+        # sent before the SDK answers: a command that then raises may still have reached the
+        # gripper, so max_commanded_N counts it (commands/chosen keep acknowledged ones only)
+        self.attempted_max = max(self.attempted_max, force)
         self.gripper.apply_force(force)
         self.commands.append(force)
 
