@@ -336,3 +336,121 @@ def test_camera_without_frames_in_a_ramp_is_an_error(tmp_path: Path) -> None:
                                          r"1700000002\.500 s on the bag clock; its 40 frames "
                                          r"span 1700000000\.002\.\.1700000000\.977 s\)"):
         read_rosbag(bag, _topics(camera=CAM), camera_dir=tmp_path / "out")
+
+
+# ------------------------------------------------- what a lab's own bags hold
+def test_a_topic_with_two_publishers_is_read_whole(tmp_path: Path) -> None:
+    # ROS 1 records one connection per publisher: here the ramp node publishes steps 0-1
+    # and a second node (e.g. `rostopic pub`) steps 2-3 on the same /force_step
+    bag = tmp_path / "two_pub.bag"
+    w = BagWriter(bag)
+    second = w.w.add_connection("/force_step", "std_msgs/msg/Int32", typestore=w.ts,
+                                callerid="/teleop")
+    t = T0
+    for k in range(4):
+        msg = w.ts.serialize_ros1(w.T["std_msgs/msg/Int32"](data=k), "std_msgs/msg/Int32")
+        w.w.write(w.c_step if k < 2 else second, t - 5_000_000, msg)
+        for _ in range(PER_STEP):
+            w.force(t - 1_000_000, 0.1 * (k + 1))
+            w.tactile(t, 37000 + 300 * k)
+            t += DT
+    w.close()
+    (trial,) = read_rosbag(bag, _topics(final_step_max_duration=None,
+                                        release_force_fraction=None))
+    assert trial.n_steps == 4 and trial.n_samples == 4 * PER_STEP
+    np.testing.assert_allclose(raw_step_features(trial)[:, 2], [0.1, 0.2, 0.3, 0.4])
+
+
+def test_a_non_ascii_bag_name_gives_a_valid_trial_id(tmp_path: Path) -> None:
+    bag = tmp_path / "essai_café.bag"
+    w = BagWriter(bag)
+    w.idle(w.ramp(T0), 5)
+    w.close()
+    (trial,) = read_rosbag(bag, _topics())
+    assert trial.trial_id == "essai_caf_"
+
+
+def test_a_topic_without_messages_is_named(tmp_path: Path) -> None:
+    bag = tmp_path / "silent.bag"
+    w = BagWriter(bag)
+    t = T0
+    for k in range(3):  # the force node was not running: its topic is there, empty
+        w.marker(t - 5_000_000, k)
+        for _ in range(PER_STEP):
+            w.tactile(t, 37000)
+            t += DT
+    w.close()
+    with pytest.raises(InputError, match=r"silent\.bag: force\.topic='/grip_force': no "
+                                         r"messages"):
+        read_rosbag(bag, _topics())
+
+
+def test_the_camera_is_read_only_within_each_ramp(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    # a session of several ramps: each ramp's video must not re-read the whole camera topic
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "session.bag"
+    w = BagWriter(bag, camera=True)
+    t = T0
+    for _ in range(4):
+        t = w.idle(w.ramp(t, camera_offset_ns=0), 10) + DT
+    w.close()
+    images = []
+    deserialize = AnyReader.deserialize
+
+    def counting(self: Any, raw: bytes, typename: str) -> Any:
+        if typename.endswith("Image"):
+            images.append(typename)
+        return deserialize(self, raw, typename)
+
+    monkeypatch.setattr(AnyReader, "deserialize", counting)
+    for clock in ("bag", "header"):
+        images.clear()
+        trials = read_rosbag(bag, _topics(camera=CAM, time=clock), camera_dir=tmp_path / clock)
+        assert [read_frame_times(tr.camera_path).size for tr in trials] == [4 * PER_STEP - 1] * 4
+        # 160 frames: read once per ramp window (+ once for the header clock check)
+        assert len(images) <= 160 * (2 if clock == "header" else 1)
+
+
+def test_a_typo_in_the_topics_file_is_refused() -> None:
+    with pytest.raises(InputError, match=r"tactile\.left_sesnor: unknown field"):
+        _topics(tactile={"topic": "/xServTopic", "left_sesnor": 3})
+    with pytest.raises(InputError, match=r"final_step_max_duraton: unknown field"):
+        _topics(final_step_max_duraton=None)
+    with pytest.raises(InputError, match=r"force\.abs='false': must be true or false"):
+        _topics(force={"topic": "/grip_force", "abs": "false"})
+
+
+def test_an_integer_marker_beyond_the_ladder_is_named(tmp_path: Path) -> None:
+    # a controller counting steps from 1 reaches 14 on a 14-rung ladder
+    bag = tmp_path / "one_based.bag"
+    w = BagWriter(bag)
+    t = T0
+    for k in (12, 13, 14):
+        w.marker(t - 5_000_000, k)
+        for _ in range(PER_STEP):
+            w.force(t - 1_000_000, 0.1 * k)
+            w.tactile(t, 37000)
+            t += DT
+    w.close()
+    with pytest.raises(InputError, match=r"one_based\.bag: steps\.data=14: .*/force_step.*"
+                                         r"0\.\.13"):
+        read_rosbag(bag, _topics())
+
+
+def test_a_step_without_samples_is_named(tmp_path: Path) -> None:
+    # the marker for step 2 is followed by step 3's before XELA published a sample
+    bag = tmp_path / "short.bag"
+    w = BagWriter(bag)
+    t = T0
+    for k in range(4):
+        w.marker(t - 5_000_000, k)
+        for _ in range(0 if k == 2 else PER_STEP):
+            w.force(t - 1_000_000, 0.1 * (k + 1))
+            w.tactile(t, 37000)
+            t += DT
+    w.close()
+    with pytest.raises(InputError, match=r"short\.bag: steps\.topic='/force_step': no tactile "
+                                         r"sample under step 2 .*1700000000\.500 s"):
+        read_rosbag(bag, _topics())

@@ -14,6 +14,9 @@ A topics file (JSON) says which topic carries what::
      "release_force_fraction": 0.5,                    # optional, see below; null = off
      "header_offset_tolerance_s": 0.2}                 # optional, see below
 
+Any other key, at the top or in a section, is refused (a misspelt key would be ignored).
+A topic recorded from several publishers (ROS 1 stores one connection each) is read whole.
+
 - ``tactile``: ``xela_server_ros/SensStream`` (ROS 1) or ``xela_server_ros2/msg/SensStream``
   (ROS 2), the message XELA's ROS node publishes on ``/xServTopic``: ``SensorFull[] sensors``,
   each with ``uint8 sensor_pos`` and ``Taxel[] taxels`` (``uint16 x, y, z`` raw counts, taxel
@@ -30,8 +33,11 @@ A topics file (JSON) says which topic carries what::
   negative index, or a commanded force more than half a step below the first force step or
   above the last (e.g. the 0 N release command after a ramp) -- means "no step": it ends
   the current ramp, and tactile samples until the next marker on the ladder are dropped. A
-  commanded force between two rungs but near neither is an error. A marker lower than the
-  previous one starts a new trial, so one bag may hold several ramps.
+  commanded force between two rungs but near neither is an error, and so is an integer index
+  past the last force step (indices count from 0). A marker lower than the previous one
+  starts a new trial, so one bag may hold several ramps; one higher by more than one step
+  (a step without a tactile sample: a lost marker, or a step shorter than the tactile
+  period) is an error naming the step.
 - ``camera``: ``sensor_msgs/Image`` (``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``, ``mono8``) or
   ``sensor_msgs/CompressedImage`` (JPEG or PNG), written to the trial's ``camera.mp4``. A
   configured camera topic with no frame inside a ramp is an error (leave ``camera`` out to
@@ -125,6 +131,13 @@ WRENCH_TYPES = {"geometry_msgs/msg/WrenchStamped"}
 IMAGE_TYPES = {"sensor_msgs/msg/Image"}
 COMPRESSED_TYPES = {"sensor_msgs/msg/CompressedImage"}
 XELA_TYPES = {f"{pkg}/msg/SensStream" for pkg in XELA_PACKAGES}
+#: The keys a topics file may hold, at the top and in each section (a typo is refused).
+TOPICS_KEYS = {"format_version", "object", "trial_id", "tactile", "force", "steps", "camera",
+               "force_steps_N", "time", "final_step_max_duration", "release_force_fraction",
+               "header_offset_tolerance_s"}
+SECTION_KEYS = {"tactile": {"topic", "left_sensor", "right_sensor"},
+                "force": {"topic", "field", "scale", "abs"}, "steps": {"topic"},
+                "camera": {"topic"}}
 
 
 @dataclass(frozen=True)
@@ -152,6 +165,9 @@ class TopicMap:
     def from_json(cls, doc: Any, *, file: str | Path | None = None) -> TopicMap:
         if not isinstance(doc, dict):
             raise InputError("the topics file must hold a JSON object", file=file)
+        unknown = sorted(set(doc) - TOPICS_KEYS)
+        if unknown:
+            raise InputError("unknown field", file=file, field=unknown[0])
         version = doc.get("format_version", TOPICS_FORMAT_VERSION)
         if version != TOPICS_FORMAT_VERSION:
             raise InputError(f"this graspstate reads format_version {TOPICS_FORMAT_VERSION}",
@@ -169,6 +185,9 @@ class TopicMap:
                     or not value["topic"]:
                 raise InputError("needs a 'topic' string", file=file, field=f"{name}.topic",
                                  value=value, has_value=True)
+            unknown = sorted(set(value) - SECTION_KEYS[name])
+            if unknown:
+                raise InputError("unknown field", file=file, field=f"{name}.{unknown[0]}")
             return value
 
         tactile = section("tactile", True)
@@ -196,6 +215,10 @@ class TopicMap:
                 or not math.isfinite(scale) or scale == 0:
             raise InputError("must be a finite non-zero number", file=file,
                              field="force.scale", value=scale, has_value=True)
+        force_abs = force.get("abs", False)
+        if not isinstance(force_abs, bool):
+            raise InputError("must be true or false", file=file, field="force.abs",
+                             value=force_abs, has_value=True)
         steps_n = doc.get("force_steps_N", list(DEFAULT_FORCE_STEPS_N))
         if not isinstance(steps_n, list) or not steps_n or not all(
                 isinstance(f, int | float) and not isinstance(f, bool) for f in steps_n):
@@ -229,7 +252,7 @@ class TopicMap:
         assert tolerance is not None
         return cls(tactile_topic=tactile["topic"], left_sensor=sensors[0],
                    right_sensor=sensors[1], force_topic=force["topic"], force_field=force_field,
-                   force_scale=float(scale), force_abs=bool(force.get("abs", False)),
+                   force_scale=float(scale), force_abs=force_abs,
                    steps_topic=steps["topic"],
                    camera_topic=camera["topic"] if camera else None,
                    force_steps_N=tuple(float(f) for f in steps_n), time_source=time_source,
@@ -327,6 +350,10 @@ def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where:
     """The force-step index of a marker, or None for a marker off the ladder ("no step")."""
     if msgtype in INT_TYPES:
         k = int(msg.data)
+        if k >= len(force_steps_N):
+            raise InputError(f"step index on {topic} is beyond force_steps_N (step indices "
+                             f"0..{len(force_steps_N) - 1}, counted from 0)", file=where,
+                             field="steps.data", value=k)
         return k if k >= 0 else None
     if msgtype in FLOAT_TYPES:
         value = float(msg.data)
@@ -425,7 +452,9 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
                          file=bag) from exc
     try:
         _register_bag_types(reader)
-        conns = {c.topic: c for c in reader.connections}
+        conns: dict[str, list[Any]] = {}  # ROS 1 records one connection per publisher
+        for c in reader.connections:
+            conns.setdefault(c.topic, []).append(c)
         needed = {"tactile": topics.tactile_topic, "force": topics.force_topic,
                   "steps": topics.steps_topic}
         if topics.camera_topic:
@@ -434,18 +463,19 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
             if topic not in conns:
                 raise InputError(f"topic not in the bag (topics: {sorted(conns)[:12]})",
                                  file=bag, field=f"{role}.topic", value=topic)
-        tac_type = _norm_type(conns[topics.tactile_topic].msgtype)
-        if tac_type not in XELA_TYPES:
-            raise InputError("tactile must be xela_server_ros/SensStream", file=bag,
-                             field="tactile.msgtype", value=conns[topics.tactile_topic].msgtype)
+        for c in conns[topics.tactile_topic]:
+            if _norm_type(c.msgtype) not in XELA_TYPES:
+                raise InputError("tactile must be xela_server_ros/SensStream", file=bag,
+                                 field="tactile.msgtype", value=c.msgtype)
         segments = _scan(reader, conns, topics, where)
         if not segments:
             raise InputError("no tactile sample after both a force reading and a step marker",
                              file=bag, field="tactile.topic", value=topics.tactile_topic)
+        offsets = (0, 0)  # least and greatest camera header.stamp - receive time
         if topics.camera_topic and topics.time_source == "header":
             # the stamps' clock is checked before any video is written; on bag time the
             # frame times are needed only to explain a ramp without frames
-            _camera_times(reader, conns[topics.camera_topic], topics, where)
+            _, offsets = _camera_times(reader, conns[topics.camera_topic], topics, where)
         trials = []
         cam_root = Path(camera_dir) if camera_dir is not None else Path(
             tempfile.mkdtemp(prefix="graspstate-rosbag-"))
@@ -454,9 +484,11 @@ def read_rosbag(bag: str | Path, topics: TopicMap, *, object_name: str | None = 
             camera_path = None
             if topics.camera_topic:
                 camera_path = _write_segment_video(reader, conns[topics.camera_topic], seg,
-                                                   topics, cam_root / f"{obj}-{tid}.mp4", where)
+                                                   topics, cam_root / f"{obj}-{tid}.mp4", where,
+                                                   offsets)
                 if camera_path is None:
-                    frame_ns = _camera_times(reader, conns[topics.camera_topic], topics, where)
+                    frame_ns, _ = _camera_times(reader, conns[topics.camera_topic], topics,
+                                                where)
                     span = (f"its {frame_ns.size} frames span {frame_ns[0] / 1e9:.3f}.."
                             f"{frame_ns[-1] / 1e9:.3f} s" if frame_ns.size
                             else "it has no messages")
@@ -491,13 +523,13 @@ def _norm_type(msgtype: str) -> str:
     return f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else msgtype
 
 
-def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> list[_Segment]:
+def _scan(reader: Any, conns: dict[str, list[Any]], topics: TopicMap, where: str
+          ) -> list[_Segment]:
     """Read the three streams, then give each tactile sample the newest force and step
     marker at or before its time (on the chosen clock), cut ramps where the step drops or an
     off-ladder marker arrives, and end each ramp's last step (see the module docstring)."""
-    wanted = [conns[topics.tactile_topic], conns[topics.force_topic], conns[topics.steps_topic]]
-    force_type = _norm_type(conns[topics.force_topic].msgtype)
-    step_type = _norm_type(conns[topics.steps_topic].msgtype)
+    wanted = [c for topic in (topics.tactile_topic, topics.force_topic, topics.steps_topic)
+              for c in conns[topic]]
     forces: list[tuple[int, float]] = []
     markers: list[tuple[int, int | None]] = []
     samples: list[tuple[int, np.ndarray]] = []
@@ -508,20 +540,26 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
         if offset is not None:
             offsets.setdefault(conn.topic, []).append(offset)
         if conn.topic == topics.force_topic:
-            value = force_value(msg, force_type, topics.force_field, where=where)
+            value = force_value(msg, _norm_type(conn.msgtype), topics.force_field,
+                                where=where)
             value *= topics.force_scale
             forces.append((t_ns, abs(value) if topics.force_abs else value))
         elif conn.topic == topics.steps_topic:
-            markers.append((t_ns, step_index(msg, step_type, topics.force_steps_N,
-                                             where=where, topic=conn.topic)))
+            markers.append((t_ns, step_index(msg, _norm_type(conn.msgtype),
+                                             topics.force_steps_N, where=where,
+                                             topic=conn.topic)))
         else:
             samples.append((t_ns, xela_fingertips(msg, topics.left_sensor, topics.right_sensor,
                                                   where=where)))
     for role, topic in (("tactile", topics.tactile_topic), ("force", topics.force_topic),
                         ("steps", topics.steps_topic)):
         _check_header_offset(offsets.get(topic, []), topic, role, topics, where)
-    if not forces or not markers or not samples:
-        return []
+    for role, topic, got in (("tactile", topics.tactile_topic, samples),
+                             ("force", topics.force_topic, forces),
+                             ("steps", topics.steps_topic, markers)):
+        if not got:
+            raise InputError("no messages on this topic in the bag", file=where,
+                             field=f"{role}.topic", value=topic)
     forces.sort(key=lambda e: e[0])
     markers.sort(key=lambda e: e[0])
     samples.sort(key=lambda e: e[0])
@@ -555,6 +593,15 @@ def _scan(reader: Any, conns: dict[str, Any], topics: TopicMap, where: str) -> l
             current = _Segment(t_ns, t_ns, [], [], [], [])
         if current.times_ns and t_ns <= current.times_ns[-1]:
             continue  # a repeated stamp: keep time strictly increasing
+        if current.steps and step > current.steps[-1] + 1:
+            missing = current.steps[-1] + 1
+            raise InputError(
+                f"no tactile sample under step {missing} "
+                f"({topics.force_steps_N[missing]:g} N): the ramp goes from step "
+                f"{current.steps[-1]} to step {step} at {t_ns / 1e9:.3f} s on the "
+                f"{topics.time_source} clock (a marker lost, or a step shorter than the "
+                "tactile period); a trial's steps follow one another",
+                file=where, field="steps.topic", value=topics.steps_topic)
         current.times_ns.append(t_ns)
         current.forces.append(forces[int(fi[j])][1])
         current.steps.append(step)
@@ -639,11 +686,13 @@ def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
     return trial.validate(f"{bag}#{tid}")
 
 
-def _camera_times(reader: Any, conn: Any, topics: TopicMap, where: str) -> np.ndarray:
-    """Sorted frame times (ns, on the chosen clock); checks the header offset."""
+def _camera_times(reader: Any, conns: list[Any], topics: TopicMap, where: str
+                  ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Sorted frame times (ns, on the chosen clock) and the least and greatest header.stamp
+    minus receive time (0 for frames without a stamp); checks the header offset."""
     times: list[int] = []
     offsets: list[int] = []
-    for c, bag_ns, raw in reader.messages(connections=[conn]):
+    for c, bag_ns, raw in reader.messages(connections=conns):
         if topics.time_source == "header":
             t_ns, offset = _stamp_ns(reader.deserialize(raw, c.msgtype), bag_ns, "header")
             if offset is not None:
@@ -651,17 +700,24 @@ def _camera_times(reader: Any, conn: Any, topics: TopicMap, where: str) -> np.nd
         else:
             t_ns = int(bag_ns)
         times.append(t_ns)
-    _check_header_offset(offsets, conn.topic, "camera", topics, where)
-    return np.sort(np.asarray(times, dtype=np.int64))
+    _check_header_offset(offsets, conns[0].topic, "camera", topics, where)
+    spread = (min(offsets, default=0), max(offsets, default=0))
+    if len(offsets) < len(times):
+        spread = (min(spread[0], 0), max(spread[1], 0))
+    return np.sort(np.asarray(times, dtype=np.int64)), spread
 
 
-def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap, path: Path,
-                         where: str) -> Path | None:
-    msgtype = _norm_type(conn.msgtype)
+def _write_segment_video(reader: Any, conns: list[Any], seg: _Segment, topics: TopicMap,
+                         path: Path, where: str, offsets: tuple[int, int]) -> Path | None:
+    """The segment's frames as an MP4, or None without any. Only the frames received in
+    the segment, widened by ``offsets`` (the camera's header.stamp - receive time range), are
+    read: a bag of many ramps is not read again in full for each."""
 
     def frames() -> Iterator[tuple[float, np.ndarray]]:
         last_ms = -1
-        for c, bag_ns, raw in reader.messages(connections=[conn]):
+        for c, bag_ns, raw in reader.messages(connections=conns,
+                                              start=max(0, seg.start_ns - offsets[1]),
+                                              stop=seg.end_ns - offsets[0] + 1):
             msg = reader.deserialize(raw, c.msgtype)
             t_ns, _ = _stamp_ns(msg, bag_ns, topics.time_source)
             if t_ns < seg.start_ns or t_ns > seg.end_ns:
@@ -670,7 +726,7 @@ def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap
             if ms <= last_ms:
                 continue
             last_ms = ms
-            yield ms / 1000.0, decode_image(msg, msgtype, where=where)
+            yield ms / 1000.0, decode_image(msg, _norm_type(c.msgtype), where=where)
 
     times: deque[float] = deque()
 
@@ -694,7 +750,8 @@ def _write_segment_video(reader: Any, conn: Any, seg: _Segment, topics: TopicMap
 
 def _safe_id(path: Path) -> str:
     stem = path.name.split(".")[0] if path.is_file() else path.name
-    cleaned = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in stem).lstrip("._-")
+    cleaned = "".join(ch if (ch.isascii() and ch.isalnum()) or ch in "._-" else "_"
+                      for ch in stem).lstrip("._-")
     return (cleaned or "bag")[:128]
 
 
