@@ -398,3 +398,86 @@ def test_the_survey_on_postgresql(dataset, postgres_url, capsys):
         with admin.begin() as conn:
             conn.execute(sqlalchemy.text(f"DROP SCHEMA {schema} CASCADE"))
         admin.dispose()
+
+
+@pytest.mark.parametrize("state", [True, "1", 1.0])
+def test_a_state_that_is_not_a_json_integer_is_refused(server, state):
+    """Lax parsing stored ``true`` / ``"1"`` / ``1.0`` as 1 (appropriate) and counted it."""
+    answers = {**dict.fromkeys(KEYS, 1), KEYS[0]: state}
+    with pytest.raises(urllib.error.HTTPError) as exc:
+        _post(server + "/api/submit", {"participant": "carol", "answers": answers})
+    assert exc.value.code == 422 and KEYS[0] in exc.value.read().decode()
+    assert _results(server)["participants"] == 0
+
+
+_NODE_HARNESS = r"""
+const script = require('fs').readFileSync(0, 'utf8');
+const [status, payload] = JSON.parse(process.argv[1]);
+const done = {textContent: ''}; const button = {disabled: false}; let handler;
+const form = {querySelector: () => button};
+global.document = {getElementById: (id) => id === 'f'
+  ? {addEventListener: (_, h) => { handler = h; }} : done};
+global.FormData = class { entries() { return [['participant', 'alice'], ['a/b', '1']]; }
+                          get() { return 'alice'; } };
+global.fetch = async () => ({ok: status < 300, status, statusText: 'status ' + status,
+  json: async () => payload, text: async () => JSON.stringify(payload)});
+eval(script);
+handler({preventDefault() {}, target: form}).then(() => {
+  console.log(JSON.stringify({text: done.textContent, disabled: button.disabled}));
+});
+"""
+
+
+def _page_script_outcome(page: str, status: int, payload) -> dict:
+    import shutil
+    import subprocess
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed")
+    script = page.split("<script>", 1)[1].split("</script>", 1)[0]
+    run = subprocess.run([node, "-e", _NODE_HARNESS, json.dumps([status, payload])],
+                         input=script, capture_output=True, text=True, timeout=30, check=True)
+    return json.loads(run.stdout)
+
+
+@pytest.mark.parametrize(("status", "payload", "shown"), [
+    (409, {"detail": "participant='alice': has already submitted"},
+     "Not saved: participant='alice': has already submitted"),
+    (422, {"detail": [{"loc": ["body", "answers", "a/b"], "msg": "Input should be a valid "
+                       "integer"}]}, "Not saved: answers a/b: Input should be a valid integer"),
+])
+def test_the_page_shows_a_refusal_as_its_message_not_raw_json(server, status, payload, shown):
+    with urllib.request.urlopen(server + "/", timeout=5) as resp:
+        page = resp.read().decode()
+    outcome = _page_script_outcome(page, status, payload)
+    assert outcome == {"text": shown, "disabled": False}
+
+
+def test_the_page_thanks_and_disables_submit_after_saving(server):
+    with urllib.request.urlopen(server + "/", timeout=5) as resp:
+        page = resp.read().decode()
+    assert "Video 1 of 4" in page and "Video 4 of 4" in page
+    outcome = _page_script_outcome(page, 200, {"participant_id": 1, "answers": 4})
+    assert outcome["text"].startswith("Thank you") and outcome["disabled"] is True
+
+
+def test_the_chart_keeps_its_legend_off_the_bars_and_counts_whole_people():
+    import matplotlib.pyplot as plt
+
+    from graspstate.web.survey_figure import survey_figure
+
+    trials = [{"object": "rice_ball", "trial_id": f"t{i}",
+               "counts": {"sliding": 0, "appropriate": 4 - (i == 0), "excessive": i == 0}}
+              for i in range(9)]  # every bar at full height, as when all rate every trial
+    fig = survey_figure({"participants": 4, "trials": trials})
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        legend = ax.get_legend().get_window_extent()
+        assert not legend.overlaps(ax.get_window_extent())  # was drawn over the last bars
+        assert fig.get_window_extent().contains(legend.x1 - 1, legend.y0 + 1)  # not cut off
+        ticks = [t for t in ax.get_yticks() if ax.get_ylim()[0] <= t <= ax.get_ylim()[1]]
+        assert ticks and all(float(t).is_integer() for t in ticks)  # was 0.5, 1.5, ...
+    finally:
+        plt.close(fig)

@@ -22,11 +22,16 @@ def register(app: App) -> None:
 
 
 def _configure_serve(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", type=Path)
-    p.add_argument("--db", required=True, help="SQLite file or SQLAlchemy URL for the answers")
+    p.add_argument("dataset", type=Path,
+                   help="dataset whose trials' camera videos are rated (e.g. the --runs of "
+                        "evaluate stability --camera)")
+    p.add_argument("--db", required=True, help="SQLite file or SQLAlchemy URL for the answers "
+                   "(created if missing; one database is one survey)")
     p.add_argument("--trials", help="comma-separated object or object/trial_id "
                    "(default: every trial with a camera video)")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 "
+                        "for participants on other machines)")
     p.add_argument("--port", type=_port, default=8000, help="TCP port (default 8000)")
     p.add_argument("--seed", type=seed_value, default=0,
                    help="seed of the per-page trial order (default 0)")

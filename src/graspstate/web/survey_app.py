@@ -3,8 +3,9 @@
 Routes: ``GET /`` the questionnaire (trial order shuffled per page load, so order does not
 bias the answers), ``GET /video/{object}/{trial_id}`` the trial's camera video,
 ``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``
-answering every trial (422 naming the missing ones; 409 when that participant already
-submitted), ``GET /api/results`` the tallies.
+answering every trial with a JSON integer (``true``, ``1.0`` or ``"1"`` is a 422; 422 naming
+the missing ones; 409 when that participant already submitted), ``GET /api/results`` the
+tallies.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import FileResponse, HTMLResponse
-from pydantic import BaseModel
+from pydantic import BaseModel, StrictInt
 
 from graspstate.data.store import Dataset
 from graspstate.errors import InputError
@@ -30,7 +31,8 @@ from graspstate.web.survey_store import (
 
 class Submission(BaseModel):
     participant: str
-    answers: dict[str, int]
+    # strict: JSON true, 1.0 or "1" is not an answer (lax parsing stored true as appropriate)
+    answers: dict[str, StrictInt]
 
 
 def survey_trials(ds: Dataset, selection: list[str] | None = None) -> list[tuple[str, str]]:
@@ -102,9 +104,9 @@ def _page(order: list[tuple[str, str]]) -> str:
         radios = "".join(
             f'<label><input type="radio" name="{key}" value="{v}" required> {label}</label> '
             for v, label in ((0, "Sliding"), (1, "Appropriate"), (2, "Excessive")))
-        items.append(f'<section><h2>Video {i}</h2><video src="/video/{key}" controls muted '
-                     f'playsinline width="480"></video><p>How firmly is the object held?</p>'
-                     f'<p>{radios}</p></section>')
+        items.append(f'<section><h2>Video {i} of {len(order)}</h2><video src="/video/{key}" '
+                     f'controls muted playsinline width="480"></video>'
+                     f'<p>How firmly is the object held?</p><p>{radios}</p></section>')
     return f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
 <title>Grasp survey</title><style>body{{font-family:sans-serif;max-width:720px;margin:auto}}
 section{{border-bottom:1px solid #ccc;padding:1em 0}}</style></head><body>
@@ -112,15 +114,34 @@ section{{border-bottom:1px solid #ccc;padding:1em 0}}</style></head><body>
 <p>For each video choose: <b>Sliding</b> (too loose, it could slip), <b>Appropriate</b> (held
 securely, looks undamaged) or <b>Excessive</b> (squeezed so it dents or loses its shape).</p>
 <form id="f"><p><label>Your name or code: <input name="participant" required></label></p>
-{''.join(items)}<button type="submit">Submit</button></form><p id="done"></p>
+{''.join(items)}<button type="submit">Submit</button></form><p id="done" role="status"></p>
 <script>
+function reason(detail) {{  // the API's message: a string, or FastAPI's list of field errors
+  if (typeof detail === 'string') return detail;
+  if (Array.isArray(detail)) return detail.map(
+    (d) => (d.loc || []).slice(1).join(' ') + ': ' + d.msg).join('; ');
+  return JSON.stringify(detail);
+}}
 document.getElementById('f').addEventListener('submit', async (e) => {{
   e.preventDefault();
-  const data = new FormData(e.target); const answers = {{}};
+  const form = e.target; const done = document.getElementById('done');
+  const data = new FormData(form); const answers = {{}};
   for (const [k, v] of data.entries()) if (k !== 'participant') answers[k] = Number(v);
   const body = JSON.stringify({{participant: data.get('participant'), answers}});
-  const r = await fetch('/api/submit', {{method: 'POST',
-    headers: {{'Content-Type': 'application/json'}}, body}});
-  document.getElementById('done').textContent = r.ok ? 'Thank you!' : await r.text();
+  const button = form.querySelector('button'); button.disabled = true;
+  let r;
+  try {{
+    r = await fetch('/api/submit', {{method: 'POST',
+      headers: {{'Content-Type': 'application/json'}}, body}});
+  }} catch (err) {{
+    button.disabled = false;
+    done.textContent = 'Could not reach the survey server; please try again.';
+    return;
+  }}
+  if (r.ok) {{ done.textContent = 'Thank you! Your answers are saved.'; return; }}
+  button.disabled = false;
+  let text;
+  try {{ text = reason((await r.json()).detail); }} catch (err) {{ text = r.statusText; }}
+  done.textContent = 'Not saved: ' + text;
 }});
 </script></body></html>"""
