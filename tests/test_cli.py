@@ -404,3 +404,51 @@ def test_export_csv_says_which_supervisor_labels_it_leaves_out(tmp_path, make_tr
     doc = json.loads(captured.out)
     assert doc["exported"] == 2 and doc["supervisor_labels_not_exported"] == ["box/ep_2"]
     assert "box/ep_2" in captured.err and "human annotation only" in captured.err
+
+
+def test_contact_sheet_takes_a_trial_id_such_as_a_closed_loop_run(tmp_path, make_trial,
+                                                                   capsys):
+    import numpy as np
+
+    from graspstate.data.camera import write_mp4
+    from graspstate.data.store import Dataset
+
+    trial = make_trial("rice_ball", "cl-s0-01")
+    frames = [np.full((120, 160, 3), 15 * k, np.uint8) for k in range(15)]
+    trial.camera_path = write_mp4(tmp_path / "cam.mp4", frames,
+                                  list(np.linspace(0.0, trial.duration_s, 15)))
+    Dataset.create(tmp_path / "runs").add_trials([trial])
+    runs, png = str(tmp_path / "runs"), tmp_path / "sheet.png"
+    # was: "argument --trial: invalid int value", so runs named cl-s0-NN had no sheet
+    assert main(["contact-sheet", "--dataset", runs, "--trial", "cl-s0-01", "--out", str(png),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["trial_id"] == "cl-s0-01" and png.is_file()
+    assert main(["contact-sheet", "--dataset", runs, "--trial", "1", "--out", str(png)]) == 2
+    assert "no such trial (it has: cl-s0-01)" in _one_error_line(capsys)
+    assert main(["contact-sheet", "--trial", "cl-s0-01", "--out", str(png)]) == 2
+    assert "a trial id needs --dataset" in _one_error_line(capsys)
+
+
+def test_stability_table_compares_all_objects_with_the_paper_only_for_its_three_objects():
+    import io
+
+    from rich.console import Console
+
+    from graspstate.cli.commands_control import _render
+    from graspstate.evaluation.stability import PAPER_TABLE
+
+    def score(paper):
+        return {"accuracy": 0.91, "f1": 0.9, "iou_appropriate": 0.87, "trials": 3,
+                "in_appropriate_interval": 2, "transport_success": 2, "held_and_carried": 2,
+                "held_and_carried_ci95": [0.21, 0.94], "paper": paper}
+
+    def all_objects_row(objects):
+        report = {"trials": [], "per_object": {o: score(PAPER_TABLE[o]) for o in objects},
+                  "overall": score(PAPER_TABLE["overall"])}
+        buf = io.StringIO()
+        _render(Console(file=buf, width=400), report)
+        return next(line for line in buf.getvalue().splitlines() if "all objects" in line)
+
+    # was "0.98": the paper's mean over three objects beside a rice ball alone
+    assert "0.98" not in all_objects_row(["rice_ball"])
+    assert "0.98" in all_objects_row(["rice_ball", "sandwich", "paper_cup"])

@@ -25,7 +25,8 @@ def register(app: App) -> None:
                 "(physics ground truth as a human annotation by 'simulator')",
                 _configure_simulate, _run_simulate)
     app.command("contact-sheet", "PNG of hand-camera frames before grasp, at grasp, at "
-                "deformation and at 1.4 N for each object", _configure_sheet, _run_sheet)
+                "deformation and at the trial's end (1.4 N on a full ramp) for each object",
+                _configure_sheet, _run_sheet)
 
 
 # ------------------------------------------------------------------ simulate
@@ -102,14 +103,30 @@ def _configure_sheet(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", "-d", type=Path,
                    help="take the trials from this dataset (default: simulate them)")
     add_objects_option(p, "objects (default: all simulated objects, or the dataset's)")
-    p.add_argument("--trial", type=int, default=1, help="trial number per object (default 1)")
+    p.add_argument("--trial", default="1",
+                   help="trial per object: a number (3 is trial_03; default 1) or, with "
+                        "--dataset, a trial id such as cl-s0-01 (closed-loop runs)")
     p.add_argument("--seed", type=int, default=0, help="dataset seed when simulating")
 
 
+def _sheet_trial(text: str, simulating: bool) -> tuple[int | None, str]:
+    """``--trial``: (number, trial id); a number is ``trial_NN``, anything else a trial id
+    (only of a dataset: simulated trials are numbered)."""
+    text = text.strip()
+    try:
+        number = int(text)
+    except ValueError:
+        if simulating or not text:
+            raise InputError("must be a trial number (a trial id needs --dataset)",
+                             field="--trial", value=text) from None
+        return None, text
+    if number < 1:
+        raise InputError("must be at least 1", field="--trial", value=number)
+    return number, f"trial_{number:02d}"
+
+
 def _run_sheet(args: argparse.Namespace, out: Output) -> int:
-    tid = f"trial_{args.trial:02d}"
-    if args.trial < 1:
-        raise InputError("must be at least 1", field="--trial", value=args.trial)
+    number, tid = _sheet_trial(args.trial, simulating=args.dataset is None)
     if args.seed < 0:
         raise InputError("must be >= 0", field="--seed", value=args.seed)
     with tempfile.TemporaryDirectory(prefix="graspstate-sheet-") as tmp:
@@ -117,10 +134,15 @@ def _run_sheet(args: argparse.Namespace, out: Output) -> int:
             ds = Dataset(args.dataset)
             known = ds.objects()
             objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
+            for o in objects:
+                if tid not in ds.trial_ids(o):
+                    raise InputError(f"no such trial (it has: {', '.join(ds.trial_ids(o))})",
+                                     file=ds.root / o, field="--trial", value=args.trial)
             trials = [ds.load(o, tid) for o in objects]
         else:
             objects = parse_objects(args.objects, known=OBJECTS, default=tuple(OBJECTS))
-            trials = [simulate_trial(o, seed=trial_seed(args.seed, o, args.trial - 1),
+            assert number is not None
+            trials = [simulate_trial(o, seed=trial_seed(args.seed, o, number - 1),
                                      trial_id=tid, render=True, video_dir=Path(tmp))
                       for o in objects]
         path = write_contact_sheet(trials, args.out)
