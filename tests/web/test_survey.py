@@ -481,3 +481,27 @@ def test_the_chart_keeps_its_legend_off_the_bars_and_counts_whole_people():
         assert ticks and all(float(t).is_integer() for t in ticks)  # was 0.5, 1.5, ...
     finally:
         plt.close(fig)
+
+
+def test_one_database_is_one_survey(dataset, tmp_path):
+    # serving another set of trials on a survey's database used to mix both in the report
+    db = tmp_path / "s.sqlite"
+    create_app(dataset.root, db, ["rice_ball"])
+    create_app(dataset.root, db, ["rice_ball/trial_02", "rice_ball/trial_01"])  # same set
+    with pytest.raises(InputError, match=r"survey has 2 trials, 0 of them not among these "
+                                         r"and 2 of these not among them") as exc:
+        create_app(dataset.root, db)                       # all four videos
+    assert exc.value.field == "--db" and str(db) in str(exc.value)
+    # a database from an older graspstate (no trial list) is bound by its first serve,
+    # unless it holds answers to trials outside the new survey
+    old = tmp_path / "old.sqlite"
+    engine = open_db(old)
+    record_submission(engine, "ann", {("sandwich", "trial_01"): 1}, {("sandwich", "trial_01")})
+    with engine.begin() as conn:
+        conn.exec_driver_sql("DROP TABLE survey_trial")
+    with pytest.raises(InputError, match=r"holds answers to 1 trial\(s\) not in this survey "
+                                         r"\(e\.g\. sandwich/trial_01\)"):
+        create_app(dataset.root, old, ["rice_ball"])
+    create_app(dataset.root, old, ["sandwich/trial_01"])
+    with pytest.raises(InputError, match="one database is one survey"):
+        create_app(dataset.root, old, ["sandwich"])

@@ -23,6 +23,7 @@ from graspstate.data.store import Dataset
 from graspstate.errors import InputError
 from graspstate.web.survey_store import (
     AlreadySubmitted,
+    bind_trials,
     open_db,
     record_submission,
     survey_results,
@@ -62,6 +63,7 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
     trials = survey_trials(ds, selection)
     allowed = set(trials)
     engine = open_db(db)
+    bind_trials(engine, trials, db)  # one database, one survey
     rng = np.random.default_rng(seed)
     app = FastAPI(title="graspstate survey")
 

@@ -1,6 +1,8 @@
 """Survey answers in SQL (SQLite file by default, any SQLAlchemy URL works).
 
-One database is one survey. One row per (participant, trial) answer; a participant's
+One database is one survey: :func:`bind_trials` records the survey's trials (table
+``survey_trial``) at the first ``survey serve`` and refuses another set later. One row per
+(participant, trial) answer; a participant's
 submission is stored in one transaction, all answers or none. A submission must answer every
 trial of the survey, and a participant submits once: a second submission under the same name
 raises :class:`AlreadySubmitted` (the web app answers 409). Names are compared by
@@ -34,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import unicodedata
 from collections import defaultdict
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -93,6 +96,54 @@ class Rating(Base):
     object: Mapped[str] = mapped_column(String(128))
     trial_id: Mapped[str] = mapped_column(String(128))
     state: Mapped[int] = mapped_column(Integer)
+
+
+class SurveyTrial(Base):
+    """The trials this database's survey shows (written by the first ``survey serve``)."""
+
+    __tablename__ = "survey_trial"
+    object: Mapped[str] = mapped_column(String(128), primary_key=True)
+    trial_id: Mapped[str] = mapped_column(String(128), primary_key=True)
+
+
+def bind_trials(engine: Engine, trials: Sequence[tuple[str, str]], db: str | Path) -> None:
+    """Make ``trials`` this database's survey, or refuse: one database is one survey.
+
+    A new database (or one from an older graspstate, which did not record its trials) takes
+    ``trials`` unless it holds answers to other trials; a database that recorded its trials
+    must be served with exactly those, else the answers of two surveys would be counted
+    together. :class:`InputError` naming the database otherwise.
+    """
+    wanted = set(trials)
+
+    def refuse(why: str) -> None:
+        raise InputError(f"{why}; one database is one survey: give a new --db for these "
+                         f"{len(wanted)} trials", file=shown_db(db), field="--db")
+
+    for attempt in range(2):  # a concurrent first serve may insert the same rows
+        try:
+            with Session(engine) as session, session.begin():
+                bound = {(o, t) for o, t in session.execute(
+                    select(SurveyTrial.object, SurveyTrial.trial_id)).all()}
+                if bound:
+                    if bound != wanted:
+                        extra, missing = sorted(bound - wanted), sorted(wanted - bound)
+                        shown = ", ".join(f"{o}/{t}" for o, t in (extra or missing)[:3])
+                        refuse(f"this database's survey has {len(bound)} trials, "
+                               f"{len(extra)} of them not among these and {len(missing)} "
+                               f"of these not among them (e.g. {shown})")
+                    return
+                answered = {(o, t) for o, t in session.execute(
+                    select(Rating.object, Rating.trial_id).distinct()).all()}
+                if answered - wanted:
+                    o, t = sorted(answered - wanted)[0]
+                    refuse(f"it holds answers to {len(answered - wanted)} trial(s) not in "
+                           f"this survey (e.g. {o}/{t})")
+                session.add_all(SurveyTrial(object=o, trial_id=t) for o, t in sorted(wanted))
+            return
+        except IntegrityError:  # the other serve bound first: compare with its rows
+            if attempt:
+                raise
 
 
 def name_key(name: str | None) -> str:
