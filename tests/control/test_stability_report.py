@@ -67,6 +67,10 @@ def test_report_matches_sklearn_on_the_one_step_ahead_pairs(tmp_path: Path) -> N
     assert report["per_object"]["rice_ball"]["accuracy"] == pytest.approx(
         accuracy_score(rice_t, rice_p))
     assert report["per_object"]["rice_ball"]["paper"] == PAPER_TABLE["rice_ball"]
+    # the paper's overall row covers its three objects, not this rice ball + paper cup set
+    assert report["overall"]["paper"] is None
+    full = stability_report([*stored, _closed_loop("sandwich", 4, 0.85, 3, 8, True)])
+    assert full["overall"]["paper"] == PAPER_TABLE["overall"]
     assert report["overall"]["transport_success"] == 2
     assert report["overall"]["in_appropriate_interval"] == 2
     # success = in the interval *and* carried: cl-1 and cl-2 (cl-3 is neither)

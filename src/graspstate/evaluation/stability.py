@@ -168,7 +168,9 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
                                                    for e in entries),
                     "transport_success": sum(e["transport_success"] for e in entries),
                     **held_and_carried(entries),
-                    "paper": PAPER_TABLE["overall"]})
+                    # the paper's overall row is over its three objects: beside no other set
+                    "paper": PAPER_TABLE["overall"] if set(objects) == set(PAPER_OBJECTS)
+                    else None})
     return {"per_object": per_object, "overall": overall}
 
 
