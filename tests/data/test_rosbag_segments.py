@@ -5,6 +5,7 @@ Bags are written here with rosbags' ROS 1 writer, the way a recorder would store
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -370,16 +371,24 @@ def test_a_non_ascii_bag_name_gives_a_valid_trial_id(tmp_path: Path) -> None:
     assert trial.trial_id == "essai_caf_"
 
 
-def test_a_topic_without_messages_is_named(tmp_path: Path) -> None:
-    bag = tmp_path / "silent.bag"
+def _marked_steps(bag: Path, markers: Sequence[int], *, force: bool) -> Path:
+    """A bag of one step per marker, PER_STEP tactile samples each (and force, if asked)."""
     w = BagWriter(bag)
     t = T0
-    for k in range(3):  # the force node was not running: its topic is there, empty
+    for k in markers:
         w.marker(t - 5_000_000, k)
         for _ in range(PER_STEP):
+            if force:
+                w.force(t - 1_000_000, 0.1 * k)
             w.tactile(t, 37000)
             t += DT
     w.close()
+    return bag
+
+
+def test_a_topic_without_messages_is_named(tmp_path: Path) -> None:
+    # the force node was not running: its topic is there, empty
+    bag = _marked_steps(tmp_path / "silent.bag", range(3), force=False)
     with pytest.raises(InputError, match=r"silent\.bag: force\.topic='/grip_force': no "
                                          r"messages"):
         read_rosbag(bag, _topics())
@@ -424,16 +433,7 @@ def test_a_typo_in_the_topics_file_is_refused() -> None:
 
 def test_an_integer_marker_beyond_the_ladder_is_named(tmp_path: Path) -> None:
     # a controller counting steps from 1 reaches 14 on a 14-rung ladder
-    bag = tmp_path / "one_based.bag"
-    w = BagWriter(bag)
-    t = T0
-    for k in (12, 13, 14):
-        w.marker(t - 5_000_000, k)
-        for _ in range(PER_STEP):
-            w.force(t - 1_000_000, 0.1 * k)
-            w.tactile(t, 37000)
-            t += DT
-    w.close()
+    bag = _marked_steps(tmp_path / "one_based.bag", (12, 13, 14), force=True)
     with pytest.raises(InputError, match=r"one_based\.bag: steps\.data=14: .*/force_step.*"
                                          r"0\.\.13"):
         read_rosbag(bag, _topics())
