@@ -15,7 +15,6 @@ from graspstate.data.trial import (
     DEFAULT_FORCE_STEPS_N,
     HUMAN,
     Annotation,
-    check_annotation_times,
     check_name,
 )
 from graspstate.data.xela import read_episode_rate, xela_trial
@@ -246,15 +245,12 @@ def _run_annotate(args: argparse.Namespace, out: Output) -> int:
         raise InputError("must name who annotated", field="--author", value=args.author)
     ann = Annotation(t_grasp_s=args.t_grasp, t_deform_s=args.t_deform, source=HUMAN,
                      author=args.author)
-    duration = ds.load(args.object, args.trial_id).duration_s
     try:
-        check_annotation_times(ann.t_grasp_s, ann.t_deform_s, duration,
-                               ds.trial_dir(args.object, args.trial_id))
-    except InputError as exc:  # name the options the user typed
+        ds.add_annotation(args.object, args.trial_id, ann)  # checks the times, writes nothing
+    except InputError as exc:  # otherwise; name the options the user typed
         option = {"annotation.t_grasp_s": "--t-grasp", "annotation.t_deform_s": "--t-deform"}
         raise InputError(exc.reason, file=exc.file, field=option.get(exc.field, exc.field),
                          value=exc.value) from None
-    ds.add_annotation(args.object, args.trial_id, ann)
     trial = ds.load(args.object, args.trial_id)
     states = trial_states(trial)
     payload = {"dataset": str(args.dataset), "object": args.object,

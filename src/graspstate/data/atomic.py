@@ -24,6 +24,14 @@ FILE_MODE = 0o666 & ~_current_umask()
 DIR_MODE = 0o777 & ~_current_umask()
 
 
+def stage_dir(parent: Path, name: str) -> Path:
+    """A new hidden folder ``parent/.stage-<name>-*`` with a plain folder's mode, to fill and
+    then rename into place (a half-built folder is never seen under its final name)."""
+    stage = Path(tempfile.mkdtemp(prefix=f".stage-{name}-", dir=parent))
+    os.chmod(stage, DIR_MODE)  # mkdtemp makes it 0700
+    return stage
+
+
 def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
     """Write ``path`` through ``writer(file)``; readers see the old or the new file, never half."""
     path = Path(path)

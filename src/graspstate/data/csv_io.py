@@ -14,14 +14,13 @@ import io
 import json
 import os
 import shutil
-import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graspstate.data.atomic import DIR_MODE, atomic_write_bytes, atomic_write_json
+from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, stage_dir
 from graspstate.data.store import Dataset
 from graspstate.data.tabular import check_seconds, read_numeric_csv, read_text
 from graspstate.data.trial import (
@@ -238,9 +237,8 @@ def export_trial(trial: Trial, out: str | Path) -> Path:
         if human.reasoning is not None:
             meta["annotation"]["reasoning"] = human.reasoning
     parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".stage-{trial.trial_id}-", dir=parent))
+    stage = stage_dir(parent, trial.trial_id)
     try:
-        os.chmod(stage, DIR_MODE)  # mkdtemp makes it 0700
         atomic_write_bytes(stage / "signals.csv", signals_csv_bytes(trial))
         if trial.camera_path is not None:
             shutil.copyfile(trial.camera_path, stage / "camera.mp4")

@@ -534,20 +534,19 @@ def _scan(reader: Any, conns: dict[str, list[Any]], topics: TopicMap, where: str
     markers: list[tuple[int, int | None]] = []
     samples: list[tuple[int, np.ndarray]] = []
     offsets: dict[str, list[int]] = {}
+    kinds = {c.msgtype: _norm_type(c.msgtype) for c in wanted}  # once, not per message
     for conn, bag_ns, raw in reader.messages(connections=wanted):
         msg = reader.deserialize(raw, conn.msgtype)
         t_ns, offset = _stamp_ns(msg, bag_ns, topics.time_source)
         if offset is not None:
             offsets.setdefault(conn.topic, []).append(offset)
         if conn.topic == topics.force_topic:
-            value = force_value(msg, _norm_type(conn.msgtype), topics.force_field,
-                                where=where)
+            value = force_value(msg, kinds[conn.msgtype], topics.force_field, where=where)
             value *= topics.force_scale
             forces.append((t_ns, abs(value) if topics.force_abs else value))
         elif conn.topic == topics.steps_topic:
-            markers.append((t_ns, step_index(msg, _norm_type(conn.msgtype),
-                                             topics.force_steps_N, where=where,
-                                             topic=conn.topic)))
+            markers.append((t_ns, step_index(msg, kinds[conn.msgtype], topics.force_steps_N,
+                                             where=where, topic=conn.topic)))
         else:
             samples.append((t_ns, xela_fingertips(msg, topics.left_sensor, topics.right_sensor,
                                                   where=where)))

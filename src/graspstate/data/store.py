@@ -23,7 +23,6 @@ import json
 import os
 import re
 import shutil
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
@@ -32,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.data.atomic import DIR_MODE, atomic_write_bytes, atomic_write_json, file_lock
+from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, file_lock, stage_dir
 from graspstate.data.tabular import read_text
 from graspstate.data.trial import NAME_PATTERN, Annotation, Trial, check_annotation_times
 from graspstate.errors import FormatVersionError, InputError
@@ -206,8 +205,7 @@ class Dataset:
                 for trial in trials:
                     parent = self.root / trial.object
                     parent.mkdir(parents=True, exist_ok=True)
-                    stage = Path(tempfile.mkdtemp(prefix=f".stage-{trial.trial_id}-", dir=parent))
-                    os.chmod(stage, DIR_MODE)  # mkdtemp makes it 0700
+                    stage = stage_dir(parent, trial.trial_id)
                     staged.append((stage, parent / trial.trial_id))
                     _write_trial_files(stage, trial, move_camera=move_camera)
                 for stage, final in staged:

@@ -36,13 +36,13 @@ DEFAULT_BASE_URL = "https://generativelanguage.googleapis.com"
 # The API takes requests up to 20 MB, inline videos included as base64 (4 bytes per 3);
 # the rest is left for the prompt and the JSON around it.
 INLINE_LIMIT_BYTES = 18 * 1024 * 1024
+MAX_FPS = 24.0
+RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
 
 
 def inline_size(n_bytes: int) -> int:
     """Bytes a file of ``n_bytes`` takes in the request body (base64, padded)."""
     return 4 * -(-n_bytes // 3)
-MAX_FPS = 24.0
-RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
 
 
 class GeminiBackend(Backend):
