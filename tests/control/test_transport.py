@@ -158,3 +158,26 @@ def test_holding_the_last_appropriate_step_leaves_no_visible_dent(obj: str) -> N
             held.sleep(1.0)
         held.sleep(12.0)
         assert held.object_state().visible_deformation_mm < o.visual_threshold_mm, (obj, i)
+
+
+def test_a_dent_made_during_the_ramp_counts_after_the_grip_backs_off() -> None:
+    """A controller that overshoots, dents the object, then lowers the grip until the dent
+    fades below the visual threshold has still crushed it in a person's eyes."""
+    from graspstate.sim import SimRobot, get_object
+    from graspstate.sim.transport import carry_on_robot
+
+    obj = get_object("rice_ball")
+    robot = SimRobot(obj, seed=5)
+    for k in range(14):
+        robot.apply_force(0.1 * (k + 1))
+        robot.sleep(1.0)
+        if robot.object_state().damaged:
+            break
+    assert robot.object_state().damaged
+    robot.apply_force(0.3)
+    robot.sleep(4.0)
+    now = robot.object_state()
+    assert not now.damaged and now.visible_deformation_mm < obj.visual_threshold_mm
+    out = carry_on_robot(robot)
+    assert out.damaged and not out.success
+    assert out.max_visible_deformation_mm >= obj.visual_threshold_mm

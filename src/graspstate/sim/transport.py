@@ -184,18 +184,24 @@ def carry_on_robot(robot: Any, plan: TransportPlan = TransportPlan()
     of :func:`transport_profile` the robot's time advances by ``dt`` and the grip is read
     back: the normal force ``F(t)`` the fingers now press with (creep and plastic flow can
     lower it) gives the capacity ``2 mu F(t)``; the object slips at the first sample where
-    ``m |a(t) - g|`` exceeds it. It is **damaged** when, at any moment of the carry, its
-    visible deformation reaches the object's visual threshold (the simulator's
-    ``ObjectState.damaged``: what a person sees as a dent), which also covers plastic flow
-    still growing after the ramp; pressing past the plastic onset force without a visible
-    dent is reported (``pressed_past_onset``) but is not damage to the eye.
+    ``m |a(t) - g|`` exceeds it. It is **damaged** when, at any moment of the episode (the
+    ramp before the carry as well as the carry), its visible deformation reached the
+    object's visual threshold (the simulator's ``ObjectState.damaged``: what a person sees
+    as a dent). This covers plastic flow still growing after the ramp, and a dent made
+    during the ramp that faded when the grip was lowered again (the robot's ground truth
+    ``max_visible_deformation_mm``, when it has one: a person who saw the dent calls the
+    grasp excessive). Pressing past the plastic onset force without a visible dent is
+    reported (``pressed_past_onset``) but is not damage to the eye.
     """
     t, accel, phase = transport_profile(plan)
     state = robot.object_state()
     need = required_shear_N(state.mass_kg, accel)
     grip = np.empty(t.size)
-    worst_dent = state.visible_deformation_mm
-    damaged = state.damaged
+    truth = robot.ground_truth()
+    worst_dent = max(state.visible_deformation_mm,
+                     float(truth.get("max_visible_deformation_mm", 0.0)))
+    threshold = truth.get("visual_threshold_mm")
+    damaged = state.damaged or (threshold is not None and worst_dent >= float(threshold))
     past_onset = state.onset_passed
     dt = float(np.median(np.diff(t))) if t.size > 1 else plan.dt_s
     for i in range(t.size):
@@ -211,7 +217,7 @@ def carry_on_robot(robot: Any, plan: TransportPlan = TransportPlan()
     slipped = bool(over.size)
     peak = float(need.max())
     cap_min = float(capacity.min())
-    onset = float(robot.ground_truth().get("deformation_onset_force_N", math.nan))
+    onset = float(truth.get("deformation_onset_force_N", math.nan))
     return TransportOutcome(
         success=not slipped and not damaged, slipped=slipped, damaged=bool(damaged),
         slip_phase=PHASES[int(phase[over[0]])] if slipped else None,
