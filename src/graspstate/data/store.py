@@ -23,8 +23,6 @@ import json
 import os
 import re
 import shutil
-import zipfile
-import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, file_lock, stage_dir
+from graspstate.data.npz import read_npz
 from graspstate.data.tabular import read_text
 from graspstate.data.trial import NAME_PATTERN, Annotation, Trial, check_annotation_times
 from graspstate.errors import FormatVersionError, InputError
@@ -319,22 +318,7 @@ def _check_trial_meta(path: Path, meta: dict[str, Any], obj: str, trial_id: str)
 
 def _read_samples(path: Path) -> dict[str, np.ndarray]:
     """The sample arrays of ``samples.npz``; a missing or corrupt file is an InputError."""
-    if not path.is_file():
-        raise InputError("missing file", file=path)
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
-            raise InputError("not an .npz archive (a single .npy array?)", file=path)
-        with loaded as npz:
-            missing = [k for k in SAMPLE_ARRAYS if k not in npz.files]
-            if missing:
-                raise InputError("missing array", file=path, field=missing[0])
-            arrays = {k: npz[k] for k in SAMPLE_ARRAYS}
-    except InputError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise InputError(f"corrupt or unreadable .npz ({type(exc).__name__}: {exc})",
-                         file=path) from None
+    arrays = read_npz(path, SAMPLE_ARRAYS)
     _check_sample_dtypes(path, arrays)
     return arrays
 

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import io
 import json
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +30,7 @@ import scipy.sparse as sp
 
 from graspstate import __version__
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
+from graspstate.data.npz import read_npz
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import N_FEATURES, FeatureScaler
 from graspstate.predictor.esn import EchoStateNetwork
@@ -115,9 +114,7 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
         raise InputError(f"must be one of {sorted(DTYPES)}", file=meta_path, field="esn.dtype",
                          value=dt_name)
     npz_path = folder / NPZ_NAME
-    if not npz_path.is_file():
-        raise InputError("missing model arrays", file=npz_path)
-    arrays = _read_npz(npz_path)
+    arrays = read_npz(npz_path)
     n = params["n_units"]
     _check_reservoir_arrays(npz_path, arrays, n)
     try:
@@ -176,20 +173,6 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
     if active is not None and active in model.objects():
         model.use(active)
     return model
-
-
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every array of the model's ``.npz``; InputError if it is not a readable archive
-    (truncated, empty, another kind of file)."""
-    try:
-        npz = np.load(path, allow_pickle=False)
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ValueError("a single array, not an .npz archive")
-        with npz:
-            return {k: npz[k] for k in npz.files}
-    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
-        raise InputError(f"not a readable .npz archive ({type(exc).__name__}: {exc})",
-                         file=path) from None
 
 
 def _check_reservoir_arrays(path: Path, arrays: dict[str, np.ndarray], n: int) -> None:
