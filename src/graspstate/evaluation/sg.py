@@ -32,7 +32,7 @@ from graspstate.features import labels_from_times, step_times, trial_states
 from graspstate.metrics import accuracy, macro_f1
 from graspstate.supervisor.backends.base import Backend
 from graspstate.supervisor.cache import ResponseCache, cache_key
-from graspstate.supervisor.prompt import PROMPT_VERSION, LabelRequest, Reference
+from graspstate.supervisor.prompt import LabelRequest, Reference, prompt_versions
 from graspstate.supervisor.runner import DEFAULT_MAX_ATTEMPTS, Labeller, Outcome, video_ref
 from graspstate.video import ensure_composites
 
@@ -166,7 +166,7 @@ def _score(jobs: list[_Job], outcomes: dict[str, Outcome], backend: Backend,
                 "steps": int(t.size), "failed": n_failed}
     mean = {str(k): {m: metrics.mean(per_object[o][str(k)][m] for o in objects)
                      for m in ("accuracy", "f1")} for k in shots}
-    versions = sorted({job.request.prompt_version for job in jobs}) or [PROMPT_VERSION]
-    return {"backend": backend.name, "model": backend.model, "prompt_version": ", ".join(versions),
+    return {"backend": backend.name, "model": backend.model,
+            "prompt_version": prompt_versions(job.request for job in jobs),
             "shots": list(shots), "per_object": per_object, "mean": mean,
             "paper": PAPER_TABLE, "failures": failures, **totals}

@@ -18,7 +18,7 @@ recorded exactly as before.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,6 +86,12 @@ def describe_force_steps(steps: Sequence[float]) -> str:
 def prompt_version(has_camera: Sequence[bool]) -> str:
     """The prompt version of a request whose videos have (or lack) a camera panel."""
     return PROMPT_VERSION if all(has_camera) else PROMPT_VERSION + NO_CAMERA_SUFFIX
+
+
+def prompt_versions(requests: Iterable[LabelRequest]) -> str:
+    """The prompt versions a run's requests carry, sorted and comma-separated
+    (:data:`PROMPT_VERSION` when there are none)."""
+    return ", ".join(sorted({req.prompt_version for req in requests}) or [PROMPT_VERSION])
 
 
 def _mark(video: VideoRef) -> str:

@@ -39,6 +39,7 @@ from graspstate.supervisor.prompt import (
     Reference,
     VideoRef,
     prompt_version,
+    prompt_versions,
 )
 from graspstate.supervisor.schema import ParsedLabel
 from graspstate.video import Composite, ensure_composites
@@ -271,7 +272,7 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
                 jobs.append((t, req, [r.trial_id for r in refs]))
         summary.targets = len(jobs)
         if jobs:  # the versions this run's requests carry (sg-2+no-camera for camera-less ones)
-            summary.prompt_version = ", ".join(sorted({req.prompt_version for _, req, _ in jobs}))
+            summary.prompt_version = prompt_versions(req for _, req, _ in jobs)
         pool = ThreadPoolExecutor(max_workers=concurrency)
         try:
             futures = {pool.submit(labeller.label, req): (t, req, ref_ids)
