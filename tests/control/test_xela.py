@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import numpy as np
@@ -12,6 +13,7 @@ from graspstate.control.adapters.xela import (
     XelaWebsocketSensor,
     decode_hex_triples,
     frame_to_fingertips,
+    max_age_for_step,
     parse_message,
 )
 from graspstate.control.faults import SensorFault, SensorTimeout
@@ -86,7 +88,7 @@ def test_client_reads_stream_from_local_server() -> None:
         last = first
         deadline = time.monotonic() + 5
         while last.seq < 5 and time.monotonic() < deadline:
-            last = sensor.read_frame(newer_than=last.seq)
+            last = sensor.read_frame(newer_than=last)
         assert last.seq == 5
         reading = sensor.read()
         assert reading.shape == (2, 16, 3) and reading.dtype == np.float64
@@ -104,7 +106,7 @@ def test_out_of_order_and_malformed_frames_are_dropped() -> None:
             XelaWebsocketSensor(server.url, timeout_s=3.0, max_age_s=10.0) as sensor:
         frame = sensor.read_frame()
         while frame.seq < 6:
-            frame = sensor.read_frame(newer_than=frame.seq)
+            frame = sensor.read_frame(newer_than=frame)
         assert sensor.frames_dropped_ == 2
         np.testing.assert_array_equal(sensor.read()[0], b)
 
@@ -140,3 +142,77 @@ def test_reconnects_after_server_closes() -> None:
         while server.connections < 2 and time.monotonic() < deadline:
             time.sleep(0.02)
         assert server.connections >= 2  # it came back, and the seq count restarted
+
+
+def _frame(seq: int, value: int) -> str:
+    return encode_frame(seq, {1: np.full((16, 3), value), 2: np.full((16, 3), value + 1)})
+
+
+def test_newer_than_is_arrival_order_across_a_server_restart() -> None:
+    # xela_server ran for a while (frames 500, 501), went away and came back numbering from
+    # 1 again: frame 1 of the restarted server is newer than frame 501 of the old one
+    before = [greeting(), _frame(500, 100), _frame(501, 100)]
+    restarted = [greeting(), _frame(1, 200), _frame(2, 200)]
+    with FakeXelaServer(before, interval_s=0.01, close_after=True, hold_at=len(before),
+                        then=restarted) as server, \
+            XelaWebsocketSensor(server.url, timeout_s=1.5, max_age_s=10.0,
+                                reconnect_delay_s=0.05) as sensor:
+        old = sensor.read_frame()
+        while old.seq < 501:
+            old = sensor.read_frame(newer_than=old)
+        assert old.connection == 1 and old.sensors[1].counts[0, 0] == 100
+        server.release()  # the server goes away; the client reconnects to the restarted one
+        new = sensor.read_frame(newer_than=old)
+        assert new.sensors[1].counts[0, 0] == 200 and new.seq < old.seq
+        assert new.arrival > old.arrival and new.connection >= 2
+        while new.seq < 2:  # the out-of-order check restarted with the connection
+            new = sensor.read_frame(newer_than=new)
+        assert sensor.frames_dropped_ == 0
+
+
+def test_read_frame_refuses_a_frame_number_as_newer_than() -> None:
+    sensor = XelaWebsocketSensor("ws://127.0.0.1:9")
+    with pytest.raises(TypeError, match="frame numbers restart with the server"):
+        sensor.read_frame(newer_than=501)  # type: ignore[arg-type]
+
+
+def test_read_never_returns_the_same_frame_twice() -> None:
+    # step k-1's last sample is frame 1; then the stream stalls over step k's command: step
+    # k's reads must wait for the next sweep (frame 2), not hand frame 1 out again
+    msgs = [greeting(), _frame(1, 100), _frame(2, 200)]
+    with FakeXelaServer(msgs, interval_s=0.01, hold_at=2) as server, \
+            XelaWebsocketSensor(server.url, timeout_s=0.5, max_age_s=10.0) as sensor:
+        assert sensor.read()[0, 0, 0] == 100
+        resume = threading.Timer(0.2, server.release)
+        resume.start()
+        try:
+            t0 = time.monotonic()
+            assert sensor.read()[0, 0, 0] == 200  # waited for the stream to resume
+            assert time.monotonic() - t0 > 0.1
+        finally:
+            resume.cancel()
+        with pytest.raises(SensorTimeout,
+                           match=r"no new frame .* since the previous read within 0\.5 s"):
+            sensor.read()  # stalled for good: frame 2 is fresh by age but was read already
+        assert sensor.read_frame().seq == 2  # read_frame() alone still gives the newest
+
+
+def test_max_age_for_step_rejects_a_frame_from_before_the_command() -> None:
+    assert max_age_for_step(1.0) == 0.5 and max_age_for_step(0.2) == pytest.approx(0.1)
+    with pytest.raises(ValueError):
+        max_age_for_step(0.0)
+    # one sample per 0.2 s step: frame 2 arrived just before step k's command, then the
+    # stream stalled; at the end of step k frame 2 is new but 0.2 s old -> not step k's
+    offset = [0.0]
+    msgs = [greeting(), _frame(1, 100), _frame(2, 200)]
+    with FakeXelaServer(msgs, interval_s=0.01, hold_at=2) as server, \
+            XelaWebsocketSensor(server.url, timeout_s=0.3, max_age_s=max_age_for_step(0.2),
+                                monotonic=lambda: time.monotonic() + offset[0]) as sensor:
+        assert sensor.read()[0, 0, 0] == 100
+        server.release()
+        frame = sensor.read_frame()
+        while frame.seq < 2:  # frame 2 is in
+            frame = sensor.read_frame(newer_than=frame)
+        offset[0] += 0.2  # the step's duration passes, no new sweep
+        with pytest.raises(SensorTimeout, match=r"s old \(max 0\.1 s\)"):
+            sensor.read()

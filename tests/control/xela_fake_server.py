@@ -39,15 +39,23 @@ class FakeXelaServer:
 
     After the list is exhausted the server keeps the connection open and silent (a stalled
     stream) unless ``close_after`` is set, in which case it closes it (server went away).
+    ``hold_at=i`` makes the first connection wait for :meth:`release` before it sends
+    ``messages[i]`` (or, with ``i == len(messages)``, before it goes on after the last one).
+    ``then`` is served to every later connection instead of ``messages``: a restarted
+    ``xela_server``, which numbers its frames from 1 again.
     """
 
     def __init__(self, messages: Sequence[str], *, interval_s: float = 0.005,
-                 close_after: bool = False, repeat_last: bool = False) -> None:
+                 close_after: bool = False, repeat_last: bool = False,
+                 hold_at: int | None = None, then: Sequence[str] | None = None) -> None:
         self.messages = list(messages)
         self.interval_s = interval_s
         self.close_after = close_after
         self.repeat_last = repeat_last
+        self.hold_at = hold_at
+        self.then = None if then is None else list(then)
         self.connections = 0
+        self._released = threading.Event()
         self._stop = threading.Event()
         self._server = serve(self._handler, "127.0.0.1", 0)
         self.port = self._server.socket.getsockname()[1]
@@ -63,20 +71,35 @@ class FakeXelaServer:
         self._server.shutdown()
         self._thread.join(timeout=5)
 
+    def release(self) -> None:
+        """Let a connection held at ``hold_at`` go on."""
+        self._released.set()
+
+    def _hold(self, i: int, first: bool) -> bool:
+        """Wait at ``hold_at``; False when the server is shutting down meanwhile."""
+        if not first or i != self.hold_at:
+            return True
+        while not self._released.wait(0.02):
+            if self._stop.is_set():
+                return False
+        return True
+
     def _handler(self, ws) -> None:
         self.connections += 1
+        first = self.connections == 1
+        messages = self.messages if first or self.then is None else self.then
         try:
-            for msg in self.messages:
-                if self._stop.is_set():
+            for i, msg in enumerate(messages):
+                if self._stop.is_set() or not self._hold(i, first):
                     return
                 ws.send(msg)
                 time.sleep(self.interval_s)
-            if self.close_after:
+            if not self._hold(len(messages), first) or self.close_after:
                 return
             seq = 10_000
             while not self._stop.is_set():
                 if self.repeat_last:
-                    doc = json.loads(self.messages[-1])
+                    doc = json.loads(messages[-1])
                     seq += 1
                     doc["message"] = seq
                     ws.send(json.dumps(doc))

@@ -209,7 +209,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     from datetime import UTC, datetime
 
     from graspstate.control.adapters.hsr import HsrGripper
-    from graspstate.control.adapters.xela import XelaWebsocketSensor
+    from graspstate.control.adapters.xela import XelaWebsocketSensor, max_age_for_step
     from graspstate.control.force_adjuster import ForceAdjuster
     from graspstate.data.store import Dataset
     from graspstate.robot import WallClock
@@ -254,7 +254,10 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                                  samples_per_step=args.samples_per_step,
                                  read_timeout_s=max(0.5, args.step_duration / 2),
                                  record_camera=False)
-        with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right)) as tactile:
+        # a step's settled (last) sample is a sweep received after the step's command
+        with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right),
+                                 max_age_s=max_age_for_step(args.step_duration),
+                                 timeout_s=adjuster.read_timeout_s) as tactile:
             result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
                                   trial_id=trial_id,
                                   extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,

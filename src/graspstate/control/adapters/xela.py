@@ -21,11 +21,36 @@ as a JSON list of ints, which is used when ``data`` is absent.
 connection, always holds the newest frame, reconnects when the server goes away, and raises
 :class:`graspstate.control.faults.SensorTimeout` from :meth:`~XelaWebsocketSensor.read` when
 no fresh frame is available, so the controller can stop safely.
+
+Which frame :meth:`~XelaWebsocketSensor.read` returns (the controller calls it
+``samples_per_step`` times per force step and judges the step on the last sample):
+
+- a *new* frame: one received after the frame the previous ``read()`` returned. ``read()``
+  never returns the same sweep twice; when the stream is slower than the caller (or stalls),
+  it waits up to ``timeout_s`` for the next sweep and then raises ``SensorTimeout`` ("no new
+  frame since the previous read within 1 s"). With ``samples_per_step >= 2`` the last sample
+  of a step is therefore always a frame received after that step's force command (the
+  step's first read returned after the command);
+- a *fresh* frame: received at most ``max_age_s`` ago (default 0.5 s); the first ``read()``
+  applies only this rule. :func:`max_age_for_step` is the bound the real-robot CLI uses,
+  ``min(0.5, step_duration / 2)``: a frame received before a step's command is then too old
+  to be read at the end of that step, also with one sample per step.
+
+At XELA's usual ~100 Hz and the controller's default 10 samples per 1 s step, every read has
+~10 new sweeps to choose from and returns the newest at once; nothing waits.
+
+"Received after" is arrival order on this client, not the server's frame number:
+``xela_server`` numbers frames from 1 again when restarted, so every frame carries
+:attr:`XelaFrame.arrival` (a receive counter that keeps counting across reconnects) and
+:attr:`XelaFrame.connection`; ``read_frame(newer_than=frame)`` compares those.
+:attr:`XelaFrame.seq` stays the server's number, used only to drop frames that arrive out of
+order within one connection.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import threading
@@ -56,11 +81,21 @@ class XelaSensorReading:
 
 @dataclass(frozen=True)
 class XelaFrame:
-    """One decoded frame: sequence number, server time and the readings by sensor id."""
+    """One decoded frame: sequence number, server time and the readings by sensor id.
+
+    ``seq`` is the server's frame number (restarts at 1 with the server). The client fills
+    in how it arrived: ``arrival`` counts the frames this sensor object accepted, across
+    reconnects (1, 2, ...; 0 for a frame straight from :func:`parse_message`),
+    ``connection`` numbers the websocket connections (1 for the first) and ``received_s`` is
+    the client's monotonic time of receipt.
+    """
 
     seq: int
     time_s: float | None
     sensors: dict[int, XelaSensorReading]
+    arrival: int = 0
+    connection: int = 0
+    received_s: float | None = None
 
 
 def decode_hex_triples(data: str, n_taxels: int) -> np.ndarray:
@@ -165,14 +200,29 @@ def frame_to_fingertips(frame: XelaFrame, sensor_ids: tuple[int, int]) -> np.nda
     return out
 
 
+def max_age_for_step(step_duration_s: float, *, ceiling_s: float = 0.5) -> float:
+    """``max_age_s`` for a controller holding each force step ``step_duration_s`` seconds.
+
+    ``min(ceiling_s, step_duration_s / 2)``: the last read of a step comes about
+    ``step_duration_s`` after the step's command, so a frame received before the command is
+    too old by then, whatever ``samples_per_step``. Too tight a bound only makes a read wait
+    for the next sweep (up to ``timeout_s``); it never returns an old one.
+    """
+    if not (math.isfinite(step_duration_s) and step_duration_s > 0):
+        raise ValueError(f"step_duration_s must be a finite number > 0, not {step_duration_s!r}")
+    return min(float(ceiling_s), step_duration_s / 2)
+
+
 class XelaWebsocketSensor:
     """Both fingertips from ``xela_server``, implementing :class:`graspstate.robot.TactileSensor`.
 
     ``sensor_ids`` names the XELA sensor numbers of the (left, right) fingertips. A
-    background thread receives every frame and keeps the newest; :meth:`read` returns it if
-    it was received less than ``max_age_s`` ago, waiting up to ``timeout_s`` for one, and
-    raises :class:`SensorTimeout` otherwise (server down, stream stalled). Frames whose
-    sequence number does not increase are dropped; the count restarts after a reconnect.
+    background thread receives every frame and keeps the newest. :meth:`read` returns a
+    frame received after the one the previous ``read()`` returned and at most ``max_age_s``
+    ago, waiting up to ``timeout_s`` for one, and raises :class:`SensorTimeout` otherwise
+    (server down, stream stalled); see the module doc. Within one connection, frames whose
+    sequence number does not increase are dropped; the check restarts with each connection,
+    since a restarted server numbers from 1 again.
     """
 
     def __init__(self, url: str = DEFAULT_URL, *, sensor_ids: tuple[int, int] = (1, 2),
@@ -189,7 +239,10 @@ class XelaWebsocketSensor:
         self._cond = threading.Condition()
         self._latest: XelaFrame | None = None
         self._latest_at = -math.inf
-        self._last_seq = -1
+        self._last_seq = -1  # of the current connection
+        self._connection = 0
+        self._arrivals = 0
+        self._last_read: XelaFrame | None = None  # what read() returned last
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._ws: Any = None
@@ -227,39 +280,66 @@ class XelaWebsocketSensor:
         self.close()
 
     # ----------------------------------------------------------------- reading
-    def read_frame(self, *, newer_than: int | None = None) -> XelaFrame:
-        """The newest fresh frame (with ``seq > newer_than`` if given), or SensorTimeout."""
+    def read_frame(self, *, newer_than: XelaFrame | None = None) -> XelaFrame:
+        """The newest frame received at most ``max_age_s`` ago, or SensorTimeout.
+
+        With ``newer_than`` (a frame this sensor returned before), only a frame that arrived
+        after it counts: arrival order on this client, so it also works across a server
+        restart, which numbers frames from 1 again. Waits up to ``timeout_s``.
+        """
+        if newer_than is not None and not isinstance(newer_than, XelaFrame):
+            raise TypeError("newer_than must be an XelaFrame returned by this sensor (frame "
+                            f"numbers restart with the server), not {type(newer_than).__name__}")
         self.connect()
+        after = -1 if newer_than is None else newer_than.arrival
         deadline = self._monotonic() + self.timeout_s
 
         def ready() -> bool:
-            if self._latest is None:
+            latest = self._latest
+            if latest is None or latest.arrival <= after:
                 return False
-            if self._monotonic() - self._latest_at > self.max_age_s:
-                return False
-            return newer_than is None or self._latest.seq > newer_than
+            return self._monotonic() - self._latest_at <= self.max_age_s
 
         with self._cond:
+            dropped = self.frames_dropped_
             while not ready():
                 remaining = deadline - self._monotonic()
                 if remaining <= 0:
-                    raise SensorTimeout(self._timeout_reason())
+                    since = None if newer_than is None else (
+                        "the previous read" if newer_than is self._last_read
+                        else f"frame {newer_than.seq} (arrival {newer_than.arrival})")
+                    raise SensorTimeout(self._timeout_reason(
+                        after, since, self.frames_dropped_ - dropped))
                 self._cond.wait(timeout=min(remaining, 0.05))
             assert self._latest is not None
             return self._latest
 
     def read(self) -> np.ndarray:
-        """(2, 16, 3) raw counts of the (left, right) fingertips from the newest frame."""
-        return frame_to_fingertips(self.read_frame(), self.sensor_ids)
+        """(2, 16, 3) raw counts of the (left, right) fingertips from a new, fresh frame.
 
-    def _timeout_reason(self) -> str:
+        A frame received after the one the previous ``read()`` returned (never the same
+        sweep twice) and at most ``max_age_s`` ago; waits up to ``timeout_s`` for it.
+        """
+        frame = self._last_read = self.read_frame(newer_than=self._last_read)
+        return frame_to_fingertips(frame, self.sensor_ids)  # a bad frame is not read again
+
+    def _timeout_reason(self, after: int, since: str | None, dropped: int) -> str:
         if not self.connected_:
             why = f"not connected to {self.url}"
-            return f"{why} ({self.last_error_})" if self.last_error_ else why
-        if self._latest is None:
-            return f"no frame from {self.url} within {self.timeout_s:g} s"
-        age = self._monotonic() - self._latest_at
-        return f"newest frame from {self.url} is {age:.3f} s old (max {self.max_age_s:g} s)"
+            why = f"{why} ({self.last_error_})" if self.last_error_ else why
+        elif self._latest is None:
+            why = f"no frame from {self.url} within {self.timeout_s:g} s"
+        else:
+            age = self._monotonic() - self._latest_at
+            if since is not None and self._latest.arrival <= after:
+                why = (f"no new frame from {self.url} since {since} within "
+                       f"{self.timeout_s:g} s (the stream stalled; newest frame "
+                       f"{self._latest.seq} is {age:.3f} s old)")
+            else:
+                why = f"newest frame from {self.url} is {age:.3f} s old (max {self.max_age_s:g} s)"
+        if dropped:
+            why += f"; {dropped} frame(s) arrived meanwhile but were dropped ({self.last_error_})"
+        return why
 
     # ------------------------------------------------------------------ thread
     def _run(self) -> None:
@@ -271,9 +351,10 @@ class XelaWebsocketSensor:
                 with connect(self.url, open_timeout=self.connect_timeout_s,
                              max_size=None) as ws:
                     self._ws = ws
-                    with self._cond:
+                    with self._cond:  # a new connection: the server may have restarted
                         self.connected_ = True
-                        self._last_seq = -1
+                        self._connection += 1
+                        self._last_seq = -1  # and number its frames from 1 again
                         self.last_error_ = None
                     while not self._stop.is_set():
                         try:
@@ -310,13 +391,18 @@ class XelaWebsocketSensor:
         with self._cond:
             if frame.seq <= self._last_seq:
                 self.frames_dropped_ += 1
+                self.last_error_ = (f"xela frame {frame.seq} dropped: out of order after frame "
+                                    f"{self._last_seq} of this connection")
                 return
             self._last_seq = frame.seq
-            self._latest = frame
-            self._latest_at = self._monotonic()
+            self._arrivals += 1
+            now = self._monotonic()
+            self._latest = dataclasses.replace(frame, arrival=self._arrivals,
+                                               connection=self._connection, received_s=now)
+            self._latest_at = now
             self.frames_received_ += 1
             self._cond.notify_all()
 
 
 __all__ = ["DEFAULT_URL", "XelaFrame", "XelaSensorReading", "XelaWebsocketSensor",
-           "decode_hex_triples", "frame_to_fingertips", "parse_message"]
+           "decode_hex_triples", "frame_to_fingertips", "max_age_for_step", "parse_message"]
