@@ -432,19 +432,17 @@ def test_contact_sheet_takes_a_trial_id_such_as_a_closed_loop_run(tmp_path, make
 def test_stability_table_compares_all_objects_with_the_paper_only_for_its_three_objects():
     import io
 
+    import numpy as np
     from rich.console import Console
 
     from graspstate.cli.commands_control import _render
-    from graspstate.evaluation.stability import PAPER_TABLE
-
-    def score(paper):
-        return {"accuracy": 0.91, "f1": 0.9, "iou_appropriate": 0.87, "trials": 3,
-                "in_appropriate_interval": 2, "transport_success": 2, "held_and_carried": 2,
-                "held_and_carried_ci95": [0.21, 0.94], "paper": paper}
+    from graspstate.evaluation.stability import summarize
 
     def all_objects_row(objects):
-        report = {"trials": [], "per_object": {o: score(PAPER_TABLE[o]) for o in objects},
-                  "overall": score(PAPER_TABLE["overall"])}
+        entries = [{"object": o, "_truth": np.array([0, 1, 1, 2]), "_pred": np.array([0, 1, 2, 2]),
+                    "in_appropriate_interval": True, "transport_success": True}
+                   for o in objects]
+        report = {"trials": [], **summarize(entries)}
         buf = io.StringIO()
         _render(Console(file=buf, width=400), report)
         return next(line for line in buf.getvalue().splitlines() if "all objects" in line)

@@ -340,13 +340,8 @@ def _render(console: Console, report: dict[str, Any]) -> None:
                 "paper IoU", "in interval", "transport ok"):
         table.add_column(col)
     rows = [*report["per_object"].items(), ("all objects", report["overall"])]
-    from graspstate.evaluation.stability import PAPER_TABLE
-
-    paper_objects = {o for o in PAPER_TABLE if o != "overall"}
     for name, v in rows:
-        paper = v.get("paper") or {}
-        if name == "all objects" and set(report["per_object"]) != paper_objects:
-            paper = {}  # the paper's mean over its three objects: no match for other sets
+        paper = v.get("paper") or {}  # the report leaves out figures with no match here
         table.add_row(name, fmt(v["accuracy"]), fmt(v["f1"]), fmt(v["iou_appropriate"]),
                       fmt(paper.get("accuracy")), fmt(paper.get("f1")),
                       fmt(paper.get("iou_appropriate")),
