@@ -454,3 +454,64 @@ def test_a_step_without_samples_is_named(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"short\.bag: steps\.topic='/force_step': no tactile "
                                          r"sample under step 2 .*1700000000\.500 s"):
         read_rosbag(bag, _topics())
+
+
+# ------------------------------------------------------------------ memory
+def _traced_peak(fn: Any) -> int:
+    """Peak traced memory (bytes) while ``fn()`` runs."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def _read_only(bag: Path) -> None:
+    """What rosbags itself needs to go through the bag (its index, a chunk at a time)."""
+    from rosbags.highlevel import AnyReader
+
+    from graspstate.data.rosbag import make_typestore
+
+    with AnyReader([bag], default_typestore=make_typestore()) as reader:
+        for _ in reader.messages(connections=reader.connections):
+            pass
+
+
+def test_memory_is_bounded_by_the_ramps_not_by_the_bag(tmp_path: Path) -> None:
+    # XELA publishes all the time: 2000 samples before the first marker and 2000 after the
+    # release marker, around one ramp of 40. Holding every sample's (2, 16, 3) float64
+    # counts would need at least 768 bytes a sample beyond what rosbags needs to read the
+    # bag; the importer keeps the ramp's counts and a few int64 per message.
+    idle = 2000
+
+    def bag_with(before: int, after: int, name: str) -> Path:
+        bag = tmp_path / name
+        w = BagWriter(bag)
+        w.idle(T0 - before * DT, before)
+        t = w.ramp(T0)
+        w.marker(t, -1)  # off the ladder: the samples after it are dropped
+        w.idle(t + DT, after, force=0.4)
+        w.close()
+        return bag
+
+    short, long = bag_with(0, 5, "short.bag"), bag_with(idle, idle, "long.bag")
+    topics = _topics()
+    (expected,) = read_rosbag(short, topics)  # also warms up imports and caches
+    _read_only(short)
+    got: list[Any] = []
+    peaks = {bag: (_traced_peak(lambda b=bag: got.append(read_rosbag(b, topics))),
+                   _traced_peak(lambda b=bag: _read_only(b)))
+             for bag in (short, long)}
+    ((short_peak, short_floor), (long_peak, long_floor)) = peaks.values()
+    extra_samples = 2 * idle - 5
+    held_per_extra_sample = ((long_peak - long_floor) - (short_peak - short_floor)) \
+        / extra_samples
+    assert held_per_extra_sample < 768 / 4, held_per_extra_sample
+    (trial,) = got[-1]
+    assert trial.n_samples == 4 * PER_STEP and trial.extra["source"]["start_ns"] == T0
+    for field in ("time_s", "force_N", "step", "tactile"):
+        np.testing.assert_array_equal(getattr(trial, field), getattr(expected, field))
+    np.testing.assert_allclose(raw_step_features(trial)[:, 0], [0, 300, 600, 900])

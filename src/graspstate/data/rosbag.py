@@ -65,6 +65,15 @@ message has one (camera images, ``WrenchStamped``); XELA's ``SensStream`` and th
 a larger offset (unsynchronised clocks, or stamps left at 0) is an error naming the topic
 and the offset. Times are shifted so that each trial starts at 0 s; camera frame times
 share that shift.
+
+Memory is bounded by the ramps, not by the length of the bag. A first pass deserialises
+every tactile, force and marker message (so a malformed one anywhere is refused) but keeps
+of a tactile message only its time, receive time and ordinal (24 bytes); the samples of the
+ramps are chosen from these, and a second pass over the same messages, in the same order,
+deserialises only those, found by ordinal, into each trial's preallocated (N, 2, 16, 3)
+array. Camera frames are decoded and encoded one at a time; only their times (8 bytes a
+frame) are held. rosbags' ROS 1 reader keeps its own index of every message (about 170
+bytes each).
 """
 
 from __future__ import annotations
@@ -72,9 +81,11 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+from array import array
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -307,11 +318,12 @@ def _check_header_offset(offsets_ns: Sequence[int], topic: str, role: str,
             file=where, field=f"{role}.topic", value=topic)
 
 
-def xela_fingertips(msg: Any, left: int, right: int, *, where: str) -> np.ndarray:
-    """(2, 16, 3) raw counts of the (left, right) sensors of one SensStream message."""
+def _fingertip_sensors(msg: Any, left: int, right: int, *, where: str) -> tuple[Any, Any]:
+    """The (left, right) ``SensorFull`` of one SensStream message, each checked to be there
+    with the 16 taxels of a uSkin 4x4 fingertip."""
     by_pos = {int(s.sensor_pos): s for s in msg.sensors}
-    out = np.empty((2, 16, 3), dtype=np.float64)
-    for finger, pos in enumerate((left, right)):
+    found = []
+    for pos in (left, right):
         sensor = by_pos.get(pos)
         if sensor is None:
             raise InputError(f"no sensor with sensor_pos {pos} (present: {sorted(by_pos)})",
@@ -319,6 +331,19 @@ def xela_fingertips(msg: Any, left: int, right: int, *, where: str) -> np.ndarra
         if len(sensor.taxels) != 16:
             raise InputError("a uSkin 4x4 fingertip has 16 taxels", file=where,
                              field=f"sensor_pos {pos}.taxels", value=len(sensor.taxels))
+        found.append(sensor)
+    return found[0], found[1]
+
+
+def xela_fingertips(msg: Any, left: int, right: int, *, where: str,
+                    out: np.ndarray | None = None) -> np.ndarray:
+    """(2, 16, 3) raw counts of the (left, right) sensors of one SensStream message, as
+    float64; written into ``out`` (a (2, 16, 3) float64 view, e.g. a row of a trial's
+    preallocated array) when given."""
+    sensors = _fingertip_sensors(msg, left, right, where=where)
+    if out is None:
+        out = np.empty((2, 16, 3), dtype=np.float64)
+    for finger, sensor in enumerate(sensors):
         out[finger] = [(t.x, t.y, t.z) for t in sensor.taxels]
     # Some xela_server_ros builds declare Taxel as int16 (the sensor sends 16-bit unsigned
     # counts): a bag written with that definition stores counts >= 32768 as negatives.
@@ -419,12 +444,19 @@ def decode_image(msg: Any, msgtype: str, *, where: str) -> np.ndarray:
 # ------------------------------------------------------------------ reading
 @dataclass
 class _Segment:
+    """One ramp's samples, in time order: their times (ns, chosen clock), forces, step
+    indices and message ordinals (the tactile message's position in the first pass over the
+    bag); ``tactile`` (N, 2, 16, 3) float64 is read for these samples only, by
+    :func:`_read_kept_tactile`, once the ramp's last step has been ended."""
+
     start_ns: int
     end_ns: int
-    times_ns: list[int]
-    forces: list[float]
-    steps: list[int]
-    tactile: list[np.ndarray]
+    times_ns: np.ndarray  # int64
+    forces: np.ndarray    # float64
+    steps: np.ndarray     # int64
+    ordinals: np.ndarray  # int64
+    receive_ns: np.ndarray  # int64, the bag's receive time, to check the second read
+    tactile: np.ndarray | None = None
     final_cut: dict[str, Any] | None = None  # how the last step was ended, if it was cut
 
 
@@ -527,90 +559,130 @@ def _scan(reader: Any, conns: dict[str, list[Any]], topics: TopicMap, where: str
           ) -> list[_Segment]:
     """Read the three streams, then give each tactile sample the newest force and step
     marker at or before its time (on the chosen clock), cut ramps where the step drops or an
-    off-ladder marker arrives, and end each ramp's last step (see the module docstring)."""
+    off-ladder marker arrives, end each ramp's last step (see the module docstring), and
+    read the tactile counts of the samples kept.
+
+    Memory is bounded by the kept samples, not by the bag: this first pass keeps, of each
+    tactile message, only its time and its ordinal (its position among the messages read);
+    every message is still deserialised and its fingertips checked, so a malformed message
+    anywhere in the bag is refused as before. The counts of the kept samples are read by a
+    second pass over the same messages (:func:`_read_kept_tactile`)."""
     wanted = [c for topic in (topics.tactile_topic, topics.force_topic, topics.steps_topic)
               for c in conns[topic]]
-    forces: list[tuple[int, float]] = []
-    markers: list[tuple[int, int | None]] = []
-    samples: list[tuple[int, np.ndarray]] = []
-    offsets: dict[str, list[int]] = {}
+    force_t, force_v = array("q"), array("d")
+    marker_t, marker_k = array("q"), array("q")  # step index, -1 for "no step"
+    tactile_t, tactile_ord, tactile_bag = array("q"), array("q"), array("q")
+    offsets: dict[str, array[int]] = {}
     kinds = {c.msgtype: _norm_type(c.msgtype) for c in wanted}  # once, not per message
-    for conn, bag_ns, raw in reader.messages(connections=wanted):
+    for n, (conn, bag_ns, raw) in enumerate(reader.messages(connections=wanted)):
         msg = reader.deserialize(raw, conn.msgtype)
         t_ns, offset = _stamp_ns(msg, bag_ns, topics.time_source)
         if offset is not None:
-            offsets.setdefault(conn.topic, []).append(offset)
+            offsets.setdefault(conn.topic, array("q")).append(offset)
         if conn.topic == topics.force_topic:
             value = force_value(msg, kinds[conn.msgtype], topics.force_field, where=where)
             value *= topics.force_scale
-            forces.append((t_ns, abs(value) if topics.force_abs else value))
+            force_t.append(t_ns)
+            force_v.append(abs(value) if topics.force_abs else value)
         elif conn.topic == topics.steps_topic:
-            markers.append((t_ns, step_index(msg, kinds[conn.msgtype], topics.force_steps_N,
-                                             where=where, topic=conn.topic)))
+            k = step_index(msg, kinds[conn.msgtype], topics.force_steps_N, where=where,
+                           topic=conn.topic)
+            marker_t.append(t_ns)
+            marker_k.append(-1 if k is None else k)
         else:
-            samples.append((t_ns, xela_fingertips(msg, topics.left_sensor, topics.right_sensor,
-                                                  where=where)))
+            # checked now, read (if kept) in the second pass
+            _fingertip_sensors(msg, topics.left_sensor, topics.right_sensor, where=where)
+            tactile_t.append(t_ns)
+            tactile_ord.append(n)
+            tactile_bag.append(int(bag_ns))
     for role, topic in (("tactile", topics.tactile_topic), ("force", topics.force_topic),
                         ("steps", topics.steps_topic)):
-        _check_header_offset(offsets.get(topic, []), topic, role, topics, where)
-    for role, topic, got in (("tactile", topics.tactile_topic, samples),
-                             ("force", topics.force_topic, forces),
-                             ("steps", topics.steps_topic, markers)):
+        _check_header_offset(offsets.get(topic, ()), topic, role, topics, where)
+    for role, topic, got in (("tactile", topics.tactile_topic, tactile_t),
+                             ("force", topics.force_topic, force_t),
+                             ("steps", topics.steps_topic, marker_t)):
         if not got:
             raise InputError("no messages on this topic in the bag", file=where,
                              field=f"{role}.topic", value=topic)
-    forces.sort(key=lambda e: e[0])
-    markers.sort(key=lambda e: e[0])
-    samples.sort(key=lambda e: e[0])
-    f_t = np.asarray([t for t, _ in forces], dtype=np.int64)
-    m_t = np.asarray([t for t, _ in markers], dtype=np.int64)
-    s_t = np.asarray([t for t, _ in samples], dtype=np.int64)
-    fi = np.searchsorted(f_t, s_t, side="right") - 1   # newest force at or before
-    mi = np.searchsorted(m_t, s_t, side="right") - 1   # newest marker at or before
-    # off-ladder markers up to each marker, to see one that no tactile sample fell after
-    off_before = np.cumsum([k is None for _, k in markers])
-    segments: list[_Segment] = []
-    current: _Segment | None = None
-    prev_step: int | None = None
-    prev_m = -1
-    for j, (t_ns, tac) in enumerate(samples):
-        if fi[j] < 0 or mi[j] < 0:
-            continue
-        m = int(mi[j])
-        step = markers[m][1]
-        released = prev_m >= 0 and off_before[m] != off_before[prev_m]
-        prev_m = m
-        if step is None or released or (prev_step is not None and step < prev_step):
-            if current is not None:
-                segments.append(current)
-            current = None
-            prev_step = None
-        if step is None:
-            continue  # "no step": dropped until the next marker on the ladder
-        prev_step = step
-        if current is None:
-            current = _Segment(t_ns, t_ns, [], [], [], [])
-        if current.times_ns and t_ns <= current.times_ns[-1]:
-            continue  # a repeated stamp: keep time strictly increasing
-        if current.steps and step > current.steps[-1] + 1:
-            missing = current.steps[-1] + 1
-            raise InputError(
-                f"no tactile sample under step {missing} "
-                f"({topics.force_steps_N[missing]:g} N): the ramp goes from step "
-                f"{current.steps[-1]} to step {step} at {t_ns / 1e9:.3f} s on the "
-                f"{topics.time_source} clock (a marker lost, or a step shorter than the "
-                "tactile period); a trial's steps follow one another",
-                file=where, field="steps.topic", value=topics.steps_topic)
-        current.times_ns.append(t_ns)
-        current.forces.append(forces[int(fi[j])][1])
-        current.steps.append(step)
-        current.tactile.append(tac)
-        current.end_ns = t_ns
-    if current is not None:
-        segments.append(current)
-    segments = [s for s in segments if s.times_ns]
+    # sorted by the chosen clock; stable, so messages with the same time keep bag order
+    f_t, (f_v,) = _by_time(force_t, (force_v, np.float64))
+    m_t, (m_k,) = _by_time(marker_t, (marker_k, np.int64))
+    s_t, (s_ord, s_bag) = _by_time(tactile_t, (tactile_ord, np.int64),
+                                   (tactile_bag, np.int64))
+    del force_t, force_v, marker_t, marker_k, tactile_t, tactile_ord, tactile_bag, offsets
+    segments = _segments(s_t, s_ord, s_bag, f_t, f_v, m_t, m_k, topics, where)
+    del s_t, s_ord, s_bag, f_t, f_v, m_t, m_k
     for seg in segments:
         _end_final_step(seg, topics, where)
+    _read_kept_tactile(reader, wanted, segments, topics, where)
+    return segments
+
+
+def _by_time(times: array[int], *columns: tuple[array[Any], type]
+             ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``times`` (int64 ns) sorted, stably, and each column (its values, dtype) in the same
+    order, as NumPy arrays."""
+    t = np.frombuffer(times, dtype=np.int64)
+    order = np.argsort(t, kind="stable")
+    return t[order], [np.frombuffer(values, dtype=dtype)[order] for values, dtype in columns]
+
+
+def _segments(s_t: np.ndarray, s_ord: np.ndarray, s_bag: np.ndarray, f_t: np.ndarray,
+              f_v: np.ndarray, m_t: np.ndarray, m_k: np.ndarray, topics: TopicMap,
+              where: str) -> list[_Segment]:
+    """The ramps, before their last step is ended: which tactile samples are kept and to
+    which ramp each belongs, from the samples' times ``s_t`` (sorted, with their message
+    ordinals ``s_ord`` and receive times ``s_bag``), the sorted force times and values and
+    the sorted marker times and step indices (-1 = off the ladder).
+
+    A sample's force and step are the newest at or before it; samples before the first
+    force or marker are dropped. Among the others (in time order), a ramp is ended by a
+    sample under an off-ladder marker (itself dropped), by a sample with an off-ladder
+    marker between its marker and the previous sample's (a release no sample fell under),
+    and by a step lower than the previous sample's; within a ramp a sample at the same time
+    as the previous one is dropped (time strictly increasing), and a step more than one
+    above the previous sample's is an error."""
+    fi = np.searchsorted(f_t, s_t, side="right") - 1   # newest force at or before
+    mi = np.searchsorted(m_t, s_t, side="right") - 1   # newest marker at or before
+    valid = np.flatnonzero((fi >= 0) & (mi >= 0))
+    if not valid.size:
+        return []
+    m = mi[valid]
+    step = m_k[m]
+    # off-ladder markers up to each marker, to see one that no tactile sample fell after
+    off_before = np.cumsum(m_k < 0)[m]
+    released = np.r_[False, off_before[1:] != off_before[:-1]]
+    lower = np.r_[False, (step[:-1] >= 0) & (step[1:] < step[:-1])]
+    ramp = np.cumsum((step < 0) | released | lower)  # a new number after each break
+    cand = np.flatnonzero(step >= 0)  # under a step of the ladder
+    if not cand.size:
+        return []
+    c_ramp, c_step = ramp[cand], step[cand]
+    c_sample = valid[cand]
+    c_t = s_t[c_sample]
+    same = np.r_[False, c_ramp[1:] == c_ramp[:-1]]  # in the ramp of the sample before
+    gaps = np.flatnonzero(same & np.r_[False, c_step[1:] > c_step[:-1] + 1])
+    if gaps.size:
+        j = int(gaps[0])
+        before, step_j, t_ns = int(c_step[j - 1]), int(c_step[j]), int(c_t[j])
+        missing = before + 1
+        raise InputError(
+            f"no tactile sample under step {missing} "
+            f"({topics.force_steps_N[missing]:g} N): the ramp goes from step "
+            f"{before} to step {step_j} at {t_ns / 1e9:.3f} s on the "
+            f"{topics.time_source} clock (a marker lost, or a step shorter than the "
+            "tactile period); a trial's steps follow one another",
+            file=where, field="steps.topic", value=topics.steps_topic)
+    # the times are sorted, so a repeated stamp is one equal to the sample before
+    keep = ~(same & np.r_[False, c_t[1:] == c_t[:-1]])
+    k_ramp, k_step, k_sample = c_ramp[keep], c_step[keep], c_sample[keep]
+    bounds = [*np.flatnonzero(np.r_[True, k_ramp[1:] != k_ramp[:-1]]).tolist(), k_ramp.size]
+    segments = []
+    for a, b in pairwise(bounds):
+        rows = k_sample[a:b]
+        times = s_t[rows]
+        segments.append(_Segment(int(times[0]), int(times[-1]), times, f_v[fi[rows]],
+                                 k_step[a:b].copy(), s_ord[rows], s_bag[rows]))
     return segments
 
 
@@ -622,8 +694,8 @@ def _end_final_step(seg: _Segment, topics: TopicMap, where: str) -> None:
     release is refused: it is another ramp that had no marker of its own (a repeated
     single-step marker), which the cut would otherwise drop without a word.
     """
-    t = np.asarray(seg.times_ns, dtype=np.int64)
-    steps = np.asarray(seg.steps, dtype=np.int64)
+    t = seg.times_ns
+    steps = seg.steps
     starts = np.flatnonzero(np.r_[True, steps[1:] != steps[:-1]])  # first sample of a step
     last = int(starts[-1])
     end, rule = t.size, None
@@ -635,7 +707,7 @@ def _end_final_step(seg: _Segment, topics: TopicMap, where: str) -> None:
             end, rule = cut, "final_step_max_duration"
     if topics.release_force_fraction is not None:
         threshold = topics.release_force_fraction * topics.force_steps_N[0]
-        f_all = np.asarray(seg.forces[last:], dtype=np.float64)
+        f_all = seg.forces[last:]
         f = f_all[:end - last]
         reached = np.flatnonzero(f >= threshold)
         if reached.size:
@@ -661,17 +733,64 @@ def _end_final_step(seg: _Segment, topics: TopicMap, where: str) -> None:
         seg.final_cut = {"rule": rule, "samples_dropped": int(t.size - end),
                          "kept_until_s": float((t[end - 1] - seg.start_ns) / 1e9),
                          "recorded_until_s": float((t[-1] - seg.start_ns) / 1e9)}
-        del seg.times_ns[end:], seg.forces[end:], seg.steps[end:], seg.tactile[end:]
-        seg.end_ns = seg.times_ns[-1]
+        seg.times_ns, seg.forces, seg.steps = t[:end].copy(), seg.forces[:end].copy(), \
+            steps[:end].copy()
+        seg.ordinals, seg.receive_ns = seg.ordinals[:end].copy(), seg.receive_ns[:end].copy()
+        seg.end_ns = int(seg.times_ns[-1])
+
+
+def _read_kept_tactile(reader: Any, wanted: list[Any], segments: list[_Segment],
+                       topics: TopicMap, where: str) -> None:
+    """Fill each segment's ``tactile`` (N, 2, 16, 3) float64, preallocated, by reading the
+    bag again and deserialising only the tactile messages at the segments' ordinals.
+
+    The messages come in the same order as in the first pass (the same reader over the
+    same connections), so a message is found by its ordinal, not by its time, which may
+    repeat; its topic and receive time are checked against the first pass all the same."""
+    targets: list[tuple[int, int, int]] = []  # (ordinal, segment, row), kept samples only
+    for i, seg in enumerate(segments):
+        seg.tactile = np.empty((seg.ordinals.size, 2, 16, 3), dtype=np.float64)
+        targets.extend((o, i, row) for row, o in enumerate(seg.ordinals.tolist()))
+    if not targets:
+        return
+    targets.sort()
+    at = 0
+    messages = reader.messages(connections=wanted)
+    try:
+        for n, (conn, bag_ns, raw) in enumerate(messages):
+            if n != targets[at][0]:
+                continue
+            _, i, row = targets[at]
+            seg = segments[i]
+            if conn.topic != topics.tactile_topic or int(bag_ns) != int(seg.receive_ns[row]):
+                raise InputError(
+                    f"message {n} is not the tactile message read there before (topic "
+                    f"{conn.topic}, received at {int(bag_ns)} ns): the bag changed while "
+                    "it was read", file=where, field="tactile.topic",
+                    value=topics.tactile_topic)
+            assert seg.tactile is not None
+            xela_fingertips(reader.deserialize(raw, conn.msgtype), topics.left_sensor,
+                            topics.right_sensor, where=where, out=seg.tactile[row])
+            at += 1
+            if at == len(targets):
+                return
+    finally:
+        close = getattr(messages, "close", None)
+        if close is not None:
+            close()
+    raise InputError(f"the bag ended after {at} of the {len(targets)} tactile messages read "
+                     "before: the bag changed while it was read", file=where,
+                     field="tactile.topic", value=topics.tactile_topic)
 
 
 def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
                    camera_path: Path | None, bag: Path) -> Trial:
-    steps = np.asarray(seg.steps, dtype=np.int64)
+    steps = seg.steps
     steps = steps - steps[0] if steps[0] != 0 else steps  # a ramp logged from a later step
-    t = (np.asarray(seg.times_ns, dtype=np.int64) - seg.start_ns) / 1e9
-    trial = Trial(object=obj, trial_id=tid, time_s=t, force_N=np.asarray(seg.forces),
-                  step=steps, tactile=np.stack(seg.tactile), tactile_units="raw_counts",
+    t = (seg.times_ns - seg.start_ns) / 1e9
+    assert seg.tactile is not None  # read by _read_kept_tactile
+    trial = Trial(object=obj, trial_id=tid, time_s=t, force_N=seg.forces,
+                  step=steps, tactile=seg.tactile, tactile_units="raw_counts",
                   force_steps_N=topics.force_steps_N[int(seg.steps[0]):],
                   notes=f"imported from ROS bag {bag.name}", camera_path=camera_path,
                   extra={"source": {"format": "rosbag", "bag": bag.name,
@@ -689,8 +808,8 @@ def _camera_times(reader: Any, conns: list[Any], topics: TopicMap, where: str
                   ) -> tuple[np.ndarray, tuple[int, int]]:
     """Sorted frame times (ns, on the chosen clock) and the least and greatest header.stamp
     minus receive time (0 for frames without a stamp); checks the header offset."""
-    times: list[int] = []
-    offsets: list[int] = []
+    times = array("q")  # one int64 per frame; the images are not kept
+    offsets = array("q")
     for c, bag_ns, raw in reader.messages(connections=conns):
         if topics.time_source == "header":
             t_ns, offset = _stamp_ns(reader.deserialize(raw, c.msgtype), bag_ns, "header")
@@ -703,7 +822,7 @@ def _camera_times(reader: Any, conns: list[Any], topics: TopicMap, where: str
     spread = (min(offsets, default=0), max(offsets, default=0))
     if len(offsets) < len(times):
         spread = (min(spread[0], 0), max(spread[1], 0))
-    return np.sort(np.asarray(times, dtype=np.int64)), spread
+    return np.sort(np.frombuffer(times, dtype=np.int64)), spread
 
 
 def _write_segment_video(reader: Any, conns: list[Any], seg: _Segment, topics: TopicMap,
