@@ -208,41 +208,17 @@ def peer_scan(reader: Any, conns: dict[str, list[Any]], topics: rb.TopicMap, whe
 
 
 def peer_end_final_step(seg: PeerSegment, topics: rb.TopicMap, where: str) -> None:
-    """PEER: the previous ``_end_final_step``, on lists."""
-    t = np.asarray(seg.times_ns, dtype=np.int64)
-    steps = np.asarray(seg.steps, dtype=np.int64)
-    starts = np.flatnonzero(np.r_[True, steps[1:] != steps[:-1]])
-    last = int(starts[-1])
-    end, rule = t.size, None
-    if topics.final_step_max_duration is not None and starts.size >= 2:
-        median_ns = float(np.median(np.diff(t[starts])))
-        limit = t[last] + topics.final_step_max_duration * median_ns
-        cut = int(np.searchsorted(t, limit, side="right"))
-        if cut < end:
-            end, rule = cut, "final_step_max_duration"
-    if topics.release_force_fraction is not None:
-        threshold = topics.release_force_fraction * topics.force_steps_N[0]
-        f_all = np.asarray(seg.forces[last:], dtype=np.float64)
-        f = f_all[:end - last]
-        reached = np.flatnonzero(f >= threshold)
-        if reached.size:
-            fell = np.flatnonzero(f[reached[0]:] < threshold)
-            if fell.size:
-                cut = last + int(reached[0]) + int(fell[0])
-                rise = max(threshold, 0.9 * topics.force_steps_N[0])
-                again = np.flatnonzero(f_all[cut - last:] >= rise)
-                if again.size:
-                    raise InputError("the grip force rises again within one step marker",
-                                     file=where, field="steps.topic",
-                                     value=topics.steps_topic)
-                if cut < end:
-                    end, rule = cut, "release_force_fraction"
-    if end < t.size:
-        seg.final_cut = {"rule": rule, "samples_dropped": int(t.size - end),
-                         "kept_until_s": float((t[end - 1] - seg.start_ns) / 1e9),
-                         "recorded_until_s": float((t[-1] - seg.start_ns) / 1e9)}
-        del seg.times_ns[end:], seg.forces[end:], seg.steps[end:], seg.tactile[end:]
-        seg.end_ns = seg.times_ns[-1]
+    """PEER: the last step ended by the importer's own rule, applied to the lists."""
+    n = len(seg.times_ns)
+    arrays = rb._Segment(seg.start_ns, seg.end_ns, np.asarray(seg.times_ns, dtype=np.int64),
+                         np.asarray(seg.forces, dtype=np.float64),
+                         np.asarray(seg.steps, dtype=np.int64), np.arange(n),
+                         np.zeros(n, np.int64))
+    rb._end_final_step(arrays, topics, where)
+    end = arrays.times_ns.size
+    seg.final_cut = arrays.final_cut
+    del seg.times_ns[end:], seg.forces[end:], seg.steps[end:], seg.tactile[end:]
+    seg.end_ns = seg.times_ns[-1]
 
 
 def peer_read(bag: Path, topics: rb.TopicMap) -> list[Trial]:
