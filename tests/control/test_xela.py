@@ -216,3 +216,71 @@ def test_max_age_for_step_rejects_a_frame_from_before_the_command() -> None:
         offset[0] += 0.2  # the step's duration passes, no new sweep
         with pytest.raises(SensorTimeout, match=r"s old \(max 0\.1 s\)"):
             sensor.read()
+
+
+def test_concurrent_reads_never_hand_out_the_same_frame() -> None:
+    # two threads read at once (e.g. the controller and a live monitor) while one sweep
+    # arrives: read()'s "never the same sweep twice" holds across callers, so one of them
+    # gets frame 1 and the other waits for a newer sweep (none comes: it times out)
+    msgs = [greeting(), _frame(1, 100)]
+    with FakeXelaServer(msgs, interval_s=0.01, hold_at=1) as server, \
+            XelaWebsocketSensor(server.url, timeout_s=0.6, max_age_s=10.0) as sensor:
+        results: list[object] = []
+        go = threading.Barrier(3)
+
+        def reader() -> None:
+            go.wait()
+            try:
+                results.append(float(sensor.read()[0, 0, 0]))
+            except SensorTimeout as exc:
+                results.append(str(exc))
+
+        threads = [threading.Thread(target=reader) for _ in range(2)]
+        for th in threads:
+            th.start()
+        go.wait()
+        time.sleep(0.1)  # both readers are waiting for the first sweep
+        server.release()
+        for th in threads:
+            th.join(timeout=3)
+        assert len(results) == 2 and results.count(100.0) == 1, results
+        (other,) = [r for r in results if r != 100.0]
+        assert "no new frame" in str(other) and "since the previous read" in str(other)
+        assert sensor.read_frame().seq == 1
+
+
+def test_concurrent_connects_start_one_reader(monkeypatch: pytest.MonkeyPatch) -> None:
+    # two threads' first read() both call connect(): one background reader, one connection
+    import types
+
+    from graspstate.control.adapters import xela
+
+    class SlowStart(threading.Thread):
+        def start(self) -> None:
+            time.sleep(0.05)  # the window between "no reader yet" and "reader running"
+            super().start()
+
+    monkeypatch.setattr(xela, "threading", types.SimpleNamespace(
+        Thread=SlowStart, Condition=threading.Condition, Event=threading.Event,
+        Lock=threading.Lock))
+    msgs = [greeting(), _frame(1, 100)]
+    with FakeXelaServer(msgs, interval_s=0.01, repeat_last=True) as server:
+        sensor = XelaWebsocketSensor(server.url, timeout_s=1.0, max_age_s=10.0)
+        try:
+            go = threading.Barrier(2)
+
+            def connect() -> None:
+                go.wait()
+                sensor.connect()
+
+            threads = [threading.Thread(target=connect) for _ in range(2)]
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join(timeout=3)
+            sensor.read()
+            time.sleep(0.2)
+            assert server.connections == 1
+            assert sensor.frames_dropped_ == 0  # no second copy of each sweep
+        finally:
+            sensor.close()

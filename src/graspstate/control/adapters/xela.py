@@ -26,11 +26,12 @@ Which frame :meth:`~XelaWebsocketSensor.read` returns (the controller calls it
 ``samples_per_step`` times per force step and judges the step on the last sample):
 
 - a *new* frame: one received after the frame the previous ``read()`` returned. ``read()``
-  never returns the same sweep twice; when the stream is slower than the caller (or stalls),
-  it waits up to ``timeout_s`` for the next sweep and then raises ``SensorTimeout`` ("no new
-  frame since the previous read within 1 s"). With ``samples_per_step >= 2`` the last sample
-  of a step is therefore always a frame received after that step's force command (the
-  step's first read returned after the command);
+  never returns the same sweep twice (also to concurrent callers: each sweep goes to one of
+  them); when the stream is slower than the caller (or stalls), it waits up to ``timeout_s``
+  for the next sweep and then raises ``SensorTimeout`` ("no new frame since the previous
+  read within 1 s"). With ``samples_per_step >= 2`` the last sample of a step is therefore
+  always a frame received after that step's force command (the step's first read returned
+  after the command);
 - a *fresh* frame: received at most ``max_age_s`` ago (default 0.5 s); the first ``read()``
   applies only this rule. :func:`max_age_for_step` is the bound the real-robot CLI uses,
   ``min(0.5, step_duration / 2)``: a frame received before a step's command is then too old
@@ -244,6 +245,7 @@ class XelaWebsocketSensor:
         self._arrivals = 0
         self._last_read: XelaFrame | None = None  # what read() returned last
         self._stop = threading.Event()
+        self._start_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._ws: Any = None
         self.greeting_: dict[str, Any] | None = None
@@ -254,11 +256,13 @@ class XelaWebsocketSensor:
 
     # --------------------------------------------------------------- lifecycle
     def connect(self) -> XelaWebsocketSensor:
-        """Start the background reader (idempotent); returns self."""
-        if self._thread is None or not self._thread.is_alive():
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="xela-ws", daemon=True)
-            self._thread.start()
+        """Start the background reader (idempotent, also from several threads); returns self."""
+        with self._start_lock:  # two first reads at once start one reader, not two
+            if self._thread is None or not self._thread.is_alive():
+                self._stop.clear()
+                self._thread = threading.Thread(target=self._run, name="xela-ws",
+                                                daemon=True)
+                self._thread.start()
         return self
 
     def close(self) -> None:
@@ -290,38 +294,44 @@ class XelaWebsocketSensor:
         if newer_than is not None and not isinstance(newer_than, XelaFrame):
             raise TypeError("newer_than must be an XelaFrame returned by this sensor (frame "
                             f"numbers restart with the server), not {type(newer_than).__name__}")
-        self.connect()
-        after = -1 if newer_than is None else newer_than.arrival
-        deadline = self._monotonic() + self.timeout_s
-
-        def ready() -> bool:
-            latest = self._latest
-            if latest is None or latest.arrival <= after:
-                return False
-            return self._monotonic() - self._latest_at <= self.max_age_s
-
-        with self._cond:
-            dropped = self.frames_dropped_
-            while not ready():
-                remaining = deadline - self._monotonic()
-                if remaining <= 0:
-                    since = None if newer_than is None else (
-                        "the previous read" if newer_than is self._last_read
-                        else f"frame {newer_than.seq} (arrival {newer_than.arrival})")
-                    raise SensorTimeout(self._timeout_reason(
-                        after, since, self.frames_dropped_ - dropped))
-                self._cond.wait(timeout=min(remaining, 0.05))
-            assert self._latest is not None
-            return self._latest
+        return self._await_frame(newer_than, claim=False)
 
     def read(self) -> np.ndarray:
         """(2, 16, 3) raw counts of the (left, right) fingertips from a new, fresh frame.
 
         A frame received after the one the previous ``read()`` returned (never the same
-        sweep twice) and at most ``max_age_s`` ago; waits up to ``timeout_s`` for it.
+        sweep twice, also when several threads read) and at most ``max_age_s`` ago; waits up
+        to ``timeout_s`` for it.
         """
-        frame = self._last_read = self.read_frame(newer_than=self._last_read)
+        frame = self._await_frame(None, claim=True)
         return frame_to_fingertips(frame, self.sensor_ids)  # a bad frame is not read again
+
+    def _await_frame(self, newer_than: XelaFrame | None, *, claim: bool) -> XelaFrame:
+        """Wait for a fresh frame that arrived after ``newer_than`` or, with ``claim``, after
+        the frame ``read()`` returned last, which the frame then becomes: checked and taken
+        under the lock, so concurrent ``read()`` calls never get the same frame."""
+        self.connect()
+        deadline = self._monotonic() + self.timeout_s
+        with self._cond:
+            dropped = self.frames_dropped_
+            while True:
+                base = self._last_read if claim else newer_than  # another reader may claim
+                after = -1 if base is None else base.arrival
+                latest = self._latest
+                if latest is not None and latest.arrival > after \
+                        and self._monotonic() - self._latest_at <= self.max_age_s:
+                    break
+                remaining = deadline - self._monotonic()
+                if remaining <= 0:
+                    since = None if base is None else (
+                        "the previous read" if base is self._last_read
+                        else f"frame {base.seq} (arrival {base.arrival})")
+                    raise SensorTimeout(self._timeout_reason(
+                        after, since, self.frames_dropped_ - dropped))
+                self._cond.wait(timeout=min(remaining, 0.05))
+            if claim:
+                self._last_read = latest
+            return latest
 
     def _timeout_reason(self, after: int, since: str | None, dropped: int) -> str:
         if not self.connected_:
