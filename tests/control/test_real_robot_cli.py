@@ -110,18 +110,21 @@ def test_real_robot_grasp_is_recorded(fake_robot, make_trial, tmp_path: Path, ca
     np.testing.assert_allclose(trial.force_N[-1], efforts[-1], atol=1e-9)
 
 
-def test_real_robot_stops_safely_when_xela_is_down(fake_robot, make_trial, tmp_path: Path,
-                                                  capsys) -> None:
+def test_real_robot_commands_nothing_when_xela_is_down(fake_robot, make_trial, tmp_path: Path,
+                                                      capsys) -> None:
     hsr, _ = fake_robot
     model = GraspStatePredictor(n_units=40).fit("rice_ball", [make_trial(), make_trial(seed=2)])
     model.save(tmp_path / "model")
     code = main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
                  str(tmp_path / "model"), "--runs", str(tmp_path / "runs"),
-                 "--xela-url", "ws://127.0.0.1:9", "--step-duration", "0.05",
-                 "--samples-per-step", "2", "--json"])
-    out = json.loads(capsys.readouterr().out)
-    assert code == 1 and out["faulted"] and out["stop_reason"] == "sensor_timeout"
-    assert [c[0] for c in hsr.calls] == [0.1]  # the first level only, never raised
+                 "--xela-url", "ws://127.0.0.1:9", "--xela-wait", "0.3",
+                 "--step-duration", "0.05", "--samples-per-step", "2"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--xela-url='ws://127.0.0.1:9': no tactile stream, nothing was commanded" in err
+    assert "not connected to ws://127.0.0.1:9" in err
+    assert hsr.calls == []                    # the gripper never moved
+    assert not (tmp_path / "runs").exists()   # and no empty RUNS was left
 
 
 @pytest.mark.parametrize("argv, field", [
@@ -130,6 +133,7 @@ def test_real_robot_stops_safely_when_xela_is_down(fake_robot, make_trial, tmp_p
     (["--step-duration", "inf"], "--step-duration=inf"),
     (["--step-duration", "0"], "--step-duration=0.0"),
     (["--samples-per-step", "0"], "--samples-per-step=0"),
+    (["--xela-wait", "0"], "--xela-wait=0.0"),
 ])
 def test_real_robot_options_are_checked_first(tmp_path: Path, capsys, argv, field) -> None:
     runs = tmp_path / "runs"

@@ -284,3 +284,26 @@ def test_concurrent_connects_start_one_reader(monkeypatch: pytest.MonkeyPatch) -
             assert sensor.frames_dropped_ == 0  # no second copy of each sweep
         finally:
             sensor.close()
+
+
+def test_wait_for_stream_waits_longer_than_a_read_and_takes_no_frame() -> None:
+    msgs = [greeting(), _frame(1, 100)]
+    with FakeXelaServer(msgs, interval_s=0.01, hold_at=1) as server, \
+            XelaWebsocketSensor(server.url, timeout_s=0.1, max_age_s=10.0) as sensor:
+        resume = threading.Timer(0.3, server.release)  # the first frame comes after 0.3 s
+        resume.start()
+        try:
+            assert sensor.wait_for_stream(2.0).seq == 1  # a read alone would time out
+        finally:
+            resume.cancel()
+        assert sensor.read()[0, 0, 0] == 100  # the frame it saw is still the first read's
+    with FakeXelaServer([]) as server:
+        url = server.url
+    down = XelaWebsocketSensor(url, connect_timeout_s=0.1)
+    try:
+        with pytest.raises(SensorTimeout, match=r"not connected to ws://"):
+            down.wait_for_stream(0.3)
+        with pytest.raises(ValueError, match="finite number > 0"):
+            down.wait_for_stream(0.0)
+    finally:
+        down.close()

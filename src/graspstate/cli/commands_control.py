@@ -57,8 +57,8 @@ def _common_closed_loop(p: argparse.ArgumentParser, seed_default: int | None = 0
 
 #: ``control`` options of one mode only, with their defaults in that mode.
 ROBOT_DEFAULTS: dict[str, Any] = {"xela_url": "ws://127.0.0.1:5000", "xela_sensors": "1,2",
-                                  "step_duration": 1.0, "samples_per_step": 10,
-                                  "trial_id": None}
+                                  "xela_wait": 5.0, "step_duration": 1.0,
+                                  "samples_per_step": 10, "trial_id": None}
 SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None, "seed": 0}
 
 
@@ -75,6 +75,10 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
     p.add_argument("--xela-sensors",
                    help="--robot: XELA sensor numbers of the left,right fingertips "
                         f"(default {ROBOT_DEFAULTS['xela_sensors']})")
+    p.add_argument("--xela-wait", type=float,
+                   help="--robot: seconds to wait for xela_server's first frame before the "
+                        "gripper is commanded at all "
+                        f"(default {ROBOT_DEFAULTS['xela_wait']:g})")
     p.add_argument("--step-duration", type=float,
                    help="--robot: seconds each force step is held "
                         f"(default {ROBOT_DEFAULTS['step_duration']})")
@@ -210,6 +214,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
 
     from graspstate.control.adapters.hsr import HsrGripper
     from graspstate.control.adapters.xela import XelaWebsocketSensor, max_age_for_step
+    from graspstate.control.faults import SensorTimeout
     from graspstate.control.force_adjuster import ForceAdjuster
     from graspstate.data.store import Dataset
     from graspstate.robot import WallClock
@@ -231,6 +236,9 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     if args.samples_per_step < 1:
         raise InputError("must be at least 1", field="--samples-per-step",
                          value=args.samples_per_step)
+    if not (math.isfinite(args.xela_wait) and args.xela_wait > 0):
+        raise InputError("must be a finite number of seconds > 0", field="--xela-wait",
+                         value=args.xela_wait)
     ds = Dataset(args.dataset) if args.dataset is not None else None
     runs_root = args.runs if args.runs is not None else args.dataset
     if runs_root is None:
@@ -258,6 +266,12 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
         with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right),
                                  max_age_s=max_age_for_step(args.step_duration),
                                  timeout_s=adjuster.read_timeout_s) as tactile:
+            try:  # a tactile stream first: without one the gripper is never commanded
+                tactile.wait_for_stream(args.xela_wait)
+            except SensorTimeout as exc:
+                raise InputError(f"no tactile stream, nothing was commanded ({exc}); is "
+                                 "xela_server running and streaming?", field="--xela-url",
+                                 value=args.xela_url) from None
             result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
                                   trial_id=trial_id,
                                   extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,

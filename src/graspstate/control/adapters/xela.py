@@ -306,12 +306,28 @@ class XelaWebsocketSensor:
         frame = self._await_frame(None, claim=True)
         return frame_to_fingertips(frame, self.sensor_ids)  # a bad frame is not read again
 
-    def _await_frame(self, newer_than: XelaFrame | None, *, claim: bool) -> XelaFrame:
-        """Wait for a fresh frame that arrived after ``newer_than`` or, with ``claim``, after
-        the frame ``read()`` returned last, which the frame then becomes: checked and taken
-        under the lock, so concurrent ``read()`` calls never get the same frame."""
+    def wait_for_stream(self, timeout_s: float | None = None) -> XelaFrame:
+        """Connect and wait up to ``timeout_s`` (default ``connect_timeout_s``) for a first
+        fresh frame, so a caller can check the stream before it moves anything.
+
+        Returns the newest frame without taking it: the next :meth:`read` may return it.
+        Raises :class:`SensorTimeout` saying why (not connected and the last connection
+        error, or no frame).
+        """
+        wait = self.connect_timeout_s if timeout_s is None else float(timeout_s)
+        if not (math.isfinite(wait) and wait > 0):
+            raise ValueError(f"timeout_s must be a finite number > 0, not {timeout_s!r}")
+        return self._await_frame(None, claim=False, timeout_s=wait)
+
+    def _await_frame(self, newer_than: XelaFrame | None, *, claim: bool,
+                     timeout_s: float | None = None) -> XelaFrame:
+        """Wait (up to ``timeout_s``, default :attr:`timeout_s`) for a fresh frame that
+        arrived after ``newer_than`` or, with ``claim``, after the frame ``read()`` returned
+        last, which the frame then becomes: checked and taken under the lock, so concurrent
+        ``read()`` calls never get the same frame."""
         self.connect()
-        deadline = self._monotonic() + self.timeout_s
+        wait = self.timeout_s if timeout_s is None else timeout_s
+        deadline = self._monotonic() + wait
         with self._cond:
             dropped = self.frames_dropped_
             while True:
@@ -327,23 +343,24 @@ class XelaWebsocketSensor:
                         "the previous read" if base is self._last_read
                         else f"frame {base.seq} (arrival {base.arrival})")
                     raise SensorTimeout(self._timeout_reason(
-                        after, since, self.frames_dropped_ - dropped))
+                        after, since, self.frames_dropped_ - dropped, wait))
                 self._cond.wait(timeout=min(remaining, 0.05))
             if claim:
                 self._last_read = latest
             return latest
 
-    def _timeout_reason(self, after: int, since: str | None, dropped: int) -> str:
+    def _timeout_reason(self, after: int, since: str | None, dropped: int,
+                        wait: float) -> str:
         if not self.connected_:
             why = f"not connected to {self.url}"
             why = f"{why} ({self.last_error_})" if self.last_error_ else why
         elif self._latest is None:
-            why = f"no frame from {self.url} within {self.timeout_s:g} s"
+            why = f"no frame from {self.url} within {wait:g} s"
         else:
             age = self._monotonic() - self._latest_at
             if since is not None and self._latest.arrival <= after:
                 why = (f"no new frame from {self.url} since {since} within "
-                       f"{self.timeout_s:g} s (the stream stalled; newest frame "
+                       f"{wait:g} s (the stream stalled; newest frame "
                        f"{self._latest.seq} is {age:.3f} s old)")
             else:
                 why = f"newest frame from {self.url} is {age:.3f} s old (max {self.max_age_s:g} s)"
