@@ -515,3 +515,38 @@ def test_memory_is_bounded_by_the_ramps_not_by_the_bag(tmp_path: Path) -> None:
     for field in ("time_s", "force_N", "step", "tactile"):
         np.testing.assert_array_equal(getattr(trial, field), getattr(expected, field))
     np.testing.assert_allclose(raw_step_features(trial)[:, 0], [0, 300, 600, 900])
+
+
+# ------------------------------------------------------------------ shared topics
+def test_a_commanded_force_topic_can_be_both_force_and_steps(tmp_path: Path) -> None:
+    """A gripper without a force sensor logs its Float64 command once: each message is the
+    force and the step marker (a message used to go to the force only, and the bag was
+    refused as having no step markers)."""
+    bag = tmp_path / "cmd.bag"
+    w = BagWriter(bag)
+    t = T0
+    for i in range(4 * PER_STEP):
+        k = i // PER_STEP
+        if i % PER_STEP == 0:
+            w.force(t - 5_000_000, 0.1 * (k + 1))  # on /grip_force
+        w.tactile(t, 37000 + 300 * (k + 1))
+        t += DT
+    w.force(t, 0.0)            # the release command: off the ladder, ends the ramp
+    t = w.idle(t + DT, 5)
+    w.close()
+    (trial,) = read_rosbag(bag, _topics(steps="/grip_force"))
+    np.testing.assert_array_equal(trial.step, np.repeat(np.arange(4), PER_STEP))
+    np.testing.assert_allclose(trial.force_N, 0.1 * (trial.step + 1))
+    np.testing.assert_allclose(raw_step_features(trial)[:, 0], 300.0 * np.arange(4))  # - step 0
+
+
+@pytest.mark.parametrize("over, field", [
+    ({"force": "/xServTopic"}, "force.topic"),
+    ({"steps": "/xServTopic"}, "steps.topic"),
+    ({"camera": "/xServTopic"}, "camera.topic"),
+    ({"camera": "/grip_force"}, "force.topic"),
+])
+def test_the_tactile_and_camera_topics_cannot_be_shared(over: dict[str, str],
+                                                        field: str) -> None:
+    with pytest.raises(InputError, match=rf"{field}='/[a-zA-Z_]+': is the (tactile|camera) "):
+        _topics(**over)

@@ -37,7 +37,9 @@ A topic recorded from several publishers (ROS 1 stores one connection each) is r
   past the last force step (indices count from 0). A marker lower than the previous one
   starts a new trial, so one bag may hold several ramps; one higher by more than one step
   (a step without a tactile sample: a lost marker, or a step shorter than the tactile
-  period) is an error naming the step.
+  period) is an error naming the step. ``steps`` may name the ``force`` topic: a gripper
+  that measures no force can log its commanded force once, as both (the force is then the
+  command, not a measurement). The tactile and camera topics cannot be shared.
 - ``camera``: ``sensor_msgs/Image`` (``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``, ``mono8``) or
   ``sensor_msgs/CompressedImage`` (JPEG or PNG), written to the trial's ``camera.mp4``. A
   configured camera topic with no frame inside a ramp is an error (leave ``camera`` out to
@@ -72,7 +74,7 @@ of a tactile message only its time, receive time and ordinal (24 bytes); the sam
 ramps are chosen from these, and a second pass over the same messages, in the same order,
 deserialises only those, found by ordinal, into each trial's preallocated (N, 2, 16, 3)
 array. Camera frames are decoded and encoded one at a time; only their times (8 bytes a
-frame) are held. rosbags' ROS 1 reader keeps its own index of every message (about 170
+frame, 16 on the header clock, which keeps each stamp's offset too) are held. rosbags' ROS 1 reader keeps its own index of every message (about 170
 bytes each).
 """
 
@@ -206,6 +208,16 @@ class TopicMap:
         steps = section("steps", True)
         camera = section("camera", False)
         assert tactile is not None and force is not None and steps is not None
+        # force and steps may share a topic (the commanded force, when the gripper measures
+        # none); the tactile and camera topics carry other message types
+        for name, other in (("force", force), ("steps", steps), ("camera", camera)):
+            if other is not None and other["topic"] == tactile["topic"]:
+                raise InputError("is the tactile topic; it carries XELA messages only",
+                                 file=file, field=f"{name}.topic", value=other["topic"])
+        for name, other in (("force", force), ("steps", steps)):
+            if camera is not None and other["topic"] == camera["topic"]:
+                raise InputError("is the camera topic; it carries images only", file=file,
+                                 field=f"{name}.topic", value=other["topic"])
         sensors = []
         for key, default in (("left_sensor", 1), ("right_sensor", 2)):
             value = tactile.get(key, default)
@@ -567,8 +579,9 @@ def _scan(reader: Any, conns: dict[str, list[Any]], topics: TopicMap, where: str
     every message is still deserialised and its fingertips checked, so a malformed message
     anywhere in the bag is refused as before. The counts of the kept samples are read by a
     second pass over the same messages (:func:`_read_kept_tactile`)."""
-    wanted = [c for topic in (topics.tactile_topic, topics.force_topic, topics.steps_topic)
-              for c in conns[topic]]
+    # each connection once: force and steps may share a topic (a commanded-force topic)
+    wanted = list({id(c): c for topic in (topics.tactile_topic, topics.force_topic,
+                                          topics.steps_topic) for c in conns[topic]}.values())
     force_t, force_v = array("q"), array("d")
     marker_t, marker_k = array("q"), array("q")  # step index, -1 for "no step"
     tactile_t, tactile_ord, tactile_bag = array("q"), array("q"), array("q")
@@ -584,12 +597,12 @@ def _scan(reader: Any, conns: dict[str, list[Any]], topics: TopicMap, where: str
             value *= topics.force_scale
             force_t.append(t_ns)
             force_v.append(abs(value) if topics.force_abs else value)
-        elif conn.topic == topics.steps_topic:
+        if conn.topic == topics.steps_topic:  # also when it is the force topic
             k = step_index(msg, kinds[conn.msgtype], topics.force_steps_N, where=where,
                            topic=conn.topic)
             marker_t.append(t_ns)
             marker_k.append(-1 if k is None else k)
-        else:
+        if conn.topic == topics.tactile_topic:
             # checked now, read (if kept) in the second pass
             _fingertip_sensors(msg, topics.left_sensor, topics.right_sensor, where=where)
             tactile_t.append(t_ns)
