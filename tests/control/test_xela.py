@@ -64,6 +64,10 @@ def test_integer_list_variant() -> None:
     json.dumps({"message": 1, "1": {"data": "00,11", "taxels": 16}}),
     json.dumps({"message": 1, "1": {"data": ",".join(["ZZZZ"] * 48), "taxels": 16}}),
     json.dumps({"message": -4, "1": {"data": ",".join(["0"] * 48), "taxels": 16}}),
+    # a hex count too large for a float (was OverflowError, which ended the reader thread)
+    json.dumps({"message": 1, "1": {"data": ",".join(["F" * 400] * 48), "taxels": 16}}),
+    # an integer past Python's digit limit (was ValueError from json, the same)
+    '{"message": 1, "1": {"integer": [' + ",".join(["1" * 5000] * 48) + '], "taxels": 16}}',
 ])
 def test_malformed_messages_raise(bad: str) -> None:
     with pytest.raises(SensorFault):

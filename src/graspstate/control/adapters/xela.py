@@ -116,12 +116,12 @@ def decode_hex_triples(data: str, n_taxels: int) -> np.ndarray:
 
 
 def _counts_array(values: Sequence[int], n_taxels: int) -> np.ndarray:
-    arr = np.asarray(values, dtype=np.float64)
-    if arr.size != 3 * n_taxels:
-        raise SensorFault(f"xela frame: {arr.size} counts, expected {3 * n_taxels}")
-    if np.any(arr < 0) or np.any(arr > MAX_COUNT):
+    if len(values) != 3 * n_taxels:
+        raise SensorFault(f"xela frame: {len(values)} counts, expected {3 * n_taxels}")
+    # checked on the ints: one too large for a float would raise OverflowError below
+    if any(v < 0 or v > MAX_COUNT for v in values):
         raise SensorFault("xela frame: a count is outside the uint16 range 0..65535")
-    return arr.reshape(n_taxels, 3)
+    return np.asarray(values, dtype=np.float64).reshape(n_taxels, 3)
 
 
 def parse_message(message: str | bytes | dict[str, Any]) -> XelaFrame | None:
@@ -134,6 +134,8 @@ def parse_message(message: str | bytes | dict[str, Any]) -> XelaFrame | None:
         except json.JSONDecodeError as exc:
             raise SensorFault(f"xela message is not JSON ({exc.msg} at column {exc.colno})") \
                 from exc
+        except ValueError as exc:  # e.g. an integer past Python's digit limit
+            raise SensorFault(f"xela message is not readable JSON ({exc})") from exc
     else:
         doc = message
     if not isinstance(doc, dict) or "message" not in doc:
