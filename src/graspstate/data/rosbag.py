@@ -74,8 +74,8 @@ of a tactile message only its time, receive time and ordinal (24 bytes); the sam
 ramps are chosen from these, and a second pass over the same messages, in the same order,
 deserialises only those, found by ordinal, into each trial's preallocated (N, 2, 16, 3)
 array. Camera frames are decoded and encoded one at a time; only their times (8 bytes a
-frame, 16 on the header clock, which keeps each stamp's offset too) are held. rosbags' ROS 1 reader keeps its own index of every message (about 170
-bytes each).
+frame, 16 on the header clock, which keeps each stamp's offset too) are held. rosbags' ROS 1
+reader keeps its own index of every message (about 170 bytes each).
 """
 
 from __future__ import annotations
