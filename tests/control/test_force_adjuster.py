@@ -346,3 +346,56 @@ def test_a_command_that_raised_after_sending_counts_in_max_commanded() -> None:
     assert obj.commanded[-1] == pytest.approx(0.4)            # the gripper got it
     assert res.max_commanded_N == pytest.approx(0.4)          # was 0.3: understated
     assert res.chosen_force_N == pytest.approx(0.3) and res.commands_N[-1] == pytest.approx(0.3)
+
+
+class CostlySensor:
+    """Each read takes ``cost_s`` on the clock (a real sensor or camera is not instant);
+    read ``slow_at`` takes ``slow_s`` instead."""
+
+    def __init__(self, inner: SpringObject, clock: ManualClock, cost_s: float,
+                 slow_at: int = 0, slow_s: float = 0.0) -> None:
+        self.inner, self.clock, self.cost_s = inner, clock, cost_s
+        self.slow_at, self.slow_s, self.count = slow_at, slow_s, 0
+
+    def read(self) -> np.ndarray:
+        self.count += 1
+        self.clock.sleep(self.slow_s if self.count == self.slow_at else self.cost_s)
+        return self.inner.read()
+
+
+@pytest.mark.parametrize("cost_s, slow_at, slow_s, step1_s", [(0.05, 0, 0.0, 0.45),
+                                                           (0.0, 6, 0.25, 0.45)])
+def test_reads_do_not_stretch_the_step(cost_s: float, slow_at: int, slow_s: float,
+                                       step1_s: float) -> None:
+    """4 samples over a 0.4 s step: the time spent reading comes out of the next wait, so
+    with 50 ms reads the samples keep the 0.1 s grid and a step lasts 0.4 s plus its last
+    read (it lasted 0.4 s plus every read, 0.6 s); a single 0.25 s read (the 2nd of step 1)
+    delays step 1 by only what it overran the grid, 0.05 s (it used to add the 0.25 s)."""
+    obj = SpringObject()
+    clock = ManualClock()
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, read_timeout_s=0.5)
+    res = adjuster.run(pred, "sponge", obj, CostlySensor(obj, clock, cost_s, slow_at, slow_s),
+                       clock=clock)
+    assert res.stop_reason == REACHED_MAXIMUM and res.trial is not None
+    expected = np.full(len(res.steps) - 1, 0.4 + cost_s)
+    expected[0] = step1_s
+    np.testing.assert_allclose(np.diff([s.t_s for s in res.steps]), expected, atol=1e-9)
+    if cost_s:  # every sample on the step's 0.1 s grid
+        trial = res.trial
+        for k in range(trial.n_steps):
+            np.testing.assert_allclose(np.diff(trial.time_s[trial.step == k]), 0.1, atol=1e-9)
+
+
+@pytest.mark.parametrize("kw", [{"step_duration_s": math.nan}, {"step_duration_s": math.inf},
+                                {"read_timeout_s": math.nan}, {"read_timeout_s": 0.0}])
+def test_non_finite_timing_is_refused_before_anything_is_commanded(kw: dict) -> None:
+    """A NaN step duration used to pass the ``<= 0`` check and sleep nothing: the ramp ran
+    0.1 -> 1.4 N with no settling at all. A NaN read timeout never timed out."""
+    obj = SpringObject()
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    adjuster = ForceAdjuster(**{"samples_per_step": 4, "step_duration_s": 0.4, **kw})
+    with pytest.raises(ValueError):
+        adjuster.run(pred, "sponge", obj, obj, clock=ManualClock())
+    assert obj.commanded == []
+

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import types
@@ -11,7 +12,10 @@ import pytest
 
 from graspstate.control.adapters.hsr import HsrGripper, hand_force_from_joint_state
 from graspstate.control.faults import ActuatorFault, SensorFault
+from graspstate.control.force_adjuster import ForceAdjuster
 from graspstate.robot import Gripper
+
+from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
 
 
 @dataclass
@@ -114,3 +118,78 @@ def test_force_reader_and_joint_state_errors() -> None:
         hand_force_from_joint_state(FakeJointState(["arm_lift_joint"], [1.0]))
     g.open()
     assert gripper.calls[-1] == ("command", 1.2)
+
+
+class SwallowsCtrlC(FakeGripper):
+    """hsrb_interface's ``sync=True`` path: ``except KeyboardInterrupt: client.cancel_goal()``
+    around the wait for the action, then it returns normally. Ctrl-C lands during command
+    number ``at``."""
+
+    def __init__(self, obj, at: int) -> None:
+        super().__init__()
+        self.obj, self.at, self.cancelled = obj, at, []
+
+    def apply_force(self, effort: float, delicate: bool = False, sync: bool = True) -> None:
+        self.calls.append(("apply_force", effort, delicate, sync))
+        self.obj.apply_force(effort)  # the goal is sent
+        if sync:
+            try:
+                if len(self.calls) == self.at:
+                    signal.raise_signal(signal.SIGINT)  # Ctrl-C while waiting for the result
+            except KeyboardInterrupt:
+                self.cancelled.append(effort)  # client.cancel_goal(); and no re-raise
+
+
+def test_ctrl_c_swallowed_by_hsrb_interface_in_sync_mode_still_stops_the_ramp() -> None:
+    """With sync=True, hsrb_interface catches Ctrl-C while it waits (cancels the goal and
+    returns). The adapter used to take that as an acknowledged command, and the ramp went
+    on raising the force after the user had pressed Ctrl-C."""
+    obj = SpringObject()
+    sdk = SwallowsCtrlC(obj, at=3)
+    g = HsrGripper(sdk, force_reader=obj.read_force, sync=True)
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())  # would ramp to the top
+    res = ForceAdjuster(samples_per_step=4, step_duration_s=0.4).run(
+        pred, "sponge", g, obj, clock=ManualClock())
+    assert sdk.cancelled == [pytest.approx(0.3)]
+    assert res.stop_reason == "interrupted" and res.faulted
+    assert [c[1] for c in sdk.calls] == pytest.approx([0.1, 0.2, 0.3])  # nothing after
+    assert res.max_commanded_N == pytest.approx(0.3)
+    assert res.chosen_force_N == pytest.approx(0.2) and g.commanded_N == pytest.approx(0.2)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+
+
+def test_sync_mode_without_ctrl_c_is_unchanged() -> None:
+    obj = SpringObject()
+    sdk = SwallowsCtrlC(obj, at=0)
+    g = HsrGripper(sdk, force_reader=obj.read_force, sync=True)
+    g.apply_force(0.3)
+    assert sdk.calls == [("apply_force", 0.3, True, True)] and g.commanded_N == 0.3
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+class PassesToSpring(FakeGripper):
+    def __init__(self, obj) -> None:
+        super().__init__()
+        self.obj = obj
+
+    def apply_force(self, effort: float, delicate: bool = False, sync: bool = True) -> None:
+        super().apply_force(effort, delicate, sync)
+        self.obj.apply_force(effort)
+
+
+def test_a_command_the_adapter_refused_is_not_counted_as_commanded() -> None:
+    """The adapter's own maximum (0.5 N) is below the adjuster's (1.4 N): 0.6 N is refused
+    before anything reaches the robot, so the record's max_commanded_N is 0.5 N (it said
+    0.6 N, a force the gripper never got)."""
+    obj = SpringObject()
+    sdk = PassesToSpring(obj)
+    g = HsrGripper(sdk, force_reader=obj.read_force, max_force_N=0.5)
+    pred = ThresholdPredictor(0.0, 6.0, force_scaler())
+    res = ForceAdjuster(samples_per_step=4, step_duration_s=0.4).run(
+        pred, "sponge", g, obj, clock=ManualClock())
+    assert res.stop_reason == "actuator_fault" and "not sent" in res.detail
+    assert max(c[1] for c in sdk.calls) == pytest.approx(0.5)
+    assert res.max_commanded_N == pytest.approx(0.5)
+    assert res.trial is not None
+    assert res.trial.extra["control"]["max_commanded_N"] == pytest.approx(0.5)
+    assert res.chosen_force_N == pytest.approx(0.5)

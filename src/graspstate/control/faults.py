@@ -19,7 +19,17 @@ class SensorTimeout(SensorFault):
 
 
 class ActuatorFault(GraspstateError):
-    """The gripper refused or failed a command."""
+    """The gripper refused or failed a command.
+
+    ``sent`` says whether the command may have reached the gripper: ``False`` when the
+    adapter refused it before sending anything, ``True`` (the default, the safe assumption)
+    when the robot SDK failed on it. The controller's ``max_commanded_N`` counts only the
+    commands that may have been sent.
+    """
+
+    def __init__(self, *args: object, sent: bool = True) -> None:
+        super().__init__(*args)
+        self.sent = bool(sent)
 
 
 __all__ = ["ActuatorFault", "SensorFault", "SensorTimeout"]

@@ -206,8 +206,12 @@ class ForceAdjuster:
             trial_id: str = "control_01", camera_dir: str | Path | None = None,
             extra: dict[str, Any] | None = None) -> ControlResult:
         """Run one ramp on the object now between the fingers; see the module doc."""
-        if self.samples_per_step < 1 or self.step_duration_s <= 0:
-            raise ValueError("samples_per_step must be >= 1 and step_duration_s > 0")
+        if self.samples_per_step < 1 or not (math.isfinite(self.step_duration_s)
+                                             and self.step_duration_s > 0):
+            raise ValueError("samples_per_step must be >= 1 and step_duration_s finite and > 0"
+                             f", got {self.samples_per_step!r}, {self.step_duration_s!r}")
+        if not self.read_timeout_s > 0:  # NaN never timed out; inf turns the check off
+            raise ValueError(f"read_timeout_s must be > 0, got {self.read_timeout_s!r}")
         ladder = force_ladder(self.force_steps_N, self.max_force_N)
         clock = clock if clock is not None else WallClock()
         predictor.use(object_name)
@@ -263,8 +267,13 @@ class _Run:
                                 f"{self.cfg.max_force_N:g} N)")
         # sent before the SDK answers: a command that then raises may still have reached the
         # gripper, so max_commanded_N counts it (commands/chosen keep acknowledged ones only)
-        self.attempted_max = max(self.attempted_max, force)
-        self.gripper.apply_force(force)
+        before, self.attempted_max = self.attempted_max, max(self.attempted_max, force)
+        try:
+            self.gripper.apply_force(force)
+        except ActuatorFault as exc:
+            if not exc.sent:  # the adapter refused it before sending: it never left
+                self.attempted_max = before
+            raise
         self.commands.append(force)
 
     # -------------------------------------------------------------- sensing
@@ -278,7 +287,10 @@ class _Run:
         return value
 
     def sample_step(self, k: int, dt: float) -> None:
-        """Sample step ``k``: ``samples_per_step`` times sleep ``dt`` and read the sensors.
+        """Sample step ``k``: ``samples_per_step`` times wait and read the sensors, ``dt``
+        apart: the time the reads (and camera frames) take is taken off the next wait, and a
+        read that overran the grid is made up by the following ones, so the step lasts
+        ``step_duration_s`` plus its last read, not plus every read.
 
         The hot loop of the controller: locals only; samples are kept in lists and written
         to the buffers once per step (also when a read fails, so the record keeps them).
@@ -290,9 +302,12 @@ class _Run:
         times: list[float] = []
         forces: list[float] = []
         i = self.n
+        behind = 0.0  # time the loop spent since the last wait ended, still to be made up
         try:
             for _ in range(self.cfg.samples_per_step):
-                sleep(dt)
+                wait = dt - behind  # reads (and frames) count toward the dt between samples
+                if wait > 0:
+                    sleep(wait)
                 start = now()
                 tac = read()
                 if type(tac) is not np.ndarray or tac.dtype is not _F64:
@@ -310,6 +325,8 @@ class _Run:
                 forces.append(force)
                 if camera is not None and end - t0 >= self.next_frame_t:
                     self.grab_frame(end - t0)
+                    end = now()
+                behind = max(0.0, -wait) + (end - start)
         finally:
             self.flush(k, times, forces)
 

@@ -20,13 +20,23 @@ HSR limits this adapter respects (``hsrb_interface.end_effector.Gripper``):
 ``delicate=None`` (default) uses force control below 0.8 N and the torque path above, as
 ``hsrb_interface`` itself would, without its warning; note the two paths differ, so a ramp
 crossing 0.8 N changes controller. The adapter refuses any force above ``max_force_N``
-(default 1.4 N) and any negative or non-finite force with :class:`ActuatorFault`, before
-anything reaches the robot.
+(default 1.4 N) and any negative or non-finite force with :class:`ActuatorFault`
+(``sent=False``), before anything reaches the robot.
+
+With ``sync=True`` ``hsrb_interface`` waits for the action and, on Ctrl-C, cancels the goal
+and returns *normally* (``except KeyboardInterrupt: client.cancel_goal()``). The adapter
+notes a SIGINT during the call and raises KeyboardInterrupt after it, so the controller
+stops (``interrupted``) instead of raising the force further; the cancelled goal is counted
+in ``max_commanded_N``, not as the held level. Releases of ``hsrb_interface`` whose
+``apply_force`` has no ``sync`` argument fail the first command (``actuator_fault``, the
+``TypeError`` in its detail) and send nothing.
 """
 
 from __future__ import annotations
 
 import math
+import signal
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -82,12 +92,18 @@ class HsrGripper:
     def apply_force(self, newtons: float) -> None:
         force = float(newtons)
         if not math.isfinite(force) or force < 0:
-            raise ActuatorFault(f"grip force must be finite and >= 0 N, got {newtons!r}")
+            raise ActuatorFault(f"grip force must be finite and >= 0 N, got {newtons!r}; "
+                                "not sent", sent=False)
         if force > self.max_force_N + 1e-12:
             raise ActuatorFault(f"grip force {force:g} N is above the maximum "
-                                f"{self.max_force_N:g} N; not sent")
+                                f"{self.max_force_N:g} N; not sent", sent=False)
+        delicate = self.uses_delicate(force)
         try:
-            self.gripper.apply_force(force, delicate=self.uses_delicate(force), sync=self.sync)
+            if self.sync:
+                _call_noting_ctrl_c(lambda: self.gripper.apply_force(force, delicate=delicate,
+                                                                     sync=True))
+            else:
+                self.gripper.apply_force(force, delicate=delicate, sync=False)
         except Exception as exc:
             raise ActuatorFault(f"HSR gripper.apply_force({force:g}) failed: "
                                 f"{type(exc).__name__}: {exc}") from exc
@@ -105,6 +121,40 @@ class HsrGripper:
     def open(self, angle_rad: float = 1.2) -> None:
         """Open the hand (``gripper.command``; 1.2 rad is HSR's widest)."""
         self.gripper.command(float(angle_rad))
+
+
+def _call_noting_ctrl_c(call: Callable[[], None]) -> None:
+    """Run ``call``; raise KeyboardInterrupt afterwards if Ctrl-C came while it ran.
+
+    ``hsrb_interface``'s ``sync=True`` wait catches KeyboardInterrupt, cancels the goal and
+    returns normally, so without this a Ctrl-C during a command was lost and the ramp went
+    on. Our SIGINT handler notes the signal and passes it to the previous one (rospy's, then
+    Python's), so everything else still sees it. Signal handlers belong to the main thread;
+    elsewhere ``call`` runs as is (Ctrl-C is delivered to the main thread anyway).
+    """
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is None or threading.current_thread() is not threading.main_thread():
+        call()  # not a handler we could restore, or not ours to set
+        return
+    seen: list[bool] = []
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if previous is signal.SIG_IGN:
+            return
+        seen.append(True)
+        if callable(previous):
+            previous(signum, frame)
+        else:  # SIG_DFL
+            raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGINT, on_sigint)
+        call()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if seen:
+        raise KeyboardInterrupt("Ctrl-C during gripper.apply_force (hsrb_interface cancelled "
+                                "that goal and returned)")
 
 
 def hand_force_from_joint_state(joint_state: Any) -> float:
