@@ -6,7 +6,12 @@ the tests run real servers on 127.0.0.1 (port 0) in a thread and assert what arr
 - :class:`GeminiServer`: ``POST /v1beta/models/{model}:generateContent``; the resumable
   upload ``POST /upload/v1beta/files`` (start, then ``upload, finalize`` on the returned
   ``X-Goog-Upload-URL``) and ``GET /v1beta/files/{id}`` (``PROCESSING`` once, then ``ACTIVE``).
-- :class:`OpenAIServer`: ``POST /v1/chat/completions``.
+  As the real API, it refuses (400 ``INVALID_ARGUMENT``) a part without data: proto3 JSON
+  reads ``{"text": ""}`` as an unset ``data`` oneof. An empty answer comes as a candidate
+  without ``content`` (as for a ``SAFETY`` stop); ``Reply.blocked`` answers with
+  ``promptFeedback.blockReason`` and no candidate.
+- :class:`OpenAIServer`: ``POST /v1/chat/completions``; ``Reply.refusal`` answers with
+  ``message.refusal`` and ``content: null`` (a structured-output refusal).
 
 Each generation call takes the next scripted :class:`Reply` (status, answer text, finish
 reason, delay); when the script is empty, ``default`` answers. Every request is recorded.
@@ -36,6 +41,8 @@ class Reply:
     finish: str = ""        # "" -> the protocol's normal stop reason
     delay_s: float = 0.0
     error_message: str = "scripted error"
+    blocked: str = ""       # Gemini: promptFeedback.blockReason, no candidate
+    refusal: str = ""       # OpenAI: message.refusal, content null
 
 
 @dataclass
@@ -163,23 +170,48 @@ class _Server:
         raise NotImplementedError
 
 
+_PART_DATA = ("text", "inlineData", "inline_data", "fileData", "file_data", "functionCall",
+              "function_call", "functionResponse", "function_response")
+
+
+def _parts_without_data(body: Any) -> str:
+    """The real API's message for parts whose ``data`` oneof is unset ("" when none)."""
+    out = []
+    for i, content in enumerate(body.get("contents", [])):
+        for j, part in enumerate(content.get("parts", [])):
+            if not any(part.get(k) not in (None, "", {}) for k in _PART_DATA):
+                out.append(f"* GenerateContentRequest.contents[{i}].parts[{j}].data: required "
+                           "oneof field 'data' must have one initialized field\n")
+    return "".join(out)
+
+
 class GeminiServer(_Server):
     def handle(self, h: Any, req: Recorded) -> None:
         path = urlparse(req.path).path
         if req.method == "POST" and path.endswith(":generateContent"):
             model = path.split("/models/", 1)[1].split(":", 1)[0]
+            invalid = _parts_without_data(req.json())
+            if invalid:
+                h.send_json(400, {"error": {"code": 400, "message": invalid,
+                                            "status": "INVALID_ARGUMENT"}})
+                return
             r = self.next_reply(req)
             time.sleep(r.delay_s)
             if r.status != 200:
                 h.send_json(r.status, {"error": {"code": r.status, "message": r.error_message,
                                                  "status": "UNAVAILABLE"}})
                 return
-            h.send_json(200, {
-                "candidates": [{"content": {"role": "model", "parts": [{"text": r.text}]},
-                                "finishReason": r.finish or "STOP", "index": 0}],
-                "usageMetadata": {"promptTokenCount": 1000, "candidatesTokenCount": 25,
-                                  "totalTokenCount": 1025},
-                "modelVersion": model, "responseId": uuid.uuid4().hex})
+            usage = {"promptTokenCount": 1000, "candidatesTokenCount": 25,
+                     "totalTokenCount": 1025}
+            if r.blocked:
+                h.send_json(200, {"promptFeedback": {"blockReason": r.blocked},
+                                  "usageMetadata": usage, "modelVersion": model})
+                return
+            cand: dict[str, Any] = {"finishReason": r.finish or "STOP", "index": 0}
+            if r.text:
+                cand["content"] = {"role": "model", "parts": [{"text": r.text}]}
+            h.send_json(200, {"candidates": [cand], "usageMetadata": usage,
+                              "modelVersion": model, "responseId": uuid.uuid4().hex})
         elif req.method == "POST" and path == "/upload/v1beta/files":
             command = req.headers.get("x-goog-upload-command", "")
             if command == "start":
@@ -237,6 +269,7 @@ class OpenAIServer(_Server):
         h.send_json(200, {
             "id": "chatcmpl-" + uuid.uuid4().hex[:8], "object": "chat.completion",
             "created": int(time.time()), "model": body.get("model", "?"),
-            "choices": [{"index": 0, "message": {"role": "assistant", "content": r.text},
-                         "finish_reason": r.finish or "stop"}],
+            "choices": [{"index": 0, "message": {
+                "role": "assistant", "content": None if r.refusal else r.text,
+                "refusal": r.refusal or None}, "finish_reason": r.finish or "stop"}],
             "usage": {"prompt_tokens": 900, "completion_tokens": 30, "total_tokens": 930}})

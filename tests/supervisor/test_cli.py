@@ -132,3 +132,10 @@ def test_label_explains_skips_and_relabel_adds_a_label(ds: Dataset, capsys) -> N
     code = main(["label", str(ds.root), "--shots", "1"])          # the table says why
     out = capsys.readouterr().out
     assert code == 0 and "skipped 3: labelled by supervisor:heuristic" in " ".join(out.split())
+
+
+@pytest.mark.parametrize("command", [["label"], ["evaluate", "sg"]])
+def test_attempts_below_one_is_an_input_error(ds: Dataset, capsys, command: list[str]) -> None:
+    assert main([*command, str(ds.root), "--attempts", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "attempts=0" in err and "\n" not in err

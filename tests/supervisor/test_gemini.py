@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 from collections.abc import Iterator
 
 import pytest
@@ -264,3 +265,30 @@ def test_another_server_or_api_version_shares_no_cached_answer_or_label(
     assert google.cache_identity() == {"temperature": 0.0, "max_output_tokens": None}
     assert GeminiBackend(api_key="k", base_url="https://generativelanguage.googleapis.com/"
                          ).endpoint is None
+
+
+def test_an_empty_answer_is_sent_back_as_a_turn_the_api_accepts(ds: Dataset,
+                                                               server: GeminiServer) -> None:
+    # The real API refuses {"text": ""} (an unset data oneof) with 400 INVALID_ARGUMENT: the
+    # retry after an empty answer must not carry it, or the trial can never be labelled (the
+    # empty answer is cached, so every rerun would send the same refused request).
+    server.script(Reply(text=""))
+    summary = label_dataset(ds, backend(server), shots=1, objects=["rice_ball"])
+    assert summary.labelled == 2 and not summary.failures, summary.failures
+    (retry,) = [c.proto_json()["contents"] for c in server.calls(":generateContent")
+                if len(c.proto_json()["contents"]) > 1]
+    assert [c["role"] for c in retry] == ["user", "model", "user"]
+    assert retry[1]["parts"][0]["text"].strip()
+    assert "empty" in retry[2]["parts"][0]["text"]
+
+
+@pytest.mark.parametrize(("reply", "reason"), [
+    (Reply(blocked="PROHIBITED_CONTENT"), r"refused .*prompt blocked \(PROHIBITED_CONTENT\)"),
+    (Reply(text="", finish="SAFETY"), r"no answer \(finish reason SAFETY\)"),
+])
+def test_a_blocked_prompt_or_a_safety_stop_is_named_in_the_reason(
+        ds: Dataset, server: GeminiServer, reply: Reply, reason: str) -> None:
+    server.script(reply)
+    result = backend(server).label(request(ds, k=0))
+    assert result.label is None
+    assert re.search(reason, result.error or ""), result.error

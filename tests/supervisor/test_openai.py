@@ -265,3 +265,30 @@ def test_the_prompt_states_the_trials_own_force_steps(tmp_path: Path,
     intro = content[0]["text"]
     assert "14 steps from 0.05 N to 0.7 N, 0.05 N apart" in intro
     assert "0.1 N per step" not in intro
+
+
+def test_a_refusal_is_the_failure_reason_and_is_replayed_from_the_cache(
+        ds: Dataset, server: OpenAIServer) -> None:
+    refusal = "I'm sorry, I cannot help with that request."
+    server.script(*[Reply(refusal=refusal)] * 2)
+    assert refusal in (backend(server).label(request(ds)).error or "")
+    server.script(*[Reply(refusal=refusal)] * 2)
+    summary = label_dataset(ds, backend(server), shots=1, objects=["paper_cup"],
+                            max_attempts=2)
+    (failure,) = summary.failures
+    assert "refused" in failure["reason"] and refusal in failure["reason"], failure
+    msgs = server.calls("/v1/chat/completions")[-1].json()["messages"]
+    assert refusal in msgs[2]["content"]                       # the retry says why
+    again = label_dataset(ds, backend(server), shots=1, objects=["paper_cup"],
+                          max_attempts=2)
+    assert (again.requests, again.cache_hits) == (0, 2)
+    assert again.failures == summary.failures
+
+
+def test_the_openai_api_without_a_key_is_refused_before_any_request(
+        monkeypatch: pytest.MonkeyPatch, server: OpenAIServer) -> None:
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    with pytest.raises(BackendError, match="OPENAI_API_KEY"):
+        OpenAIChatBackend()
+    OpenAIChatBackend(base_url=server.url + "/v1")             # a local server needs none

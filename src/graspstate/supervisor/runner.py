@@ -114,7 +114,7 @@ class Labeller:
     def __init__(self, backend: Backend, cache: ResponseCache | None,
                  max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> None:
         if max_attempts < 1:
-            raise ValueError("max_attempts must be >= 1")
+            raise InputError("must be >= 1", field="attempts", value=max_attempts)
         self.backend = backend
         self.cache = cache
         self.max_attempts = max_attempts

@@ -16,6 +16,7 @@ from graspstate.supervisor.prompt import LabelRequest
 from graspstate.supervisor.schema import LabelError, ParsedLabel, parse_label
 
 TRUNCATED_REASONS = {"MAX_TOKENS", "length"}
+NORMAL_STOPS = {"", "STOP", "stop"}
 
 
 class BackendError(RuntimeError):
@@ -24,11 +25,15 @@ class BackendError(RuntimeError):
 
 @dataclass(frozen=True)
 class BackendReply:
+    """One reply. ``refusal`` says why the service gave no answer when it said so (an OpenAI
+    structured-output refusal, a Gemini prompt blocked by its filters); else ""."""
+
     text: str
     model: str
     input_tokens: int = 0
     output_tokens: int = 0
     finish_reason: str = ""
+    refusal: str = ""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -36,7 +41,8 @@ class BackendReply:
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> BackendReply:
         return cls(str(obj["text"]), str(obj["model"]), int(obj.get("input_tokens", 0)),
-                   int(obj.get("output_tokens", 0)), str(obj.get("finish_reason", "")))
+                   int(obj.get("output_tokens", 0)), str(obj.get("finish_reason", "")),
+                   str(obj.get("refusal") or ""))
 
 
 @dataclass(frozen=True)
@@ -47,10 +53,16 @@ class LabelResult:
 
 
 def check_reply(reply: BackendReply, duration_s: float) -> LabelResult:
-    """Parse a reply; a truncated output (finish reason MAX_TOKENS / length) is an error."""
+    """Parse a reply; a truncated output (finish reason MAX_TOKENS / length) is an error, and
+    so is a refusal or an empty answer with an unusual finish reason (SAFETY, ...), named."""
     if reply.finish_reason in TRUNCATED_REASONS:
         return LabelResult(reply, None, f"the output was cut off (finish reason "
                                         f"{reply.finish_reason}); keep the reasoning short")
+    if reply.refusal:
+        return LabelResult(reply, None, f"the model refused to answer: {reply.refusal}")
+    if not reply.text.strip() and reply.finish_reason not in NORMAL_STOPS:
+        return LabelResult(reply, None, f"the model gave no answer (finish reason "
+                                        f"{reply.finish_reason}); return the JSON object")
     try:
         return LabelResult(reply, parse_label(reply.text, duration_s), None)
     except LabelError as exc:

@@ -4,7 +4,9 @@ Request: one user turn with the prompt's parts in order; each video is a ``Part`
 ``video_metadata.fps`` and either inline bytes (``inline_data``, ``video/mp4``) or, for large
 requests or on demand, a Files API upload (resumable upload, then polling
 ``files.get`` until the file is ``ACTIVE``) referenced by ``file_data``. Retries after a
-rejected answer add the model's answer and the reason as further turns. Generation config:
+rejected answer add the model's answer (:data:`EMPTY_ANSWER` for an empty one, since the
+API refuses an empty text part) and the reason as further turns. A prompt blocked by the
+API's filters (``promptFeedback.blockReason``) is the reply's ``refusal``. Generation config:
 ``temperature=0``, ``response_mime_type="application/json"`` and ``response_json_schema``
 (the label schema). Transport retries (408, 429, 5xx, timeouts) are the SDK's
 ``HttpRetryOptions``; what survives them becomes :class:`BackendError`, as do upload
@@ -38,6 +40,9 @@ DEFAULT_BASE_URL = "https://generativelanguage.googleapis.com"
 INLINE_LIMIT_BYTES = 18 * 1024 * 1024
 MAX_FPS = 24.0
 RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
+# The API refuses a part without data, and {"text": ""} is one (proto3 reads "" as unset):
+# a rejected empty answer is replayed as this text.
+EMPTY_ANSWER = "(no answer)"
 
 
 def inline_size(n_bytes: int) -> int:
@@ -142,7 +147,8 @@ class GeminiBackend(Backend):
                  for p in request.parts() if isinstance(p, TextPart | VideoPart)]
         out = [types.Content(role="user", parts=parts)]
         for answer, reason in request.feedback:
-            out.append(types.Content(role="model", parts=[types.Part(text=answer)]))
+            out.append(types.Content(role="model", parts=[
+                types.Part(text=answer if answer.strip() else EMPTY_ANSWER)]))
             out.append(types.Content(role="user",
                                      parts=[types.Part(text=request.retry_text(reason))]))
         return out
@@ -171,10 +177,17 @@ class GeminiBackend(Backend):
         text = ""
         if cand is not None and cand.content is not None and cand.content.parts:
             text = "".join(p.text for p in cand.content.parts if p.text and not p.thought)
+        refusal = ""
+        feedback = resp.prompt_feedback
+        if cand is None and feedback is not None and feedback.block_reason is not None:
+            why = getattr(feedback.block_reason, "value", str(feedback.block_reason))
+            if feedback.block_reason_message:
+                why += f": {feedback.block_reason_message}"
+            refusal = f"prompt blocked ({why})"
         usage = resp.usage_metadata
         return BackendReply(text=text, model=resp.model_version or self.model,
                             input_tokens=int(usage.prompt_token_count or 0) if usage else 0,
                             output_tokens=int((usage.candidates_token_count or 0)
                                               + (usage.thoughts_token_count or 0))
                             if usage else 0,
-                            finish_reason=finish)
+                            finish_reason=finish, refusal=refusal)

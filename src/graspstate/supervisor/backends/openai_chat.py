@@ -8,9 +8,11 @@ JPEG data URI preceded by a text part ``frame <i> t=<MM:SS.s>``; or, with
 (vLLM). Only the sampled frames are converted and kept (:func:`graspstate.video.read_frames_at`)
 and the content parts of at most ``frame_cache_videos`` videos are memoised (most recently
 used), so memory does not grow with video length or dataset size. Output is constrained with
-``response_format`` ``json_schema`` (strict), at ``temperature=0``. Transport retries are the
-SDK's ``max_retries`` (429, 408, 409, 5xx and timeouts, with backoff); what survives them
-becomes :class:`BackendError`.
+``response_format`` ``json_schema`` (strict), at ``temperature=0``; a structured-output
+refusal (``message.refusal``) is the reply's ``refusal``. Transport retries are the SDK's
+``max_retries`` (429, 408, 409, 5xx and timeouts, with backoff); what survives them becomes
+:class:`BackendError`. Without a key (``api_key`` or ``OPENAI_API_KEY``) the backend refuses
+api.openai.com at once (a local server needs none).
 
 The server's ``base_url`` (normalised by :func:`normalise_base_url`: lower-case scheme and
 host, no credentials, no default port, no trailing slash, no query string or fragment) is the
@@ -46,6 +48,7 @@ DEFAULT_MODEL = "gpt-4o"
 SCHEMA_NAME = "grasp_label"
 FRAME_CACHE_VIDEOS = 16  # videos whose content parts stay in memory (a few MB each)
 _DEFAULT_PORTS = {"http": 80, "https": 443}
+OPENAI_API_URL = "https://api.openai.com/v1"
 
 
 def normalise_base_url(url: str) -> str:
@@ -109,15 +112,19 @@ class OpenAIChatBackend(Backend):
         self.max_frames = max_frames
         self.jpeg_quality = jpeg_quality
         self.max_completion_tokens = max_completion_tokens
-        key = api_key or os.environ.get("OPENAI_API_KEY") or "not-needed"  # local servers
+        key = api_key or os.environ.get("OPENAI_API_KEY")
         url = base_url if base_url is not None else os.environ.get("OPENAI_BASE_URL")
         query: dict[str, str] = {}
         if url:
             url, query = split_query(url)
-        self.client = openai.OpenAI(api_key=key, base_url=url or None, timeout=timeout_s,
+        self.client = openai.OpenAI(api_key=key or "not-needed",  # local servers need none
+                                    base_url=url or None, timeout=timeout_s,
                                     max_retries=max_retries, default_query=query or None)
         # the SDK's resolved URL: base_url, else OPENAI_BASE_URL, else api.openai.com
         self.endpoint = normalise_base_url(str(self.client.base_url))
+        if not key and self.endpoint == OPENAI_API_URL:
+            raise BackendError("no OpenAI API key: set OPENAI_API_KEY or pass --api-key (a "
+                               "local server given with --base-url needs none)")
         self.frame_cache_videos = frame_cache_videos
         self._frames: dict[str, list[dict[str, Any]]] = {}
         self._lock = threading.Lock()
@@ -188,4 +195,5 @@ class OpenAIChatBackend(Backend):
         return BackendReply(text=choice.message.content or "", model=resp.model or self.model,
                             input_tokens=int(usage.prompt_tokens or 0) if usage else 0,
                             output_tokens=int(usage.completion_tokens or 0) if usage else 0,
-                            finish_reason=str(choice.finish_reason or ""))
+                            finish_reason=str(choice.finish_reason or ""),
+                            refusal=getattr(choice.message, "refusal", None) or "")
