@@ -139,3 +139,18 @@ def test_attempts_below_one_is_an_input_error(ds: Dataset, capsys, command: list
     assert main([*command, str(ds.root), "--attempts", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "attempts=0" in err and "\n" not in err
+
+
+def test_temperature_option_reaches_the_request_and_is_checked(ds: Dataset, capsys) -> None:
+    with GeminiServer() as server:
+        args = ["label", str(ds.root), "--backend", "gemini", "--base-url", server.url,
+                "--api-key", "k", "--objects", "rice_ball", "--json"]
+        code, _ = run_cli(capsys, *args, "--temperature", "0.3")
+        assert code == 0
+        sent = {c.proto_json()["generationConfig"].get("temperature")
+                for c in server.calls(":generateContent")}
+        assert sent == {0.3}
+        assert main([*args, "--temperature", "3", "--no-cache"]) == 2
+        assert "temperature must be in [0, 2], not 3.0" in capsys.readouterr().err
+    assert main(["label", str(ds.root), "--temperature", "0.3"]) == 2  # the heuristic has none
+    assert "--temperature=0.3: only for --backend gemini or openai" in capsys.readouterr().err

@@ -69,7 +69,7 @@ def test_inline_request_sends_videos_in_order_with_fps_times_and_schema(
     i_target = parts.index(videos[2])
     assert "t_deform" in parts[parts.index(videos[1]) + 1]["text"] and i_target > 5
     cfg = body["generationConfig"]
-    assert cfg["temperature"] == 0.0
+    assert "temperature" not in cfg  # Gemini 3: the API's default, as Google recommends
     assert cfg["responseMimeType"] == "application/json"
     assert call.json()["generationConfig"]["responseJsonSchema"] == LABEL_JSON_SCHEMA
 
@@ -262,7 +262,7 @@ def test_another_server_or_api_version_shares_no_cached_answer_or_label(
     # Google's own endpoint keeps the plain source (and the keys of earlier runs)
     google = GeminiBackend(api_key="k")
     assert google.endpoint is None and source_of(google) == f"supervisor:gemini:{DEFAULT_MODEL}"
-    assert google.cache_identity() == {"temperature": 0.0, "max_output_tokens": None}
+    assert google.cache_identity() == {"temperature": None, "max_output_tokens": None}
     assert GeminiBackend(api_key="k", base_url="https://generativelanguage.googleapis.com/"
                          ).endpoint is None
 
@@ -292,3 +292,22 @@ def test_a_blocked_prompt_or_a_safety_stop_is_named_in_the_reason(
     result = backend(server).label(request(ds, k=0))
     assert result.label is None
     assert re.search(reason, result.error or ""), result.error
+
+
+@pytest.mark.parametrize(("model", "option", "sent"), [
+    (DEFAULT_MODEL, None, None),          # Gemini 3: not sent (the API's default 1.0)
+    ("models/gemini-3-flash", None, None),
+    ("gemini-2.5-pro", None, 0.0),        # earlier models: greedy, as before
+    (DEFAULT_MODEL, 0.0, 0.0),            # an explicit value is sent as given
+    ("gemini-2.5-pro", 0.7, 0.7),
+])
+def test_temperature_is_the_models_recommended_one_unless_given(
+        ds: Dataset, server: GeminiServer, model: str, option: float | None,
+        sent: float | None) -> None:
+    b = backend(server, model=model, temperature=option)
+    assert b.label(request(ds, k=0)).label is not None
+    (call,) = server.calls(":generateContent")
+    assert call.proto_json()["generationConfig"].get("temperature") == sent
+    assert b.cache_identity()["temperature"] == sent  # another value, another cached answer
+    with pytest.raises(ValueError, match=r"temperature must be in \[0, 2\]"):
+        backend(server, temperature=float("nan"))

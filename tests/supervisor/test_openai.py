@@ -292,3 +292,22 @@ def test_the_openai_api_without_a_key_is_refused_before_any_request(
     with pytest.raises(BackendError, match="OPENAI_API_KEY"):
         OpenAIChatBackend()
     OpenAIChatBackend(base_url=server.url + "/v1")             # a local server needs none
+
+
+@pytest.mark.parametrize(("model", "option", "sent"), [
+    ("qwen2.5-vl", None, 0.0),
+    ("gpt-4o", None, 0.0),
+    ("o3-mini", None, None),   # reasoning models refuse any temperature but their default
+    ("gpt-5", None, None),
+    ("o4-mini", 0.0, 0.0),     # an explicit value is sent as given
+])
+def test_temperature_is_left_out_for_reasoning_models_unless_given(
+        ds: Dataset, server: OpenAIServer, model: str, option: float | None,
+        sent: float | None) -> None:
+    b = backend(server, model=model, temperature=option)
+    b.label(request(ds, k=0))
+    (call,) = server.calls("/v1/chat/completions")
+    body = call.json()
+    assert body["model"] == model and body.get("temperature") == sent
+    assert ("temperature" in body) == (sent is not None)
+    assert b.cache_identity()["temperature"] == sent

@@ -41,6 +41,9 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video-url", action="store_true",
                    help="openai: send each video as one video_url part (vLLM)")
     p.add_argument("--timeout", type=float, help="seconds per HTTP request")
+    p.add_argument("--temperature", type=float,
+                   help="sampling temperature, 0..2 (default: 0, except the models that want "
+                        "their own default: Gemini 3, OpenAI's o-series and gpt-5)")
     add_objects_option(p, "only these objects (default: all)", several_tokens=True)
     p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
     p.add_argument("--attempts", type=int, default=3,
@@ -50,7 +53,8 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
 
 #: Options that only some backends use; given to another backend they are an error.
 BACKEND_ONLY = {"--api-key": ("gemini", "openai"), "--base-url": ("gemini", "openai"),
-                "--timeout": ("gemini", "openai"), "--api-version": ("gemini",),
+                "--timeout": ("gemini", "openai"), "--temperature": ("gemini", "openai"),
+                "--api-version": ("gemini",),
                 "--upload": ("gemini",), "--frame-fps": ("openai",),
                 "--max-frames": ("openai",), "--video-url": ("openai",)}
 
@@ -64,7 +68,8 @@ def make_cli_backend(args: argparse.Namespace) -> Backend:
                              value=None if option == "--api-key" else value)
     opts: dict[str, Any] = {"model": args.model}
     if args.backend in ("gemini", "openai"):
-        opts.update(api_key=args.api_key, base_url=args.base_url, timeout_s=args.timeout)
+        opts.update(api_key=args.api_key, base_url=args.base_url, timeout_s=args.timeout,
+                    temperature=args.temperature)
     if args.backend == "gemini":
         opts.update(api_version=args.api_version, upload=args.upload)
     if args.backend == "openai":

@@ -7,7 +7,9 @@ requests or on demand, a Files API upload (resumable upload, then polling
 rejected answer add the model's answer (:data:`EMPTY_ANSWER` for an empty one, since the
 API refuses an empty text part) and the reason as further turns. A prompt blocked by the
 API's filters (``promptFeedback.blockReason``) is the reply's ``refusal``. Generation config:
-``temperature=0``, ``response_mime_type="application/json"`` and ``response_json_schema``
+``temperature`` (:func:`default_temperature`: not sent to Gemini 3 models, whose API
+default 1.0 Google recommends keeping, 0 for earlier ones; ``temperature=`` overrides),
+``response_mime_type="application/json"`` and ``response_json_schema``
 (the label schema). Transport retries (408, 429, 5xx, timeouts) are the SDK's
 ``HttpRetryOptions``; what survives them becomes :class:`BackendError`, as do upload
 failures. A ``base_url`` other than Google's (``--base-url`` or ``GOOGLE_GEMINI_BASE_URL``,
@@ -18,6 +20,7 @@ default in the cache key.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -45,6 +48,14 @@ RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
 EMPTY_ANSWER = "(no answer)"
 
 
+def default_temperature(model: str) -> float | None:
+    """The sampling temperature to send for ``model``: None (not sent, the API's default
+    1.0) for the Gemini 3 family, for which Google recommends keeping the default (lower
+    values can loop or degrade reasoning); 0 for earlier models."""
+    name = model.rsplit("/", 1)[-1].lower()
+    return None if name.startswith("gemini-3") else 0.0
+
+
 def inline_size(n_bytes: int) -> int:
     """Bytes a file of ``n_bytes`` takes in the request body (base64, padded)."""
     return 4 * -(-n_bytes // 3)
@@ -62,14 +73,21 @@ class GeminiBackend(Backend):
                  upload: str = "auto", timeout_s: float = 600.0, attempts: int = 5,
                  initial_delay_s: float = 1.0, retry_jitter_s: float = 1.0,
                  max_output_tokens: int | None = None,
-                 file_poll_s: float = 2.0, file_wait_s: float = 600.0) -> None:
+                 file_poll_s: float = 2.0, file_wait_s: float = 600.0,
+                 temperature: float | None = None) -> None:
         if upload not in ("auto", "inline", "files"):
             raise ValueError(f"upload must be auto, inline or files, not {upload!r}")
+        if temperature is not None and not (math.isfinite(temperature)
+                                            and 0.0 <= temperature <= 2.0):
+            raise ValueError(f"temperature must be in [0, 2], not {temperature!r}")
         key = api_key or os.environ.get("GEMINI_API_KEY")
         if not key:
             raise BackendError("no Gemini API key: set GEMINI_API_KEY or pass --api-key")
         self.model = model
         self.upload = upload
+        #: what is sent (None: nothing, the API's default)
+        self.temperature = default_temperature(model) if temperature is None \
+            else float(temperature)
         # another server (a proxy, a test server) is another supervisor: in the cache key
         # and the annotation source; Google's own endpoint keeps the plain source
         url = base_url or os.environ.get("GOOGLE_GEMINI_BASE_URL")
@@ -89,7 +107,8 @@ class GeminiBackend(Backend):
         self._lock = threading.Lock()
 
     def cache_identity(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"temperature": 0.0, "max_output_tokens": self.max_output_tokens}
+        out: dict[str, Any] = {"temperature": self.temperature,
+                               "max_output_tokens": self.max_output_tokens}
         if self.endpoint is not None:
             out["base_url"] = self.endpoint
         if self.api_version != DEFAULT_API_VERSION:
@@ -156,7 +175,7 @@ class GeminiBackend(Backend):
     # ------------------------------------------------------------ request
     def generate(self, request: LabelRequest) -> BackendReply:
         config = types.GenerateContentConfig(
-            temperature=0.0, response_mime_type="application/json",
+            temperature=self.temperature, response_mime_type="application/json",
             response_json_schema=LABEL_JSON_SCHEMA, max_output_tokens=self.max_output_tokens)
         try:
             resp = self.client.models.generate_content(

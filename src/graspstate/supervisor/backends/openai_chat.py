@@ -8,7 +8,9 @@ JPEG data URI preceded by a text part ``frame <i> t=<MM:SS.s>``; or, with
 (vLLM). Only the sampled frames are converted and kept (:func:`graspstate.video.read_frames_at`)
 and the content parts of at most ``frame_cache_videos`` videos are memoised (most recently
 used), so memory does not grow with video length or dataset size. Output is constrained with
-``response_format`` ``json_schema`` (strict), at ``temperature=0``; a structured-output
+``response_format`` ``json_schema`` (strict), at ``temperature=0`` (not sent to OpenAI's
+reasoning models, o-series and gpt-5, which accept only their default; see
+:func:`default_temperature`, and ``temperature=`` overrides); a structured-output
 refusal (``message.refusal``) is the reply's ``refusal``. Transport retries are the SDK's
 ``max_retries`` (429, 408, 409, 5xx and timeouts, with backoff); what survives them becomes
 :class:`BackendError`. Without a key (``api_key`` or ``OPENAI_API_KEY``) the backend refuses
@@ -29,7 +31,9 @@ from __future__ import annotations
 
 import base64
 import io
+import math
 import os
+import re
 import threading
 from typing import Any
 from urllib.parse import parse_qsl, urlsplit, urlunsplit
@@ -92,6 +96,14 @@ def jpeg_data_uri(frame: np.ndarray, quality: int = 85) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def default_temperature(model: str) -> float | None:
+    """The sampling temperature to send for ``model``: None (not sent) for OpenAI's
+    reasoning models (``o1``, ``o3``, ``o4-mini``, ``gpt-5``...), which refuse any other
+    value than their default; 0 for the rest."""
+    name = model.rsplit("/", 1)[-1].lower()
+    return None if re.match(r"o\d|gpt-5", name) else 0.0
+
+
 class OpenAIChatBackend(Backend):
     name = "openai"
 
@@ -99,7 +111,11 @@ class OpenAIChatBackend(Backend):
                  base_url: str | None = None, video: str = "frames", frame_fps: float = 2.0,
                  max_frames: int = 48, jpeg_quality: int = 85, timeout_s: float = 600.0,
                  max_retries: int = 4, max_completion_tokens: int | None = None,
-                 frame_cache_videos: int = FRAME_CACHE_VIDEOS) -> None:
+                 frame_cache_videos: int = FRAME_CACHE_VIDEOS,
+                 temperature: float | None = None) -> None:
+        if temperature is not None and not (math.isfinite(temperature)
+                                            and 0.0 <= temperature <= 2.0):
+            raise ValueError(f"temperature must be in [0, 2], not {temperature!r}")
         if video not in ("frames", "video_url"):
             raise ValueError(f"video must be frames or video_url, not {video!r}")
         if frame_fps <= 0 or max_frames < 1:
@@ -107,6 +123,9 @@ class OpenAIChatBackend(Backend):
         if frame_cache_videos < 1:
             raise ValueError(f"frame_cache_videos must be >= 1, not {frame_cache_videos!r}")
         self.model = model
+        #: what is sent (None: nothing, the model's default)
+        self.temperature = default_temperature(model) if temperature is None \
+            else float(temperature)
         self.video = video
         self.frame_fps = frame_fps
         self.max_frames = max_frames
@@ -132,7 +151,8 @@ class OpenAIChatBackend(Backend):
     def cache_identity(self) -> dict[str, Any]:
         return {"base_url": self.endpoint, "video": self.video, "frame_fps": self.frame_fps,
                 "max_frames": self.max_frames, "jpeg_quality": self.jpeg_quality,
-                "temperature": 0.0, "max_completion_tokens": self.max_completion_tokens}
+                "temperature": self.temperature,
+                "max_completion_tokens": self.max_completion_tokens}
 
     def video_content(self, video: VideoRef) -> list[dict[str, Any]]:
         """Content parts for one video (memoised by content hash, most recent kept)."""
@@ -177,9 +197,11 @@ class OpenAIChatBackend(Backend):
         extra: dict[str, Any] = {}
         if self.max_completion_tokens is not None:
             extra["max_completion_tokens"] = self.max_completion_tokens
+        if self.temperature is not None:
+            extra["temperature"] = self.temperature
         try:
             resp = self.client.chat.completions.create(
-                model=self.model, messages=self.messages(request), temperature=0.0,
+                model=self.model, messages=self.messages(request),
                 response_format={"type": "json_schema", "json_schema": {
                     "name": SCHEMA_NAME, "schema": LABEL_JSON_SCHEMA, "strict": True}},
                 **extra)
