@@ -99,3 +99,21 @@ def test_first_contact_finger_reads_the_first_touching_step():
     scaled[:, :2] /= 1000.0
     assert first_contact_finger(counts) == first_contact_finger(scaled) == "right"
     assert first_contact_finger(counts, ratio=5.0) == "both"
+
+
+def test_features_of_real_xela_recordings_follow_the_documented_recipe(xela_sample_dir):
+    """Baseline = median of step 0's first 10 samples; z below it clipped to 0; mean of 16."""
+    from graspstate.data.xela import read_episode_rate, xela_trial
+
+    for ep in sorted(p for p in xela_sample_dir.iterdir() if p.is_dir()):
+        trial = xela_trial(ep / "xela_sensor1.csv", ep / "xela_sensor2.csv", object="box",
+                           trial_id=ep.name, rate_hz=read_episode_rate(ep / "meta_data.csv"),
+                           commanded_ramp=True)
+        z = trial.tactile[..., 2]
+        idx = step_last_indices(trial.step)
+        base = np.median(z[:10], axis=0)  # step 0 has more than 10 samples in each
+        assert np.count_nonzero(trial.step == 0) > 10
+        disp = z[idx] - base
+        assert (disp < 0).any()  # real drift below rest: clipping matters here
+        expected = np.maximum(disp, 0.0).sum(axis=-1) / 16
+        np.testing.assert_allclose(raw_step_features(trial)[:, :2], expected, rtol=1e-12)

@@ -50,3 +50,25 @@ def test_bad_frames_and_times_are_refused_without_a_file(tmp_path):
     (tmp_path / "junk.mp4").write_bytes(b"not a video")
     with pytest.raises(InputError, match=r"junk\.mp4"):
         read_mp4(tmp_path / "junk.mp4")
+
+
+def _audio_only_mp4(path):
+    import av
+
+    with av.open(str(path), "w", format="mp4") as container:
+        stream = container.add_stream("aac", rate=8000)
+        frame = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp",
+                                           layout="mono")
+        frame.sample_rate = 8000
+        for packet in [*stream.encode(frame), *stream.encode()]:
+            container.mux(packet)
+    return path
+
+
+def test_frame_times_of_a_file_without_video_name_the_file(tmp_path):
+    """read_mp4 said 'no video stream'; read_frame_times (the OpenAI backend's) raised a bare
+    IndexError for the same audio-only camera.mp4."""
+    path = _audio_only_mp4(tmp_path / "camera.mp4")
+    with pytest.raises(InputError, match="no video stream") as exc:
+        read_frame_times(path)
+    assert exc.value.file == str(path)

@@ -313,3 +313,120 @@ def test_hidden_folders_of_an_export_are_not_trials(tmp_path, src):
     shutil.copytree(src / "rice_ball" / "trial_01", src / "rice_ball" / ".stage-trial_01-x")
     trials = import_csv(src, tmp_path / "ds")
     assert [t.trial_id for t in trials] == ["trial_01", "trial_02"]
+
+
+# ------------------------------------------------ files from other tools (review 2026-12)
+def _import_error(src: Path, tmp_path: Path, capsys) -> str:
+    code = main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("error: ") and err.count("\n") == 0, err
+    assert not (tmp_path / "ds").exists()
+    return err
+
+
+@pytest.mark.parametrize("cut", [1, 4, 9])
+def test_a_file_that_ends_mid_row_is_refused(tmp_path, src, capsys, cut):
+    """A copy or logger stopped inside the last value left 99 cells: the last sample of the
+    top step (the one its feature reads) must not be imported with a cut-off number."""
+    path = _signals(src)
+    data = path.read_bytes()
+    path.write_bytes(data[:-cut])  # cut=1: only the final newline is gone
+    rows = data.count(b"\n")  # header is row 1, so the last row is row `rows`
+    err = _import_error(src, tmp_path, capsys)
+    assert f"{path}: row={rows}: " in err and "ends mid-row" in err
+
+
+@pytest.mark.parametrize(("sep", "decimal"), [(";", "."), (";", ","), ("\t", ".")],
+                         ids=["semicolon", "semicolon-decimal-comma", "tab"])
+def test_a_csv_with_another_separator_names_it(tmp_path, src, capsys, sep, decimal):
+    """Excel in a locale with decimal commas saves ';'-separated CSV (CRLF, and here a
+    trailing empty column); the error says so instead of 'missing column time_s'."""
+    path = _signals(src)
+    lines = path.read_text().splitlines()
+    text = "\r\n".join(line.replace(",", "\0").replace(".", decimal).replace("\0", sep) + sep
+                       for line in lines) + "\r\n"
+    path.write_text(text, newline="")
+    err = _import_error(src, tmp_path, capsys)
+    assert f"{path}: separator={sep!r}: " in err and "comma-separated" in err
+
+
+def test_decimal_commas_in_a_comma_separated_file_are_named(tmp_path, src, capsys):
+    path = _signals(src)
+    _edit_csv(path, lambda ls: _cell(ls, 3, "force_N", '"0,25"'))  # quoted, as Excel does
+    err = _import_error(src, tmp_path, capsys)
+    assert "force_N='0,25'" in err and "decimal comma" in err
+
+
+def _write_signals(folder: Path, time_s: np.ndarray, samples_per_step: int) -> None:
+    n = time_s.size
+    step = np.arange(n) // samples_per_step
+    rows = np.column_stack([time_s, 0.1 * (step + 1), step, np.full((n, 96), 37400.0)])
+    np.savetxt(folder / "signals.csv", rows, delimiter=",", header=",".join(SIGNAL_COLUMNS),
+               comments="", fmt="%.17g")
+
+
+def test_a_time_in_milliseconds_at_1_khz_is_refused(tmp_path, src, capsys):
+    """At 1 kHz a millisecond column has a median interval of exactly 1, inside the
+    0.1 ms - 1 s window: the trial was imported 1000 times too long, so annotations read off
+    the video (seconds) all fell into step 0."""
+    folder = src / "rice_ball" / "trial_02"
+    _write_signals(folder, np.arange(4200) * 1.0, 300)  # 4.2 s at 1 kHz, in ms
+    err = _import_error(src, tmp_path, capsys)
+    assert "signals.csv: time_s=" in err and "milliseconds" in err
+
+
+def test_a_unix_time_column_is_refused(tmp_path, src, capsys):
+    """time_s counts seconds from the trial's start; wall-clock seconds (ROS, time.time())
+    made every annotation check [0, 1.7e9 s] and every step time a date."""
+    folder = src / "rice_ball" / "trial_02"
+    _write_signals(folder, 1_700_000_000.0 + np.arange(70) * 0.2, 5)
+    err = _import_error(src, tmp_path, capsys)
+    assert "signals.csv: time_s=1700000000.0: " in err and "from the trial's start" in err
+
+
+@pytest.mark.parametrize(("edit", "field", "row"), [
+    (_step_skip, "step=6", 22),      # steps ..., 3, 6: the first 6 is on line 22
+    (_swap_times, "time_s=", 5),     # lines 4 and 5 swapped: line 5 goes back in time
+])
+def test_errors_in_signals_name_the_row_of_the_file(tmp_path, src, capsys, edit, field, row):
+    path = _signals(src)
+    _edit_csv(path, edit)
+    err = _import_error(src, tmp_path, capsys)
+    assert field in err and f"(row {row})" in err and "sample" not in err
+
+
+def test_a_huge_step_is_shown_as_written(tmp_path, src, capsys):
+    path = _signals(src)
+    _edit_csv(path, lambda ls: _cell(ls, 9, "step", "1e20"))
+    err = _import_error(src, tmp_path, capsys)
+    assert "step=1e+20" in err and "(row 10)" in err
+
+
+@pytest.mark.parametrize("kind", ["not a video", "on another clock"])
+def test_a_camera_that_cannot_be_the_trials_video_is_refused(tmp_path, src, capsys, kind):
+    """camera.mp4 was copied in unread: a file that is no video, or one whose frames all lie
+    after the trial's last sample (stamped with a wall clock), made a trial that every
+    video-reading command failed on later."""
+    camera = src / "rice_ball" / "trial_01" / "camera.mp4"
+    if kind == "not a video":
+        camera.write_bytes(b"\x00\x00\x00\x18ftypmp42 truncated by a full disk")
+    else:
+        frames = [np.full((48, 64, 3), i, np.uint8) for i in range(3)]
+        write_mp4(camera, frames, [1000.0, 1000.5, 1001.0])
+    err = _import_error(src, tmp_path, capsys)
+    assert f"{camera}: " in err
+
+
+def test_real_xela_trials_survive_export_and_import(tmp_path, xela_sample_dir):
+    episodes = sorted(p for p in xela_sample_dir.iterdir() if p.is_dir())
+    assert main(["import", "xela", *map(str, episodes), "--object", "box", "--dataset",
+                 str(tmp_path / "a"), "--commanded-ramp", "-q"]) == 0
+    a = Dataset(tmp_path / "a")
+    ds_a = [(tid, a.load("box", tid)) for tid in a.trial_ids("box")]
+    a.add_annotation("box", ds_a[0][0], Annotation(1.0, 3.0, "human", "me"))
+    assert main(["export", "csv", str(a.root), str(tmp_path / "exp"), "-q"]) == 0
+    assert main(["import", "csv", str(tmp_path / "exp"), "--dataset", str(tmp_path / "b"),
+                 "-q"]) == 0
+    b = Dataset(tmp_path / "b")
+    for tid, _ in ds_a:
+        assert trials_equal(a.load("box", tid), b.load("box", tid))

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -315,3 +316,107 @@ def test_writing_never_deletes_other_files_of_a_new_folder(tmp_path):
         (root / ".notes").write_text("someone else's")
         raise _Boom
     assert [p.name for p in root.iterdir()] == [".notes"]
+
+
+# ------------------------------------------- two processes, one dataset (review 2026-12)
+def test_a_failed_import_does_not_unmake_a_dataset_another_import_is_filling(tmp_path,
+                                                                             make_trial):
+    """Two imports started together into a new dataset: the first made dataset.json, the
+    second opened it; the first failed and removed dataset.json while the second was still
+    reading its logs. The second's trials then landed in a folder that was no longer a
+    dataset, which neither Dataset() nor another import would open again."""
+    root = tmp_path / "ds"
+    with pytest.raises(_Boom), Dataset.writing(root):      # import 1: creates, then fails
+        with Dataset.writing(root) as theirs:              # import 2, still reading its logs
+            pass
+        raise _Boom
+    theirs.add_trials([make_trial()])                      # import 2 adds its trial
+    assert Dataset(root).trial_ids("rice_ball") == ["trial_01"]
+
+
+def test_two_imports_creating_one_dataset_at_once_both_open_it(tmp_path, monkeypatch):
+    """The other process writes dataset.json between this one's two looks at the folder:
+    that is the dataset being made, not 'a folder that is not empty and not a dataset'."""
+    root = tmp_path / "ds"
+    meta = root / "dataset.json"
+    real_exists = Path.exists
+    raced = []
+
+    def exists(self, *args, **kwargs):
+        if self == meta and not raced:
+            raced.append(True)
+            Dataset.create(root)  # the other import, just now
+            return False
+        return real_exists(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "exists", exists)
+    assert Dataset.create(root).root == root and raced
+
+
+def test_a_folder_in_the_way_of_a_new_trial_is_named(tmp_path, make_trial):
+    """DS/<object>/<trial_id>/ exists without trial.json (a trial folder whose trial.json was
+    deleted, a copy cut short): one named error, not an OSError traceback."""
+    ds = Dataset.create(tmp_path / "ds")
+    folder = ds.trial_dir("rice_ball", "trial_01")
+    folder.mkdir(parents=True)
+    (folder / "camera.mp4").write_bytes(b"someone's video")
+    with pytest.raises(InputError, match="not a trial") as exc:
+        ds.add_trials([make_trial()])
+    assert exc.value.file == str(folder) and exc.value.field == "trial_id"
+    assert sorted(p.name for p in folder.iterdir()) == ["camera.mp4"]
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".stage")]
+
+
+def test_the_newest_human_annotation_is_newest_in_time_not_in_spelling(tmp_path, make_trial):
+    """Annotations were ordered by their created_at strings: a correction made at 12:30 UTC
+    lost to an earlier one written as 21:00+09:00 (12:00 UTC) by a script using the API."""
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(annotate=False)])
+    ds.add_annotation("rice_ball", "trial_01", Annotation(
+        1.0, 2.0, "human", "tokyo", created_at="2026-03-01T21:00:00+09:00"))
+    ds.add_annotation("rice_ball", "trial_01", Annotation(
+        3.0, 4.0, "human", "corrector", created_at="2026-03-01T12:30:00Z"))
+    assert ds.load("rice_ball", "trial_01").active_annotation.author == "corrector"
+
+
+@pytest.mark.parametrize("when", ["yesterday", "2026-03-01T21:00:00", ""])
+def test_add_annotation_refuses_a_created_at_that_cannot_be_ordered(tmp_path, make_trial,
+                                                                     when):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    path = ds.trial_dir("rice_ball", "trial_01") / "annotations.json"
+    before = path.read_bytes()
+    with pytest.raises(InputError, match="UTC offset") as exc:
+        ds.add_annotation("rice_ball", "trial_01",
+                          Annotation(1.0, 2.0, "human", "me", created_at=when))
+    assert (exc.value.file, exc.value.field) == (str(path), "annotation.created_at")
+    assert path.read_bytes() == before
+
+
+def test_a_process_killed_mid_write_leaves_the_old_annotations(tmp_path, make_trial):
+    """The new annotations.json is complete on disk but the process dies before the rename:
+    the human annotation already there is what every reader still sees."""
+    import subprocess
+    import sys
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    path = ds.trial_dir("rice_ball", "trial_01") / "annotations.json"
+    before = path.read_bytes()
+    script = (
+        "import os, sys\n"
+        "from graspstate.data import atomic\n"
+        "from graspstate.data.store import Dataset\n"
+        "from graspstate.data.trial import Annotation\n"
+        "atomic.os.replace = lambda *a: os._exit(9)  # killed between write and rename\n"
+        "Dataset(sys.argv[1]).add_annotation('rice_ball', 'trial_01',\n"
+        "    Annotation(1.0, 2.0, 'supervisor:x:y', 'm'))\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(ds.root)], timeout=60)
+    assert proc.returncode == 9
+    assert path.read_bytes() == before
+    trial = Dataset(ds.root).load("rice_ball", "trial_01")
+    assert [a.source for a in trial.annotations] == ["human"]
+    leftovers = [p.name for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+    assert len(leftovers) == 1 and leftovers[0].startswith(".annotations.json.")
+    ds.add_annotation("rice_ball", "trial_01", Annotation(1.0, 2.0, "supervisor:x:y", "m"))
+    assert len(Dataset(ds.root).annotations("rice_ball", "trial_01")) == 2

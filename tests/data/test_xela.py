@@ -332,3 +332,117 @@ def test_left_and_right_logs_must_sample_together(tmp_path):
     trial = xela_trial(left, skewed, object="cup", trial_id="t1", commanded_ramp=True,
                        force_steps_N=(0.1, 0.2))
     assert trial.n_samples == 40
+
+
+# ------------------------------------------------ edits of the real logs (review 2026-12)
+def _real_counts(xela_sample_dir):
+    real = sorted(xela_sample_dir.glob("*/xela_sensor1.csv"))[1]
+    return real, read_xela_sensor_csv(real).reshape(-1, 48)
+
+
+def _save_counts(path, counts):
+    np.savetxt(path, counts, delimiter=",", header=",".join(XELA_COLUMNS), comments="",
+               fmt="%.1f")
+    return path
+
+
+def _int16(counts):
+    return counts.astype(np.int64).astype(np.int16).astype(np.float64)
+
+
+def _wrap_txl3_z(counts):
+    """txl3_z offset to sit just below 65535, so the grasp's rise wraps it to small counts."""
+    out = counts.copy()
+    col = XELA_COLUMNS.index("txl3_z")
+    out[:, col] = (out[:, col] + 65530 - out[0, col]) % 65536
+    return out
+
+
+def _dropout_txl5(counts):
+    """txl5 disconnected for rows 2..5 of the file (the baseline's samples): all axes 0."""
+    out = counts.copy()
+    out[0:4, 12:15] = 0.0
+    return out
+
+
+COUNT_EDITS = [
+    ("int16 log", _int16, "txl1_x", r"outside the XELA range 0\.\.65535 \(row 2\): .*int16"),
+    ("uint16 wrap", _wrap_txl3_z, "txl3_z", r"jumps by .* counts from row \d+ to row \d+"),
+    ("taxel dropout", _dropout_txl5, "txl5_x", r"jumps by \+\d+ counts from row 5 to row 6"),
+]
+
+
+@pytest.mark.parametrize(("name", "edit", "field", "message"), COUNT_EDITS,
+                         ids=[c[0] for c in COUNT_EDITS])
+def test_wrapped_or_dropped_counts_of_a_real_log_are_refused(tmp_path, xela_sample_dir, name,
+                                                             edit, field, message):
+    """Raw XELA counts are uint16: a log stored as int16 (x and z negative), a count wrapping
+    past 65535 or a taxel reading 0 for a few samples gave features off by thousands (a 0 in
+    the baseline's samples adds 37,000 counts to that taxel for the whole trial)."""
+    _, counts = _real_counts(xela_sample_dir)
+    path = _save_counts(tmp_path / "xela_sensor1.csv", edit(counts))
+    with pytest.raises(InputError, match=message) as exc:
+        read_xela_log(path)
+    assert (exc.value.file, exc.value.field) == (str(path), field)
+
+
+def test_a_taxel_dead_from_the_start_imports_and_adds_nothing(tmp_path, xela_sample_dir):
+    """A taxel that reads 0 in every row has no rest reading to leave: it contributes 0 to
+    the mean of 16 (the others are unchanged)."""
+    real, counts = _real_counts(xela_sample_dir)
+    dead = counts.copy()
+    dead[:, 12:15] = 0.0
+    path = _save_counts(tmp_path / "xela_sensor1.csv", dead)
+    kw = {"object": "box", "trial_id": "t", "rate_hz": 40.0, "commanded_ramp": True}
+    broken = raw_step_features(xela_trial(path, real, **kw))
+    whole = raw_step_features(xela_trial(real, real, **kw))
+    trial = xela_trial(real, real, **kw)
+    from graspstate.features import step_last_indices, tactile_baseline
+    z = trial.tactile[step_last_indices(trial.step), 0, 4, 2]
+    z = np.clip(z - tactile_baseline(trial.tactile, trial.step)[0, 4, 2], 0, None)
+    np.testing.assert_allclose(broken[:, 0], whole[:, 0] - z / 16)
+    np.testing.assert_array_equal(broken[:, 1:], whole[:, 1:])
+
+
+def test_a_real_log_cut_inside_its_last_value_is_refused(tmp_path, xela_sample_dir):
+    real, _ = _real_counts(xela_sample_dir)
+    path = tmp_path / "xela_sensor1.csv"
+    data = real.read_bytes()
+    path.write_bytes(data[:-5])  # "...,37123.0\n" -> "...,371": one tenth of the count
+    with pytest.raises(InputError, match=r"row=221: .*ends mid-row") as exc:
+        read_xela_log(path)
+    assert exc.value.file == str(path)
+
+
+def test_a_semicolon_separated_real_log_names_the_separator(tmp_path, xela_sample_dir):
+    real, _ = _real_counts(xela_sample_dir)
+    path = tmp_path / "xela_sensor1.csv"
+    path.write_bytes(real.read_bytes().replace(b",", b";"))
+    with pytest.raises(InputError, match=r"separator=';': .*comma-separated") as exc:
+        read_xela_log(path)
+    assert exc.value.file == str(path)
+
+
+def test_a_force_log_in_milliseconds_is_refused(tmp_path):
+    """Without a tactile time column the force log counts from the first tactile row; in ms
+    it 'covered' the 10 s recording, which then read its first 10 ms: one step, 0.1 N."""
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    t = np.arange(0, 10.5, 0.01)
+    cmd = np.asarray([0.1, 0.2, 0.3, 0.4])[np.minimum((t // 2.5).astype(int), 3)]
+    force = _write_force(tmp_path / "force.csv", t * 1000.0, cmd)
+    with pytest.raises(InputError, match=r"median sample interval 10, expected seconds") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=force,
+                   force_steps_N=(0.1, 0.2, 0.3, 0.4))
+    assert (exc.value.file, exc.value.field) == (str(force), "time_s")
+
+
+@pytest.mark.parametrize("steps", ["0.2,0.1", "0,0.1", "nan", "0.1,inf"])
+def test_bad_force_steps_name_the_option_not_a_log(tmp_path, capsys, steps):
+    """--force-steps 0.2,0.1 was reported against xela_sensor1.csv, a file with no fault."""
+    ep = _episode(tmp_path / "ep")
+    code = main(["import", "xela", str(ep), "--object", "cup", "--dataset",
+                 str(tmp_path / "ds"), "--commanded-ramp", "--force-steps", steps, "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith(f"error: --force-steps={steps!r}: ")
+    assert "xela_sensor" not in err and not (tmp_path / "ds").exists()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import itertools
+import math
 from pathlib import Path
 
 from rich.console import Console
@@ -99,6 +101,10 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
         except ValueError:
             raise InputError("must be comma-separated numbers", field="--force-steps",
                              value=args.force_steps) from None
+        if not all(math.isfinite(f) and f > 0 for f in steps) or any(
+                b <= a for a, b in itertools.pairwise(steps)):
+            raise InputError("must be positive, finite and strictly increasing",
+                             field="--force-steps", value=args.force_steps)
     if args.force_log is None and not args.commanded_ramp:
         raise InputError("XELA logs carry no force: give --force-log FILE (CSV time_s,"
                          "force_N[,step]) or --commanded-ramp (equal steps of the commanded "

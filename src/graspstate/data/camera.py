@@ -129,6 +129,11 @@ def read_frame_times(path: str | Path) -> np.ndarray:
     except (av.error.FFmpegError, OSError) as exc:
         raise InputError(f"cannot open video: {exc}", file=path) from exc
     with container:
+        if not container.streams.video:
+            raise InputError("no video stream", file=path)
         stream = container.streams.video[0]
-        pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None)
+        try:
+            pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None)
+        except av.error.FFmpegError as exc:
+            raise InputError(f"cannot read video: {exc}", file=path) from exc
         return np.asarray(pts, dtype=np.float64) * float(stream.time_base)

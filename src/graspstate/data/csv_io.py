@@ -44,6 +44,8 @@ SIGNAL_COLUMNS: list[str] = ["time_s", "force_N", "step", *TACTILE_COLUMNS]
 TRIAL_KEYS = {"object", "trial_id", "tactile_units", "force_steps_N", "annotation",
               "sensor_model", "notes", "extra"}
 ANNOTATION_KEYS = {"t_grasp_s", "t_deform_s", "author", "created_at", "reasoning"}
+MAX_START_S = 3600.0  # a first sample later than this is a wall clock, not trial time
+MAX_STEP = 2.0**31
 
 
 def read_trial_folder(folder: str | Path) -> Trial:
@@ -59,10 +61,10 @@ def read_trial_folder(folder: str | Path) -> Trial:
     n = cols["time_s"].shape[0]
     tactile = np.column_stack([cols[c] for c in TACTILE_COLUMNS]).reshape(n, 2, N_TAXELS, 3)
     step = cols["step"]
-    bad = np.flatnonzero(step != np.round(step))
-    if bad.size:
-        raise InputError(f"step must be an integer (row {bad[0] + 2})", file=signals_path,
-                         field="step", value=float(step[bad[0]]))
+    bad = np.flatnonzero((step != np.round(step)) | (np.abs(step) > MAX_STEP))
+    if bad.size:  # checked before the int64 cast, which would show 1e20 as -2**63
+        raise InputError(f"step must be an integer 0..K-1 (row {bad[0] + 2})",
+                         file=signals_path, field="step", value=float(step[bad[0]]))
     annotations = []
     if meta.get("annotation") is not None:
         a = meta["annotation"]
@@ -80,8 +82,14 @@ def read_trial_folder(folder: str | Path) -> Trial:
         notes=meta.get("notes", ""), annotations=annotations,
         camera_path=camera if camera.is_file() else None, extra=meta.get("extra", {}))
     try:
-        trial.validate(signals_path)
+        trial.validate(signals_path, first_row=2)
         check_seconds(signals_path, "time_s", trial.time_s)
+        if trial.time_s[0] > MAX_START_S:
+            raise InputError(f"the first row is {trial.time_s[0]:.6g} s after the trial's "
+                             "start, but time_s counts seconds from the trial's start, on the "
+                             "camera's clock (a Unix or boot-time clock? subtract the first "
+                             "time)", file=signals_path, field="time_s",
+                             value=float(trial.time_s[0]))
     except InputError as exc:
         if exc.field is not None and exc.field.startswith("annotation"):
             raise InputError(exc.reason, file=meta_path, field=exc.field, value=exc.value,
@@ -90,7 +98,24 @@ def read_trial_folder(folder: str | Path) -> Trial:
             raise InputError(exc.reason, file=meta_path, field=exc.field, value=exc.value,
                              has_value=True) from None
         raise
+    if trial.camera_path is not None:
+        _check_camera(trial.camera_path, trial.time_s)
     return trial
+
+
+def _check_camera(path: Path, time_s: np.ndarray) -> None:
+    """``camera.mp4`` is a readable video with frames, whose frame times (PTS) share the
+    samples' clock: at least they overlap the samples' time span."""
+    from graspstate.data.camera import read_frame_times  # PyAV only when there is a camera
+
+    times = read_frame_times(path)
+    if times.size == 0:
+        raise InputError("video has no frames", file=path)
+    if times[0] > time_s[-1] or times[-1] < time_s[0]:
+        raise InputError(f"frame times {times[0]:.6g}..{times[-1]:.6g} s do not overlap the "
+                         f"samples' {time_s[0]:.6g}..{time_s[-1]:.6g} s: the frames' "
+                         "presentation times must be on the trial's clock", file=path,
+                         field="frame_times", value=float(times[0]))
 
 
 def _read_meta(path: Path) -> dict[str, Any]:

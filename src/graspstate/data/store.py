@@ -32,7 +32,13 @@ import numpy as np
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, file_lock, stage_dir
 from graspstate.data.npz import read_npz
 from graspstate.data.tabular import read_text
-from graspstate.data.trial import NAME_PATTERN, Annotation, Trial, check_annotation_times
+from graspstate.data.trial import (
+    NAME_PATTERN,
+    Annotation,
+    Trial,
+    check_annotation_times,
+    created_at_time,
+)
 from graspstate.errors import FormatVersionError, InputError
 
 DATASET_FORMAT = "graspstate-dataset"
@@ -74,9 +80,11 @@ class Dataset:
                 raise InputError("dataset already exists", file=root)
             return cls(root)
         if root.exists() and any(p for p in root.iterdir() if not p.name.startswith(".")):
+            if meta.is_file():  # another process created this dataset a moment ago
+                return cls(root)
             raise InputError("folder exists, is not empty and is not a dataset", file=root)
         root.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(meta, {"format": DATASET_FORMAT, "format_version": FORMAT_VERSION})
+        _write_dataset_meta(root)
         return cls(root)
 
     @classmethod
@@ -198,6 +206,15 @@ class Dataset:
                     raise InputError("trial id already exists in the dataset",
                                      file=src or self.trial_dir(trial.object, trial.trial_id),
                                      field="trial_id", value=trial.trial_id)
+                final = self.trial_dir(trial.object, trial.trial_id)
+                if final.exists() and not (final.is_dir() and not any(final.iterdir())):
+                    raise InputError("is in the way of this trial and is not a trial (no "
+                                     "trial.json); move it out of the dataset", file=final,
+                                     field="trial_id", value=trial.trial_id)
+            if not (self.root / "dataset.json").is_file():
+                # A failed Dataset.writing of another process that created this dataset
+                # undid it (no trial was in it yet) after we opened it: make it again.
+                _write_dataset_meta(self.root)
             staged: list[tuple[Path, Path]] = []
             placed: list[Path] = []
             try:
@@ -228,11 +245,21 @@ class Dataset:
         folder = self.trial_dir(obj, trial_id)
         if not (folder / "trial.json").is_file():
             raise InputError("no such trial", file=folder)
+        if created_at_time(annotation.created_at) is None:  # annotations are ordered by it
+            raise InputError("must be an ISO 8601 time with a UTC offset, e.g. "
+                             "2026-01-31T09:30:00+09:00", file=folder / "annotations.json",
+                             field="annotation.created_at", value=annotation.created_at,
+                             has_value=True)
         with file_lock(folder / ".annotations.lock"):
             trial = self.load(obj, trial_id)
             check_annotation_times(annotation.t_grasp_s, annotation.t_deform_s,
                                    trial.duration_s, folder / "annotations.json")
             _write_annotations(folder, [*trial.annotations, annotation])
+
+
+def _write_dataset_meta(root: Path) -> None:
+    atomic_write_json(root / "dataset.json",
+                      {"format": DATASET_FORMAT, "format_version": FORMAT_VERSION})
 
 
 def _holds_trials(root: Path) -> bool:

@@ -7,6 +7,7 @@ import codecs
 import csv
 import io
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,23 @@ def read_csv_header(path: str | Path) -> list[str] | None:
     return next(csv.reader(io.StringIO(_decode_utf8(data, path), newline="")), None)
 
 
+def check_separator(path: str | Path, header: list[str]) -> None:
+    """A header of one cell holding ``;`` or a tab is a file separated by that character
+    (Excel saves ``;``-separated CSV, with decimal commas, in many locales): an InputError
+    saying so, rather than every column reported missing."""
+    if len(header) > 2 or (len(header) == 2 and header[1].strip()):
+        return
+    for sep in (";", "\t"):
+        if sep in header[0]:
+            raise InputError("columns are separated by this character, not by commas (Excel in "
+                             "a locale with decimal commas?); save the file comma-separated "
+                             "with '.' as the decimal point", file=path, field="separator",
+                             value=sep)
+
+
+_DECIMAL_COMMA = re.compile(r"\s*[-+]?\d+,\d+\s*")
+
+
 def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
                      optional: tuple[str, ...] = (), exact: bool = True
                      ) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -65,6 +83,8 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
     ``optional`` ones) is an error. Empty files, short or long rows, non-numbers and
     NaN/inf are errors naming the row (1-based, header is row 1) and the column. Blank lines
     may end the file but not sit between data rows, so row i of the columns is line i + 2.
+    The last row must end with a line end: without one the file may have been cut off
+    inside its last value (a copy or a logger stopped), which would still parse as a number.
     """
     path = Path(path)
     text = read_text(path)
@@ -76,6 +96,7 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
     except StopIteration:
         raise InputError("file is empty", file=path) from None
     header = [h.strip() for h in header]
+    check_separator(path, header)
     dup = {h for h in header if h and header.count(h) > 1}
     if dup:
         raise InputError("duplicate column", file=path, field=sorted(dup)[0])
@@ -103,14 +124,17 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
             raise InputError(f"blank line {blank} between data rows (row numbers would not "
                              "match the file); remove it", file=path, field="row", value=blank)
         if len(row) != len(header):
+            hint = (" (decimal commas or thousands separators split a value in two?)"
+                    if len(row) > len(header) else "")
             raise InputError(f"row {line_no} has {len(row)} values, header has "
-                             f"{len(header)}", file=path, field="row", value=line_no)
+                             f"{len(header)}{hint}", file=path, field="row", value=line_no)
         values = []
         for name, cell in zip(header, row, strict=True):
             try:
                 v = float(cell)
             except ValueError:
-                raise InputError(f"not a number (row {line_no})", file=path, field=name,
+                hint = "; a decimal comma? write '.'" if _DECIMAL_COMMA.fullmatch(cell) else ""
+                raise InputError(f"not a number (row {line_no}){hint}", file=path, field=name,
                                  value=cell) from None
             if not math.isfinite(v):
                 raise InputError(f"non-finite value (row {line_no})", file=path,
@@ -119,6 +143,11 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
         flat.extend(values)
     if not flat:
         raise InputError("file has a header but no data rows", file=path)
+    last_line = text[max(text.rfind("\n"), text.rfind("\r")) + 1:]
+    if blank is None and last_line.strip():  # the last data row has no line end
+        raise InputError(f"row {line_no} has no line end: the file ends mid-row (cut off "
+                         "while copying or logging?); if the row is complete, end the file "
+                         "with a newline", file=path, field="row", value=line_no)
     table = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(header))
     return header, {name: table[:, i] for i, name in enumerate(header)}
 
@@ -127,10 +156,14 @@ def read_numeric_csv(path: str | Path, *, required: list[str] | None = None,
 # interval outside this range means the time column is not in seconds (ROS stamps in ns, a
 # logger's ms).
 PLAUSIBLE_INTERVAL_S = (1e-4, 1.0)
+# One grasp (a 14-step ramp) lasts seconds to a minute or two. Longer than this, the column
+# is not in seconds either: at 1 kHz a millisecond column has a median interval of exactly 1.
+MAX_SPAN_S = 3600.0
 
 
 def check_seconds(path: str | Path, column: str, times: np.ndarray) -> None:
-    """Refuse a time column whose median sample interval is not a plausible number of seconds."""
+    """Refuse a time column whose median sample interval is not a plausible number of
+    seconds, or that spans more than :data:`MAX_SPAN_S` (an hour)."""
     if times.size < 2:
         return
     dt = float(np.median(np.diff(times)))
@@ -139,3 +172,8 @@ def check_seconds(path: str | Path, column: str, times: np.ndarray) -> None:
         raise InputError(f"median sample interval {dt:.6g}, expected seconds between {low:g} "
                          f"and {high:g} (a time in milliseconds or nanoseconds? convert it to "
                          "seconds)", file=path, field=column, value=dt)
+    span = float(times[-1] - times[0])
+    if span > MAX_SPAN_S:
+        raise InputError(f"the rows span {span:.6g}, longer than an hour for one grasp (a time "
+                         "in milliseconds? convert it to seconds)", file=path, field=column,
+                         value=float(times[-1]))

@@ -40,6 +40,22 @@ def utc_now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
+def created_at_time(value: Any) -> datetime | None:
+    """``created_at`` as an aware datetime, or None unless it is ISO 8601 with a UTC offset."""
+    try:
+        when = datetime.fromisoformat(value) if isinstance(value, str) else None
+    except ValueError:
+        return None
+    return when if when is not None and when.tzinfo is not None else None
+
+
+def _created_key(annotation: Annotation) -> tuple[bool, datetime, str]:
+    """Order annotations by the moment ``created_at`` names, whatever its offset or spelling
+    (``Z``, ``+09:00``, with or without microseconds); unreadable ones (old files) first."""
+    when = created_at_time(annotation.created_at)
+    return (when is not None, when or datetime.min.replace(tzinfo=UTC), annotation.created_at)
+
+
 @dataclass(frozen=True)
 class Annotation:
     """Two marked times on a trial's video and who marked them.
@@ -155,7 +171,7 @@ class Trial:
     @property
     def human_annotation(self) -> Annotation | None:
         humans = [a for a in self.annotations if a.is_human]
-        return max(humans, key=lambda a: a.created_at) if humans else None
+        return max(humans, key=_created_key) if humans else None
 
     @property
     def active_annotation(self) -> Annotation | None:
@@ -164,7 +180,7 @@ class Trial:
         if human is not None:
             return human
         machine = [a for a in self.annotations if not a.is_human]
-        return max(machine, key=lambda a: a.created_at) if machine else None
+        return max(machine, key=_created_key) if machine else None
 
     @property
     def ground_truth(self) -> dict[str, Any] | None:
@@ -176,9 +192,18 @@ class Trial:
         return replace(self, annotations=list(annotations))
 
     # ------------------------------------------------------------- validation
-    def validate(self, file: str | Path | None = None) -> Trial:
-        """Check every invariant; raise :class:`InputError` naming file, field and value."""
+    def validate(self, file: str | Path | None = None, *, first_row: int | None = None
+                 ) -> Trial:
+        """Check every invariant; raise :class:`InputError` naming file, field and value.
+
+        Errors name a sample by its index, or with ``first_row`` (the line of sample 0 in a
+        table the trial was read from) by its row in that file.
+        """
         where = file if file is not None else f"{self.object}/{self.trial_id}"
+
+        def at(i: int) -> str:
+            return f"sample {i}" if first_row is None else f"row {i + first_row}"
+
         check_name(self.object, where, "object")
         check_name(self.trial_id, where, "trial_id")
         if self.tactile_units not in TACTILE_UNITS:
@@ -206,12 +231,12 @@ class Trial:
         for name, arr in (("time_s", self.time_s), ("force_N", self.force_N)):
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
-                raise InputError(f"non-finite value at sample {bad[0]}", file=where,
+                raise InputError(f"non-finite value at {at(bad[0])}", file=where,
                                  field=name, value=float(arr[bad[0]]))
         bad_tac = np.argwhere(~np.isfinite(self.tactile))
         if bad_tac.size:
             i, f, t, a = (int(v) for v in bad_tac[0])
-            raise InputError(f"non-finite value at sample {i}", file=where,
+            raise InputError(f"non-finite value at {at(i)}", file=where,
                              field=f"{FINGERS[f]}_txl{t + 1}_{AXES[a]}",
                              value=float(self.tactile[i, f, t, a]))
         if self.time_s[0] < 0:
@@ -220,7 +245,7 @@ class Trial:
         dt = np.diff(self.time_s)
         bad = np.flatnonzero(dt <= 0)
         if bad.size:
-            raise InputError(f"must be strictly increasing (sample {bad[0] + 1})", file=where,
+            raise InputError(f"must be strictly increasing ({at(bad[0] + 1)})", file=where,
                              field="time_s", value=float(self.time_s[bad[0] + 1]))
         if self.step[0] != 0:
             raise InputError("steps must start at 0", file=where, field="step",
@@ -228,7 +253,7 @@ class Trial:
         ds = np.diff(self.step)
         bad = np.flatnonzero((ds != 0) & (ds != 1))
         if bad.size:
-            raise InputError(f"steps must be 0..K-1 in order (sample {bad[0] + 1})",
+            raise InputError(f"steps must be 0..K-1 in order ({at(bad[0] + 1)})",
                              file=where, field="step", value=int(self.step[bad[0] + 1]))
         if self.step[-1] >= len(self.force_steps_N):
             raise InputError(f"more steps than force_steps_N ({len(self.force_steps_N)})",

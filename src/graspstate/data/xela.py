@@ -3,6 +3,10 @@ txl16_z`` (raw Hall-effect counts, taxel 1 top-left, row by row), an optional ti
 (``time_s``, ``time`` or ``timestamp``; seconds, made relative to the first row) or rows at an
 even rate (``--rate-hz``, or ``frequency_hz`` of an episode's ``meta_data.csv``).
 
+Counts must be uint16 (0..65535) and may not move by half that range from one row to the next
+(a count wrapping past 65535, a taxel dropping out to 0 and back): such a log is refused with
+its file, column, row and value rather than turned into thousands of counts of "contact".
+
 XELA logs carry no grip force. A trial needs one, so the importer either reads a force log
 (``time_s, force_N[, step]`` on the tactile loggers' clock, interpolated to the tactile rows)
 or, with ``commanded_ramp=True``, splits the recording into equal-duration steps and records
@@ -27,12 +31,19 @@ from pathlib import Path
 
 import numpy as np
 
-from graspstate.data.tabular import check_seconds, read_csv_header, read_numeric_csv, read_text
+from graspstate.data.tabular import (
+    check_seconds,
+    check_separator,
+    read_csv_header,
+    read_numeric_csv,
+    read_text,
+)
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial
 from graspstate.errors import InputError
 
 XELA_COLUMNS: list[str] = [f"txl{t}_{a}" for t in range(1, N_TAXELS + 1) for a in "xyz"]
 TIME_COLUMNS = ("time_s", "time", "timestamp")
+COUNT_RANGE = (0, 65535)  # XELA raw counts are uint16
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,7 @@ def read_xela_log(path: str | Path) -> XelaLog:
     if header is None:
         raise InputError("file is empty", file=path)
     header = [h.strip() for h in header]
+    check_separator(path, header)
     taxel_cols = [h for h in header if h.startswith("txl")]
     if len(taxel_cols) != len(XELA_COLUMNS):
         raise InputError(f"expected {len(XELA_COLUMNS)} taxel columns (16 taxels x 3 axes)",
@@ -66,6 +78,7 @@ def read_xela_log(path: str | Path) -> XelaLog:
     _, cols = read_numeric_csv(path, required=XELA_COLUMNS, optional=tuple(time_cols))
     n = cols["txl1_x"].shape[0]
     counts = np.column_stack([cols[c] for c in XELA_COLUMNS]).reshape(n, N_TAXELS, 3)
+    _check_counts(path, counts)
     times = None
     t0 = 0.0
     if time_cols:
@@ -77,6 +90,30 @@ def read_xela_log(path: str | Path) -> XelaLog:
                              field=time_cols[0], value=float(cols[time_cols[0]][bad[0] + 1]))
         check_seconds(path, time_cols[0], times)
     return XelaLog(counts, times, path, t0, time_cols[0] if time_cols else None)
+
+
+def _check_counts(path: Path, counts: np.ndarray) -> None:
+    """Raw counts are uint16 (0..65535), and no count moves by half that range from one row to
+    the next: a negative count is a log that stored them as signed int16, and such a jump is
+    a count wrapping past 65535 or a taxel dropping out (reading 0) and coming back. Either
+    would pass into the baseline or the features as thousands of counts of 'contact'."""
+    flat = counts.reshape(counts.shape[0], -1)
+    low, high = COUNT_RANGE
+    bad = np.argwhere((flat < low) | (flat > high))
+    if bad.size:
+        i, c = (int(v) for v in bad[0])
+        hint = (": a uint16 count stored as signed int16? add 65536 to the negative ones"
+                if flat[i, c] < 0 else "")
+        raise InputError(f"raw count outside the XELA range {low}..{high} (row {i + 2}){hint}",
+                         file=path, field=XELA_COLUMNS[c], value=float(flat[i, c]))
+    jump = np.argwhere(np.abs(np.diff(flat, axis=0)) > (high + 1) / 2)
+    if jump.size:
+        i, c = (int(v) for v in jump[0])
+        a, b = float(flat[i, c]), float(flat[i + 1, c])
+        raise InputError(f"jumps by {b - a:+.0f} counts from row {i + 2} to row {i + 3} "
+                         f"({a:g} to {b:g}), more than half the 16-bit range in one sample: "
+                         "the count wrapped past 65535, or the taxel dropped out (0) or came "
+                         "back", file=path, field=XELA_COLUMNS[c], value=b)
 
 
 def read_xela_sensor_csv(path: str | Path) -> np.ndarray:
@@ -187,6 +224,7 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
     if bad.size:
         raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
                          field="time_s", value=float(raw_t[bad[0] + 1]))
+    check_seconds(path, "time_s", raw_t)
     t = raw_t - t0_s
     tol = 1e-6  # s: rounding of large wall-clock stamps after subtracting t0_s
     if t[0] > time_s[0] + tol or t[-1] < time_s[-1] - tol:
