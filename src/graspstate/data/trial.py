@@ -49,7 +49,7 @@ def created_at_time(value: Any) -> datetime | None:
     return when if when is not None and when.tzinfo is not None else None
 
 
-def _created_key(annotation: Annotation) -> tuple[bool, datetime, str]:
+def creation_order(annotation: Annotation) -> tuple[bool, datetime, str]:
     """Order annotations by the moment ``created_at`` names, whatever its offset or spelling
     (``Z``, ``+09:00``, with or without microseconds); unreadable ones (old files) first."""
     when = created_at_time(annotation.created_at)
@@ -171,7 +171,7 @@ class Trial:
     @property
     def human_annotation(self) -> Annotation | None:
         humans = [a for a in self.annotations if a.is_human]
-        return max(humans, key=_created_key) if humans else None
+        return max(humans, key=creation_order) if humans else None
 
     @property
     def active_annotation(self) -> Annotation | None:
@@ -180,7 +180,7 @@ class Trial:
         if human is not None:
             return human
         machine = [a for a in self.annotations if not a.is_human]
-        return max(machine, key=_created_key) if machine else None
+        return max(machine, key=creation_order) if machine else None
 
     @property
     def ground_truth(self) -> dict[str, Any] | None:

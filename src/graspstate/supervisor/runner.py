@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from graspstate.data.store import Dataset
-from graspstate.data.trial import Annotation, Trial
+from graspstate.data.trial import Annotation, Trial, creation_order
 from graspstate.errors import InputError
 from graspstate.supervisor.backends.base import Backend, BackendError, LabelResult, check_reply
 from graspstate.supervisor.cache import ResponseCache, cache_key, request_identity
@@ -81,7 +81,7 @@ def already_labelled(trial: Trial, source: str, version: str = PROMPT_VERSION) -
             if a.source == source and prompt_version_of(a) == version]
     if not same:
         return None
-    meta = max(same, key=lambda a: a.created_at).meta or {}
+    meta = max(same, key=creation_order).meta or {}
     refs = meta.get("references")
     refs_text = ", ".join(map(str, refs)) if isinstance(refs, list) and refs else "none"
     return (f"labelled by {source} (prompt {version}, shots {meta.get('shots', '?')}, "
