@@ -2,6 +2,7 @@
 
 import contextlib
 import json
+import re
 import socket
 import sqlite3
 import threading
@@ -414,7 +415,8 @@ _NODE_HARNESS = r"""
 const script = require('fs').readFileSync(0, 'utf8');
 const [status, payload] = JSON.parse(process.argv[1]);
 const done = {textContent: ''}; const button = {disabled: false}; let handler;
-const form = {querySelector: () => button};
+let reset = false;
+const form = {querySelector: () => button, reset: () => { reset = true; }};
 global.document = {getElementById: (id) => id === 'f'
   ? {addEventListener: (_, h) => { handler = h; }} : done};
 global.FormData = class { entries() { return [['participant', 'alice'], ['a/b', '1']]; }
@@ -423,7 +425,7 @@ global.fetch = async () => ({ok: status < 300, status, statusText: 'status ' + s
   json: async () => payload, text: async () => JSON.stringify(payload)});
 eval(script);
 handler({preventDefault() {}, target: form}).then(() => {
-  console.log(JSON.stringify({text: done.textContent, disabled: button.disabled}));
+  console.log(JSON.stringify({text: done.textContent, disabled: button.disabled, reset}));
 });
 """
 
@@ -451,7 +453,7 @@ def test_the_page_shows_a_refusal_as_its_message_not_raw_json(server, status, pa
     with urllib.request.urlopen(server + "/", timeout=5) as resp:
         page = resp.read().decode()
     outcome = _page_script_outcome(page, status, payload)
-    assert outcome == {"text": shown, "disabled": False}
+    assert outcome == {"text": shown, "disabled": False, "reset": False}
 
 
 def test_the_page_thanks_and_disables_submit_after_saving(server):
@@ -505,3 +507,105 @@ def test_one_database_is_one_survey(dataset, tmp_path):
     create_app(dataset.root, old, ["sandwich/trial_01"])
     with pytest.raises(InputError, match="one database is one survey"):
         create_app(dataset.root, old, ["sandwich"])
+
+
+# --- review: a researcher's afternoon with 20 participants ---------------------------------
+
+def _client(dataset, db, host="127.0.0.1", **kwargs):
+    from fastapi.testclient import TestClient
+
+    return TestClient(create_app(dataset.root, db, **kwargs), client=(host, 50000),
+                      raise_server_exceptions=False)
+
+
+def test_report_reads_a_database_from_before_surveys_recorded_their_trials(tmp_path, capsys):
+    # answers collected with an older graspstate, reported after updating it: was "not a
+    # survey database (no 'survey_trial' table)"
+    old = _old_db(tmp_path / "old.sqlite", [("ann", "2025-01-01 10:00:00", {"cup/t1": 1}),
+                                             ("ben", "2025-01-01 10:05:00", {"cup/t1": 2})])
+    before = old.read_bytes()
+    assert main(["survey", "report", "--db", str(old), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["participants"] == 2
+    assert report["trials"][0]["counts"] == {"sliding": 0, "appropriate": 1, "excessive": 1}
+    assert old.read_bytes() == before  # a report changes nothing
+
+
+def test_a_video_missing_on_disk_is_a_404_and_a_restart_names_it(dataset, tmp_path):
+    db = tmp_path / "s.sqlite"
+    client = _client(dataset, db)
+    video = dataset.trial_dir("sandwich", "trial_02") / "camera.mp4"
+    video.unlink()  # e.g. moved away, or the share holding the dataset dropped out
+    r = client.get("/video/sandwich/trial_02")
+    assert r.status_code == 404 and "sandwich/trial_02" in r.json()["detail"]  # was 500
+    # restarting the server mid-survey: the error names the missing file instead of only
+    # saying the trials differ and to give a new --db (which splits the survey in two)
+    with pytest.raises(InputError) as exc:
+        create_app(dataset.root, db)
+    assert str(video) in str(exc.value) and "missing" in str(exc.value)
+    with pytest.raises(InputError, match=re.escape(str(video))):
+        create_app(dataset.root, db, ["sandwich"])
+
+
+def test_a_busy_database_is_a_503_with_a_message_and_nothing_half_stored(dataset, tmp_path):
+    db = tmp_path / "s.sqlite"
+    client = _client(dataset, f"sqlite:///{db}?timeout=0.1")
+    lock = sqlite3.connect(db, isolation_level=None)
+    try:  # e.g. the file opened in a DB browser, or a network share that stalls
+        lock.execute("BEGIN EXCLUSIVE")
+        r = client.post("/api/submit", json={"participant": "ann",
+                                             "answers": dict.fromkeys(KEYS, 1)})
+        assert r.status_code == 503  # was a bare 500 "Internal Server Error"
+        assert "nothing was stored" in r.json()["detail"] and "try again" in r.json()["detail"]
+        lock.execute("ROLLBACK")
+    finally:
+        lock.close()
+    r = client.post("/api/submit", json={"participant": "ann", "answers": dict.fromkeys(KEYS, 1)})
+    assert r.status_code == 200 and client.get("/api/results").json()["participants"] == 1
+
+
+def test_a_name_no_database_can_store_is_a_422_not_a_crash(dataset, tmp_path):
+    client = _client(dataset, tmp_path / "s.sqlite")
+    body = {"participant": "eve\ud800", "answers": dict.fromkeys(KEYS, 1)}
+    r = client.post("/api/submit", content=json.dumps(body).encode(),
+                    headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "participant" in r.json()["detail"]  # was a 500
+
+
+def test_results_and_the_api_console_are_not_served_to_participants(dataset, tmp_path):
+    db = tmp_path / "s.sqlite"
+    lan = _client(dataset, db, host="192.168.1.23")
+    assert lan.get("/").status_code == 200
+    r = lan.get("/api/results")  # live tallies would show a participant how others rated
+    assert r.status_code == 403 and "survey report" in r.json()["detail"]
+    for path in ("/docs", "/redoc", "/openapi.json"):
+        assert lan.get(path).status_code == 404, path
+    assert _client(dataset, db, host="127.0.0.1").get("/api/results").status_code == 200
+    for local in ("::1", "::ffff:127.0.0.1"):
+        assert _client(dataset, db, host=local).get("/api/results").status_code == 200
+    assert _client(dataset, db, host="::ffff:192.168.1.23").get("/api/results").status_code \
+        == 403
+
+
+def test_the_report_shows_shares_finely_enough_to_check_the_90_percent_count(tmp_path,
+                                                                            capsys):
+    db = tmp_path / "s.sqlite"
+    engine = open_db(db)
+    for i in range(21):  # 19 of 21 = 90.48 %: more than 90 %, shown as "90" before
+        record_submission(engine, f"p{i}", {("cup", "t1"): 1 if i < 19 else 0},
+                          {("cup", "t1")})
+    assert main(["survey", "report", "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert "90.5" in out and "more than 90%: 1 of 1" in out
+
+
+def test_the_next_participant_at_the_same_browser_starts_blank(server):
+    with urllib.request.urlopen(server + "/", timeout=5) as resp:
+        page = resp.read().decode()
+    # no form-state restoring on reload (Firefox) and no name suggestions of earlier people
+    assert '<form id="f" autocomplete="off">' in page
+    outcome = _page_script_outcome(page, 200, {"participant_id": 1, "answers": 4})
+    assert outcome["reset"] is True and outcome["disabled"] is True
+    assert outcome["text"].startswith("Thank you")
+    outcome = _page_script_outcome(page, 409, {"detail": "already submitted"})
+    assert outcome["reset"] is False  # a refusal keeps the answers for another try

@@ -104,7 +104,7 @@ def _run_report(args: argparse.Namespace, out: Output) -> int:
             c = t["counts"]
             share = t["appropriate_share"]
             table.add_row(t["object"], t["trial_id"], str(c["sliding"]), str(c["appropriate"]),
-                          str(c["excessive"]), "—" if share is None else f"{100 * share:.0f}")
+                          str(c["excessive"]), "—" if share is None else f"{100 * share:.1f}")
         console.print(table)
         console.print(f"trials rated appropriate by more than 90%: "
                       f"{results['trials_over_90pct_appropriate']} of {len(results['trials'])}")

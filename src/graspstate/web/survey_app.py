@@ -4,20 +4,26 @@ Routes: ``GET /`` the questionnaire (trial order shuffled per page load, so orde
 bias the answers), ``GET /video/{object}/{trial_id}`` the trial's camera video,
 ``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``
 answering every trial with a JSON integer (``true``, ``1.0`` or ``"1"`` is a 422; 422 naming
-the missing ones; 409 when that participant already submitted), ``GET /api/results`` the
-tallies.
+the missing ones; 409 when that participant already submitted; 503 when the database cannot
+be written, nothing stored), ``GET /api/results`` the tallies, to the server's own machine
+only (403 from other machines: live tallies would show participants how others rated). No
+API console (``/docs``, ``/openapi.json``) is served.
 """
 
 from __future__ import annotations
 
 import html
+import ipaddress
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fastapi import FastAPI, HTTPException
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse
 from pydantic import BaseModel, StrictInt
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from graspstate.data.store import Dataset
 from graspstate.errors import InputError
@@ -26,8 +32,12 @@ from graspstate.web.survey_store import (
     bind_trials,
     open_db,
     record_submission,
+    shown_db,
     survey_results,
+    survey_trial_keys,
 )
+
+log = logging.getLogger(__name__)
 
 
 class Submission(BaseModel):
@@ -63,9 +73,14 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
     trials = survey_trials(ds, selection)
     allowed = set(trials)
     engine = open_db(db)
-    bind_trials(engine, trials, db)  # one database, one survey
+    try:
+        bind_trials(engine, trials, db)  # one database, one survey
+    except InputError:
+        _refuse_missing_videos(ds, engine, db)  # the likelier cause when serving again
+        raise
     rng = np.random.default_rng(seed)
-    app = FastAPI(title="graspstate survey")
+    # no /docs or /openapi.json: participants on the LAN get the questionnaire only
+    app = FastAPI(title="graspstate survey", docs_url=None, redoc_url=None, openapi_url=None)
 
     @app.get("/", response_class=HTMLResponse)
     def page() -> str:
@@ -76,7 +91,11 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
     def video(obj: str, trial_id: str) -> FileResponse:
         if (obj, trial_id) not in allowed:
             raise HTTPException(404, "no such trial in this survey")
-        return FileResponse(ds.trial_dir(obj, trial_id) / "camera.mp4", media_type="video/mp4")
+        path = ds.trial_dir(obj, trial_id) / "camera.mp4"
+        if not path.is_file():  # removed since the server started (FileResponse: a 500)
+            log.warning("survey video missing: %s", path)
+            raise HTTPException(404, f"the video of {obj}/{trial_id} is missing on the server")
+        return FileResponse(path, media_type="video/mp4")
 
     @app.post("/api/submit")
     def submit(body: Submission) -> dict[str, Any]:
@@ -90,13 +109,44 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
             raise HTTPException(409, str(exc)) from None
         except InputError as exc:
             raise HTTPException(422, str(exc)) from None
+        except (OperationalError, PoolTimeout) as exc:  # locked, share gone, server down
+            log.warning("survey answers of %r not saved: %s", body.participant,
+                        str(getattr(exc, "orig", None) or exc).splitlines()[0])
+            raise HTTPException(503, "the survey database cannot be written right now "
+                                "(nothing was stored); please try again in a moment") from None
         return {"participant_id": pid, "answers": len(answers)}
 
     @app.get("/api/results")
-    def results() -> dict[str, Any]:
+    def results(request: Request) -> dict[str, Any]:
+        if not _is_local(request):
+            raise HTTPException(403, "the results are shown on the survey's own machine only "
+                                "(graspstate survey report)")
         return survey_results(engine)
 
     return app
+
+
+def _refuse_missing_videos(ds: Dataset, engine: Any, db: str | Path) -> None:
+    """InputError naming the first missing camera video of this database's survey trials."""
+    bound = survey_trial_keys(engine)
+    missing = sorted(k for k in bound if not (ds.trial_dir(*k) / "camera.mp4").is_file())
+    if missing:
+        obj, tid = missing[0]
+        raise InputError(f"missing: the camera video of {obj}/{tid}, one of the {len(bound)} "
+                         f"trials of the survey in {shown_db(db)} ({len(missing)} missing); "
+                         "restore it to go on with that survey, or give a new --db for a new "
+                         "one", file=ds.trial_dir(obj, tid) / "camera.mp4")
+
+
+def _is_local(request: Request) -> bool:
+    """Whether the request comes from the server's own machine (a loopback address)."""
+    host = request.client.host if request.client else ""
+    try:
+        addr = ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    mapped = getattr(addr, "ipv4_mapped", None)  # ::ffff:127.0.0.1 on a dual-stack socket
+    return (mapped or addr).is_loopback
 
 
 def _page(order: list[tuple[str, str]]) -> str:
@@ -115,7 +165,8 @@ section{{border-bottom:1px solid #ccc;padding:1em 0}}</style></head><body>
 <h1>How is the robot holding the object?</h1>
 <p>For each video choose: <b>Sliding</b> (too loose, it could slip), <b>Appropriate</b> (held
 securely, looks undamaged) or <b>Excessive</b> (squeezed so it dents or loses its shape).</p>
-<form id="f"><p><label>Your name or code: <input name="participant" required></label></p>
+<form id="f" autocomplete="off">
+<p><label>Your name or code: <input name="participant" required></label></p>
 {''.join(items)}<button type="submit">Submit</button></form><p id="done" role="status"></p>
 <script>
 function reason(detail) {{  // the API's message: a string, or FastAPI's list of field errors
@@ -140,7 +191,11 @@ document.getElementById('f').addEventListener('submit', async (e) => {{
     done.textContent = 'Could not reach the survey server; please try again.';
     return;
   }}
-  if (r.ok) {{ done.textContent = 'Thank you! Your answers are saved.'; return; }}
+  if (r.ok) {{  // cleared, so the next person at this browser starts blank
+    form.reset();
+    done.textContent = 'Thank you! Your answers are saved. (Next participant: reload the page.)';
+    return;
+  }}
   button.disabled = false;
   let text;
   try {{ text = reason((await r.json()).detail); }} catch (err) {{ text = r.statusText; }}

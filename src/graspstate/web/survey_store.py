@@ -146,6 +146,13 @@ def bind_trials(engine: Engine, trials: Sequence[tuple[str, str]], db: str | Pat
                 raise
 
 
+def survey_trial_keys(engine: Engine) -> set[tuple[str, str]]:
+    """The trials :func:`bind_trials` recorded as this database's survey (empty if none)."""
+    with Session(engine) as session:
+        return {(o, t) for o, t in session.execute(
+            select(SurveyTrial.object, SurveyTrial.trial_id)).all()}
+
+
 def name_key(name: str | None) -> str:
     """Who a name is, for the one-submission rule: stripped and case folded."""
     return (name or "").strip().casefold()
@@ -190,7 +197,8 @@ def open_db(db: str | Path, *, create: bool = True) -> Engine:
     try:
         if not create:
             names = inspect(engine).get_table_names()
-            missing = [t for t in Base.metadata.tables if t not in names]
+            # not survey_trial: databases of an older graspstate lack it and still report
+            missing = [t for t in ("participant", "rating") if t not in names]
             if missing:
                 raise InputError(f"not a survey database (no {missing[0]!r} table)",
                                  file=shown_db(db))
@@ -259,6 +267,9 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
         raise InputError("must not be empty", field="participant", value=participant)
     if any(unicodedata.category(c) == "Cc" for c in name):  # PostgreSQL stores no NUL
         raise InputError("must not contain control characters", field="participant",
+                         value=name[:40])
+    if any(unicodedata.category(c) == "Cs" for c in name):  # JSON "\ud800": no UTF-8 for it
+        raise InputError("must not contain lone surrogates", field="participant",
                          value=name[:40])
     if len(name) > NAME_MAX:
         raise InputError(f"must be at most {NAME_MAX} characters", field="participant",
