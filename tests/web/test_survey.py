@@ -609,3 +609,14 @@ def test_the_next_participant_at_the_same_browser_starts_blank(server):
     assert outcome["text"].startswith("Thank you")
     outcome = _page_script_outcome(page, 409, {"detail": "already submitted"})
     assert outcome["reset"] is False  # a refusal keeps the answers for another try
+
+
+def test_the_printed_address_is_one_a_participant_can_open() -> None:
+    import socket
+
+    from graspstate.cli.commands_survey import survey_url
+
+    assert survey_url("127.0.0.1", 8000) == "http://127.0.0.1:8000/"
+    assert survey_url("::1", 8000) == "http://[::1]:8000/"          # was http://::1:8000/
+    for wildcard in ("0.0.0.0", "::"):                              # was http://0.0.0.0:8000/
+        assert survey_url(wildcard, 8001).startswith(f"http://{socket.gethostname()}:8001/ ")

@@ -37,6 +37,16 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
                    help="seed of the per-page trial order (default 0)")
 
 
+def survey_url(host: str, port: int) -> str:
+    """The address to give participants: a wildcard host (``0.0.0.0``, ``::``) is not one,
+    so this machine's name stands in for it; an IPv6 literal is bracketed."""
+    if host in ("0.0.0.0", "::", ""):
+        return (f"http://{socket.gethostname()}:{port}/ (listening on every interface of "
+                "this machine)")
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/"
+
+
 def _check_bindable(host: str, port: int) -> None:
     """InputError when ``host:port`` cannot be listened on (port in use, unknown host);
     uvicorn would print its own message and exit 3 after the app was built."""
@@ -73,7 +83,7 @@ def _run_serve(args: argparse.Namespace, out: Output) -> int:
     _check_bindable(args.host, args.port)  # before the database is created or touched
     app = create_app(args.dataset, args.db, args.trials.split(",") if args.trials else None,
                      seed=args.seed)
-    out.info(f"survey at http://{args.host}:{args.port}/ (Ctrl-C to stop)")
+    out.info(f"survey at {survey_url(args.host, args.port)} (Ctrl-C to stop)")
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
     return 0
 
