@@ -620,3 +620,30 @@ def test_the_printed_address_is_one_a_participant_can_open() -> None:
     assert survey_url("::1", 8000) == "http://[::1]:8000/"          # was http://::1:8000/
     for wildcard in ("0.0.0.0", "::"):                              # was http://0.0.0.0:8000/
         assert survey_url(wildcard, 8001).startswith(f"http://{socket.gethostname()}:8001/ ")
+
+
+def test_ratings_csv_has_one_row_per_counted_answer_and_matches_the_report(tmp_path, capsys):
+    import csv
+    from datetime import datetime
+
+    db = tmp_path / "s.sqlite"
+    engine = open_db(db)
+    trials = {("cup", "t1"), ("cup", "t2")}
+    record_submission(engine, "Ann", {("cup", "t1"): 1, ("cup", "t2"): 2}, trials)
+    record_submission(engine, "bo", {("cup", "t1"): 1, ("cup", "t2"): 0}, trials)
+    out_csv = tmp_path / "ratings.csv"
+    assert main(["survey", "report", "--db", str(db), "--ratings-csv", str(out_csv),
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    with out_csv.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["participant"], r["trial_id"], r["state"], r["state_name"]) for r in rows] == [
+        ("Ann", "t1", "1", "appropriate"), ("Ann", "t2", "2", "excessive"),
+        ("bo", "t1", "1", "appropriate"), ("bo", "t2", "0", "sliding")]
+    assert all(datetime.fromisoformat(r["submitted_at"]).tzinfo is not None for r in rows)
+    for t in report["trials"]:  # the CSV holds exactly the answers the report counts
+        states = [r["state_name"] for r in rows if r["trial_id"] == t["trial_id"]]
+        assert {k: states.count(k) for k in t["counts"]} == t["counts"]
+    assert report["ratings_csv"] == str(out_csv)
+    assert main(["survey", "report", "--db", str(db), "--ratings-csv", str(tmp_path)]) == 2
+    assert "--ratings-csv: is a folder" in capsys.readouterr().err

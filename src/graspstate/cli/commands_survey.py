@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import socket
 from pathlib import Path
 
@@ -11,6 +13,9 @@ from rich.table import Table
 
 from graspstate.cli.app import App, Output, seed_value
 from graspstate.errors import InputError
+
+#: Columns of ``survey report --ratings-csv``.
+RATINGS_COLUMNS = ("participant", "object", "trial_id", "state", "state_name", "submitted_at")
 
 
 def register(app: App) -> None:
@@ -92,15 +97,28 @@ def _configure_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("--db", required=True,
                    help="the survey's SQLite file or SQLAlchemy URL (must exist)")
     p.add_argument("--png", type=Path, help="write the stacked bar chart here")
+    p.add_argument("--ratings-csv", type=Path,
+                   help="write every counted answer here, one row per participant and trial "
+                        "(participant,object,trial_id,state,state_name,submitted_at)")
 
 
 def _run_report(args: argparse.Namespace, out: Output) -> int:
-    from graspstate.web.survey_store import open_db, survey_results
+    from graspstate.data.atomic import atomic_write_bytes
+    from graspstate.web.survey_store import open_db, survey_ratings, survey_results
 
-    if args.png is not None and args.png.is_dir():
-        raise InputError("is a folder; give the PNG file to write", file=args.png,
-                         field="--png")
-    results = survey_results(open_db(args.db, create=False))
+    for option, path in (("--png", args.png), ("--ratings-csv", args.ratings_csv)):
+        if path is not None and path.is_dir():
+            raise InputError("is a folder; give the file to write", file=path, field=option)
+    engine = open_db(args.db, create=False)
+    results = survey_results(engine)
+    if args.ratings_csv is not None:
+        rows = survey_ratings(engine)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=RATINGS_COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_bytes(args.ratings_csv, buf.getvalue().encode("utf-8"))
+        results["ratings_csv"] = str(args.ratings_csv)
     if args.png:
         from graspstate.web.survey_figure import plot_survey
 

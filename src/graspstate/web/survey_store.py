@@ -309,9 +309,11 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
         return int(person.id)
 
 
-def survey_results(engine: Engine) -> dict[str, Any]:
-    """Counts per trial and the share rating it appropriate (the paper's Fig. 8), each
-    participant counted once with their latest answer per trial (see the module doc)."""
+def _counted_answers(engine: Engine) -> tuple[dict[tuple[Any, str, str], tuple[int, int]],
+                                                list[Any], dict[str, list[str]], int]:
+    """The answers the report counts: per (participant key, object, trial), the latest
+    submission's (rank, state); with the submissions oldest first, each key's spellings in
+    that order, and the number of stored ratings."""
     with Session(engine) as session:
         people = session.execute(select(Participant.id, Participant.name,
                                         Participant.created_at)).all()
@@ -332,6 +334,32 @@ def survey_results(engine: Engine) -> dict[str, Any]:
         order = rank.get(pid, -1)
         if cell not in latest or order > latest[cell][0]:
             latest[cell] = (order, int(state))
+    return latest, people, submissions, len(ratings)
+
+
+def survey_ratings(engine: Engine) -> list[dict[str, Any]]:
+    """Every answer the report counts, one row each (for inter-rater agreement and other
+    analyses): ``participant`` (the name as last entered), ``object``, ``trial_id``,
+    ``state`` (0/1/2), ``state_name`` and ``submitted_at`` (ISO 8601, or None when an old
+    database did not record it), sorted by participant, object and trial."""
+    latest, people, submissions, _ = _counted_answers(engine)
+    when = [p.created_at for p in people]
+    rows = []
+    for (who, obj, tid), (order, state) in latest.items():
+        name = submissions[who][-1] if isinstance(who, str) else f"participant id {who[1]}"
+        at = when[order] if order >= 0 else None
+        if at is not None and at.tzinfo is None:  # SQLite drops the offset; written in UTC
+            at = at.replace(tzinfo=UTC)
+        rows.append({"participant": name, "object": obj, "trial_id": tid, "state": state,
+                     "state_name": STATE_NAMES[state],
+                     "submitted_at": at.isoformat() if at is not None else None})
+    return sorted(rows, key=lambda r: (r["participant"], r["object"], r["trial_id"]))
+
+
+def survey_results(engine: Engine) -> dict[str, Any]:
+    """Counts per trial and the share rating it appropriate (the paper's Fig. 8), each
+    participant counted once with their latest answer per trial (see the module doc)."""
+    latest, people, submissions, n_ratings = _counted_answers(engine)
     counts: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0, 0])
     for (_, obj, tid), (_, state) in latest.items():
         counts[(obj, tid)][state] += 1
@@ -349,5 +377,5 @@ def survey_results(engine: Engine) -> dict[str, Any]:
             "repeat_submissions": len(people) - len(submissions),
             "repeat_names": sorted(names[-1] for names in submissions.values()
                                    if len(names) > 1),
-            "superseded_answers": len(ratings) - len(latest),
+            "superseded_answers": n_ratings - len(latest),
             "counting": COUNTING_RULE}
