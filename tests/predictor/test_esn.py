@@ -175,3 +175,31 @@ def test_hessenberg_eigvals_equal_lapack_eigvals():
         ours = np.sort_complex(simd.hessenberg_eigvals(h))
         ref = np.sort_complex(scipy.linalg.eigvals(h))
         np.testing.assert_allclose(ours, ref, atol=1e-10 * np.max(np.abs(ref)))
+
+
+def test_run_is_safe_beside_a_step_in_another_thread():
+    """The float32 perm run() used the ESN's step buffers: a predict or partial_fit in one
+    thread while a control loop stepped in another corrupted both (518 of 600 wrong)."""
+    import threading
+
+    esn = EchoStateNetwork(dtype=np.float32).warmup()
+    U = np.random.default_rng(12).random((14, 3)).astype(np.float32)
+    ref = esn.run(U)
+    wrong = []
+
+    def runs():
+        wrong.extend(not np.array_equal(esn.run(U), ref) for _ in range(150))
+
+    def steps():
+        for _ in range(150):
+            x = esn.zero_state()
+            for u in U:
+                esn.step(u, x)
+            wrong.append(not np.array_equal(x, ref[-1]))
+
+    threads = [threading.Thread(target=runs), threading.Thread(target=steps)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(wrong) == 300 and not any(wrong)

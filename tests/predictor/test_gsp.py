@@ -203,11 +203,18 @@ def test_incompatible_version_fails_clearly(tmp_path, trials):
 
 
 def _tamper(folder, **arrays):
+    """Replace arrays of a saved model, its gsp.json's checksum made to match (so the array
+    checks, not the checksum, are what refuses the model)."""
+    import hashlib
+
     path = folder / "gsp.npz"
     with np.load(path, allow_pickle=False) as npz:
         data = {k: npz[k] for k in npz.files}
     data.update(arrays)
     np.savez(path, **data)
+    meta = json.loads((folder / "gsp.json").read_text())
+    meta["npz_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    (folder / "gsp.json").write_text(json.dumps(meta))
 
 
 @pytest.mark.parametrize(("name", "make", "message"), [
@@ -402,3 +409,98 @@ def test_mirror_fingers_partial_fit_and_save_load_equal_batch_fit(tmp_path, tria
     ref = GraspStatePredictor(**SMALL, mirror_fingers=True).fit(
         "cup", trials, scaler=inc.scaler("cup"))
     np.testing.assert_allclose(back.readout("cup").coef_, ref.readout("cup").coef_, atol=1e-9)
+
+
+# ------------------------------------------------------------------ review fixes
+def test_a_default_float32_model_loads_identically(tmp_path, trials):
+    """The default model (628 units, float32: the perm layout on AVX-512 hosts) predicts the
+    same scores after saving and loading, and a partial_fit continues as on the original (the
+    loaded readout refits from the stored trials, the original extends its factor: equal to
+    rounding). The built reservoir's perm slots were float32(W / s) * float32(s), rounded
+    twice, the loaded one's float32(W): scores 4e-7 apart, the readout after a partial_fit
+    6e-5 apart."""
+    gsp = GraspStatePredictor().fit("cup", trials[:3])
+    gsp.save(tmp_path / "m")
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.esn_.layout_ == gsp.esn_.layout_
+    np.testing.assert_array_equal(back.predict_scores(trials[3]), gsp.predict_scores(trials[3]))
+    gsp.partial_fit("cup", trials[3])
+    back.partial_fit("cup", trials[3])
+    np.testing.assert_allclose(back.readout("cup").coef_, gsp.readout("cup").coef_, rtol=0,
+                               atol=1e-9)
+
+
+def test_step_takes_a_list_or_tuple_and_names_a_wrong_length(trials):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    gsp.use("cup")
+    u = gsp.scaler("cup").transform(raw_step_features(trials[3]))[2]
+    ref = gsp.step(u)
+    for form in (list(u), tuple(u)):  # AttributeError: 'list' object has no attribute 'dtype'
+        gsp.reset()
+        state, scores = gsp.step(form)
+        assert state == ref[0]
+        np.testing.assert_array_equal(scores, ref[1])
+    before = gsp.state_
+    with pytest.raises(ValueError, match=r"u_t must have 3 values \(left, right, force\), got 2"):
+        gsp.step(u[:2])
+    np.testing.assert_array_equal(gsp.state_, before)
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    # the reservoir block: a ValueError without a file, or blamed on gsp.npz
+    (lambda m: m["esn"].update(bias_scaling=0.5), "esn.bias_scaling"),
+    (lambda m: m["esn"].update(input_connectivity="x"), "esn.input_connectivity"),
+    (lambda m: m["esn"].update(layout="weird"), "esn.layout"),
+    # an active object the model does not have was dropped without a word
+    (lambda m: m.update(active_object="bun"), "active_object"),
+    (lambda m: m.update(active_object=5), "active_object"),
+    # a scaler without its bounds was blamed on gsp.npz
+    (lambda m: m["objects"][0]["scaler"].pop("low"), "objects[0].scaler"),
+])
+def test_an_edited_model_json_names_gsp_json_and_the_field(tmp_path, trials, edit, field):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    gsp.use("cup")
+    gsp.save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    edit(meta)
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError) as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(meta_path)
+    assert exc.value.field == field
+
+
+def test_arrays_of_another_save_are_refused(tmp_path, trials):
+    """gsp.npz is written before gsp.json: a re-save stopped between the two (or an edited
+    gsp.npz) left a gsp.json beside arrays it does not describe, which loaded silently as a
+    model that is neither save (the first's scaler and trial ids, the second's readout)."""
+    GraspStatePredictor(**SMALL).fit("cup", trials[:3]).save(tmp_path / "a")
+    GraspStatePredictor(**SMALL).fit("cup", trials[1:4]).save(tmp_path / "b")
+    (tmp_path / "a" / "gsp.npz").write_bytes((tmp_path / "b" / "gsp.npz").read_bytes())
+    with pytest.raises(InputError, match=r"not the arrays this gsp\.json was saved with") as exc:
+        GraspStatePredictor.load(tmp_path / "a")
+    assert exc.value.file == str(tmp_path / "a" / "gsp.npz")
+    # a model saved before the checksum existed still loads
+    meta_path = tmp_path / "b" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    meta.pop("npz_sha256")
+    meta_path.write_text(json.dumps(meta))
+    assert GraspStatePredictor.load(tmp_path / "b").trial_ids("cup") == ["t1", "t2", "t3"]
+
+
+def test_a_model_with_an_explicit_perm_layout_loads_in_float64(tmp_path, trials):
+    """The layout is a compute choice: loading such a model with dtype float64 (or on a
+    host without AVX-512) used to fail as "inconsistent reservoir arrays" of gsp.npz."""
+    from graspstate.predictor import simd
+    from graspstate.predictor.esn import EchoStateNetwork
+    from graspstate.predictor.io import load_predictor
+
+    if not simd.available():
+        pytest.skip("no AVX-512 on this host")
+    esn = EchoStateNetwork(n_units=200, dtype=np.float32, layout="perm")
+    gsp = GraspStatePredictor(n_units=200, esn=esn).fit("cup", trials[:3])
+    gsp.save(tmp_path / "m")
+    back = load_predictor(tmp_path / "m", dtype=np.float64)
+    assert back.esn_.layout_ == "csr"
+    np.testing.assert_array_equal(back.predict(trials[3]), gsp.predict(trials[3]))

@@ -53,3 +53,23 @@ def test_tune_bad_input_exits_2(tmp_path, capsys):
     assert "at least 2 annotated trials" in capsys.readouterr().err
     assert main(["tune", str(root), "--trials", "0"]) == 2
     assert main(["tune", str(root), "--storage", "sqlite:///x.db"]) == 2
+
+
+def test_the_paper_set_is_scored_with_the_unsearched_keys_of_params(tmp_path, capsys):
+    """With --params, every trial trains as that file says (here: unmirrored, as the paper);
+    the paper's set was scored with the paper file's own keys (mirrored), so
+    best_no_worse_than_paper compared two different training protocols."""
+    from graspstate.predictor.params import save_params
+    from graspstate.tuning.space import SEARCHED_KEYS
+
+    root = make_dataset(tmp_path / "ds", n_objects=2, n_trials=3)
+    plain = tmp_path / "plain.json"
+    save_params(plain, dict(load_params(None), mirror_fingers=False))
+    code = main(["tune", str(root), "--trials", "2", "--params", str(plain), "--out",
+                 str(tmp_path / "out"), "--json", "--quiet"])
+    assert code == 0
+    payload = json.loads(capsys.readouterr().out)
+    paper = load_params(None)
+    expected = dict(load_params(plain), **{k: paper[k] for k in SEARCHED_KEYS})
+    assert payload["paper_params"] == expected
+    assert payload["paper_rmse"] == full_rmse(build_objective(root), expected)

@@ -278,3 +278,26 @@ def test_fingerprint_names_the_w_draw(tune_dataset):
     fp = build_objective(tune_dataset).fingerprint()
     assert fp["w_draw"] == W_DRAW
     assert set(fp) == {"objects", "sha256", "n_folds", "w_draw"}
+
+
+def test_closed_loop_runs_are_not_tuned_on(tmp_path):
+    """``train`` and ``evaluate gsp`` skip the runs 'graspstate control' records (into the
+    training dataset by default); once labelled, the objective trained and tested on them
+    too, with other folds: not the data the tuned set is then trained and evaluated on."""
+    from graspstate.evaluation.gsp import predictability_rmse
+
+    from .conftest import ramp_trial
+
+    root = make_dataset(tmp_path / "ds", n_objects=2, n_trials=4)
+    run = ramp_trial("obj0", "control_01", seed=99, grasp_step=3, deform_step=6, n_steps=8)
+    run.extra = {"control": {"stop_reason": "excessive_next"}}
+    Dataset(root).add_trials([run])
+    objective = build_objective(root, radius="arpack")
+    assert "control_01" not in objective.fingerprint()["objects"]["obj0"]
+    assert "1 closed-loop run" in objective.describe()
+    ramps: dict[str, list] = {}
+    for t in Dataset(root).trials():
+        if t.trial_id != "control_01":
+            ramps.setdefault(t.object, []).append(t)
+    assert full_rmse(objective, SMALL) == pytest.approx(
+        predictability_rmse(ramps, SMALL, dtype=np.float64), rel=1e-9)

@@ -199,3 +199,36 @@ def test_the_in_process_worker_runs_blas_on_one_thread(tmp_path):
     assert seen and set(seen) == {"1"}
     # and the limit is lifted afterwards
     assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == before
+
+
+def test_two_runs_starting_one_study_on_other_data_at_once_cannot_both_join(tmp_path,
+                                                                           monkeypatch):
+    """prepare_study read the study's record and wrote its own outside the claim lock: two
+    runs that started a new study at the same moment on different data both saw no record,
+    both wrote theirs, and both went on tuning one study on two datasets."""
+    import threading
+    import time
+
+    real_set = optuna.Study.set_user_attr
+
+    def slow_set(self, key, value):  # widen the window between reading and recording
+        time.sleep(0.1)
+        real_set(self, key, value)
+
+    monkeypatch.setattr(optuna.Study, "set_user_attr", slow_set)
+    journal = tmp_path / "j.journal"
+    errors: list[Exception] = []
+
+    def start(objects):
+        try:
+            prepare_study(_request(tmp_path, journal, n_trials=1, workers=1),
+                          {"objects": objects})
+        except InputError as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=start, args=([name],)) for name in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(errors) == 1 and "different data" in str(errors[0])

@@ -50,6 +50,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     from graspstate.predictor.params import load_params, save_params
     from graspstate.tuning.objective import build_objective
     from graspstate.tuning.plot import history_png
+    from graspstate.tuning.space import SEARCHED_KEYS
     from graspstate.tuning.storage import describe, is_postgres_url
     from graspstate.tuning.study import (
         TuneRequest,
@@ -73,8 +74,11 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     storage = args.storage if args.storage is not None else str(out_dir / "study.journal")
     if not is_postgres_url(storage):
         storage = str(Path(storage).resolve())
-    paper = load_params(None)
-    base = load_params(args.params) if args.params is not None else paper
+    paper_file = load_params(None)
+    base = load_params(args.params) if args.params is not None else paper_file
+    # the paper's six searched values, trained as every trial of this study is (the unsearched
+    # keys of --params: mirror_fingers, encoding, seed, ...), so the comparison is like for like
+    paper = {**base, **{k: paper_file[k] for k in SEARCHED_KEYS}}
     objective = build_objective(args.dataset)  # validates the data before any worker starts
     request = TuneRequest(dataset=args.dataset.resolve(), n_trials=args.trials,
                           storage=storage, study_name=args.study, seed=args.seed,

@@ -40,6 +40,13 @@ def utc_now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
+def is_closed_loop(trial: Trial) -> bool:
+    """A run recorded by the controller (``graspstate control`` / ``evaluate stability``:
+    ``extra["control"]`` holds its record). Training, evaluation and tuning leave these out
+    of a dataset's trials."""
+    return isinstance(trial.extra.get("control"), dict)
+
+
 def created_at_time(value: Any) -> datetime | None:
     """``created_at`` as an aware datetime, or None unless it is ISO 8601 with a UTC offset."""
     try:

@@ -37,7 +37,7 @@ import numpy as np
 
 from graspstate.control.force_adjuster import ForceAdjuster, StatePredictor
 from graspstate.data.store import Dataset
-from graspstate.data.trial import Trial
+from graspstate.data.trial import Trial, is_closed_loop
 from graspstate.errors import InputError
 from graspstate.features import (
     first_contact_finger,
@@ -358,10 +358,6 @@ def mark_unseen_first_contact(entries: Sequence[dict[str, Any]], predictor: Any)
 def _first(states: np.ndarray, value: int, *, above: bool) -> int | None:
     hits = np.flatnonzero(states >= value) if above else np.flatnonzero(states == value)
     return int(hits[0]) if hits.size else None
-
-
-def is_closed_loop(trial: Trial) -> bool:
-    return isinstance(trial.extra.get("control"), dict)
 
 
 def training_trials(ds: Dataset, obj: str) -> list[Trial]:

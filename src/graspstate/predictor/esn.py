@@ -100,11 +100,12 @@ def unit_reservoir(n: int, connectivity: float, seed_entropy: int) -> tuple[sp.c
 
 @lru_cache(maxsize=8)
 def _unit_reservoir(n: int, connectivity: float, seed_entropy: int
-                    ) -> tuple[sp.csr_array, float, simd.PermLayout | None]:
+                    ) -> tuple[sp.csr_array, float,
+                               tuple[simd.PermLayout, np.ndarray] | None]:
     rng = np.random.default_rng(np.random.SeedSequence(seed_entropy).spawn(3)[0])
     w = random_recurrent(n, connectivity, rng)
-    layout = simd.build_layout(w) if n >= 200 and simd.available() else None
-    return w, spectral_radius(w, layout=layout), layout
+    perm = simd.build_layout_with_positions(w) if n >= 200 and simd.available() else None
+    return w, spectral_radius(w, layout=None if perm is None else perm[0]), perm
 
 
 unit_reservoir.cache_clear = _unit_reservoir.cache_clear  # type: ignore[attr-defined]
@@ -259,11 +260,12 @@ class EchoStateNetwork:
             raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
         _, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(self.seed).spawn(3))
-        w0, rho, unit_layout = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
+        w0, rho, unit_perm = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
         scale = self.spectral_radius / rho if rho > 0 else 1.0
         w = w0 * scale
-        # the perm layout of W is the unit one times the scale (float32: ≤ 1 ulp apart)
-        self._scaled_layout = (unit_layout, scale) if unit_layout is not None else None
+        # the perm layout of W is the unit one's slot pattern filled with W's float64 values
+        # (rounded once: what a reservoir loaded from the saved W builds)
+        self._scaled_layout = unit_perm
         w_in = self.input_scaling * bernoulli((self.n_units, self.n_inputs),
                                               self.input_connectivity, rng_in)
         bias = self.bias_scaling * bernoulli((self.n_units,), 1.0, rng_b)
@@ -325,8 +327,9 @@ class EchoStateNetwork:
         self._scaled_layout = None
         self._perm = None
         if self.layout_ == "perm":
-            self._perm = (simd.scale_layout(scaled[0], scaled[1]) if scaled is not None
-                          and scaled[0].n == self.W_.shape[0] else simd.build_layout(self.W_))
+            self._perm = (simd.refill_layout(scaled[0], scaled[1], self.W_.data)
+                          if scaled is not None and scaled[0].n == self.W_.shape[0]
+                          and scaled[1].size == self.W_.nnz else simd.build_layout(self.W_))
         if self._perm is not None:
             self._xpad = np.zeros(self._perm.padded_x, dtype=np.float32)
             self._rec_pad = np.zeros(self._perm.padded_out, dtype=np.float32)
@@ -360,7 +363,8 @@ class EchoStateNetwork:
         """One update of ``x`` **in place** (compute dtype, C-contiguous); returns ``x``.
 
         ``scratch`` (an n-vector) avoids an allocation; the ``perm`` layout uses buffers of
-        its own (so one ESN must not be stepped from two threads at once).
+        the ESN's own (so one ESN must not be stepped from two threads at once; :meth:`run`
+        and :meth:`run_batch` allocate theirs, and may run beside a step in another thread).
         """
         u_c = u if (u.dtype == self._dt and u.flags.c_contiguous) else \
             np.ascontiguousarray(u, dtype=self._dt)
@@ -390,8 +394,11 @@ class EchoStateNetwork:
         if self._perm is not None:
             p = self._perm
             _, run = simd.perm_kernels()
+            # buffers of its own (not step's): a predict or partial_fit in one thread must not
+            # disturb a control loop stepping in another
             run(p.vals, p.idx, p.tile_ptr, p.n_slices, p.n_blocks, self._w_in_t, self._bias_c,
-                self._leak_c, U_c, x, self._xpad, self._rec_pad, out)
+                self._leak_c, U_c, x, np.zeros(p.padded_x, dtype=np.float32),
+                np.zeros(p.padded_out, dtype=np.float32), out)
             return out
         rec = np.empty_like(x)
         if self.layout_ == "dense":

@@ -42,6 +42,7 @@ import numpy as np
 from graspstate.data.trial import Trial, check_name
 from graspstate.errors import InputError
 from graspstate.features import (
+    N_FEATURES,
     FeatureScaler,
     first_contact_finger,
     raw_step_features,
@@ -369,8 +370,13 @@ class GraspStatePredictor:
         entry = self._active
         if entry is None:
             raise RuntimeError("no active object: call use(object) first")
-        values = (u_t.tolist() if type(u_t) is np.ndarray and u_t.ndim == 1
-                  else np.asarray(u_t).ravel().tolist())  # tolist: ~0.2 µs on the hot path
+        if type(u_t) is not np.ndarray:  # a list or tuple (the kernels need an array)
+            u_t = np.asarray(u_t, dtype=np.float64)
+        values = (u_t.tolist() if u_t.ndim == 1
+                  else u_t.ravel().tolist())  # tolist: ~0.2 µs on the hot path
+        if len(values) != N_FEATURES:
+            raise ValueError(f"u_t must have {N_FEATURES} values (left, right, force), got "
+                             f"{len(values)}")
         for v in values:
             if not 0.0 <= v <= 1.0:  # NaN too
                 # NaN would stay in the state until reset (float32: ZeroDivisionError), and

@@ -7,19 +7,25 @@
                   "package_version", "params": {hyperparameters}, "esn": {dtype, layout,
                   bias_scaling, input_connectivity}, "active_object",
                   "objects": [{"name", "scaler": {low, high, names}, "trial_ids",
-                               "n_samples_seen"}]}
+                               "n_samples_seen"}], "npz_sha256"}
       gsp.npz    W_data, W_indices, W_indptr (CSR, float64), W_in, bias, and per object i:
                  obj<i>_coef, obj<i>_intercept, obj<i>_raw (ΣK × 3 raw step features),
                  obj<i>_lengths (K per trial), obj<i>_states (ΣK)
 
 The matrices are stored, not re-drawn from the seed, so a model loads identically on any
 NumPy. The training features and labels are kept so that ``partial_fit`` can continue after
-loading. ``gsp.npz`` is written first and ``gsp.json`` last (both atomically): a folder with
-a readable ``gsp.json`` always has the matching arrays.
+loading. ``gsp.npz`` is written first and ``gsp.json`` last (both atomically), and
+``gsp.json`` holds the SHA-256 of the ``gsp.npz`` it was saved with (``npz_sha256``): a re-save
+stopped between the two writes, or an edited ``gsp.npz``, is refused on loading with an error
+naming the file, never loaded as a mix of two saves. (A model saved before the checksum
+existed loads without the check.) The ``esn`` block repeats the reservoir settings of
+``params``; an edit that makes them disagree, or names an ``active_object`` the model does
+not have, is refused naming the field.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from pathlib import Path
@@ -33,7 +39,8 @@ from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
 from graspstate.data.npz import read_npz
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import N_FEATURES, FeatureScaler
-from graspstate.predictor.esn import EchoStateNetwork
+from graspstate.predictor import simd
+from graspstate.predictor.esn import LAYOUTS, EchoStateNetwork
 from graspstate.predictor.gsp import DTYPES, GraspStatePredictor, ObjectReadout
 from graspstate.predictor.params import GSP_KEYS, PRE_KEY_DEFAULTS, check_params
 from graspstate.predictor.ridge import RidgeReadout
@@ -69,7 +76,8 @@ def save_predictor(model: GraspStatePredictor, path: str | Path) -> None:
                         "n_samples_seen": int(ro.n_samples_seen_)})
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    atomic_write_bytes(folder / NPZ_NAME, buf.getvalue())
+    npz_bytes = buf.getvalue()
+    atomic_write_bytes(folder / NPZ_NAME, npz_bytes)
     dtype_name = np.dtype(model.dtype).name
     atomic_write_json(folder / JSON_NAME, {
         "format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
@@ -77,7 +85,8 @@ def save_predictor(model: GraspStatePredictor, path: str | Path) -> None:
         "esn": {"dtype": dtype_name, "layout": esn.layout,
                 "bias_scaling": float(esn.bias_scaling),
                 "input_connectivity": float(esn.input_connectivity)},
-        "active_object": model.active_object_, "objects": objects})
+        "active_object": model.active_object_, "objects": objects,
+        "npz_sha256": hashlib.sha256(npz_bytes).hexdigest()})
 
 
 def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
@@ -113,8 +122,10 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
     if dt_name not in DTYPES:
         raise InputError(f"must be one of {sorted(DTYPES)}", file=meta_path, field="esn.dtype",
                          value=dt_name)
+    layout = _esn_layout(meta_path, esn_meta, params, dt_name)
     npz_path = folder / NPZ_NAME
     arrays = read_npz(npz_path)
+    _check_npz_checksum(meta_path, npz_path, meta)
     n = params["n_units"]
     _check_reservoir_arrays(npz_path, arrays, n)
     try:
@@ -122,12 +133,12 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
                          shape=(n, n))
         esn = EchoStateNetwork.from_matrices(
             w, arrays["W_in"], arrays["bias"], params["leak_rate"], dtype=DTYPES[dt_name],
-            layout=esn_meta.get("layout", "auto"),
+            layout=layout,
             input_scaling=params["input_scaling"], spectral_radius=params["spectral_radius"],
             sparsity=params["sparsity"], seed=params["seed"],
             sparsity_meaning=params["sparsity_meaning"],
-            bias_scaling=float(esn_meta.get("bias_scaling", 1.0)),
-            input_connectivity=float(esn_meta.get("input_connectivity", 1.0)))
+            bias_scaling=params["bias_scaling"],
+            input_connectivity=params["input_connectivity"])
     except (KeyError, ValueError) as exc:
         raise InputError(f"inconsistent reservoir arrays ({exc})", file=npz_path) from None
     model = GraspStatePredictor(**{k: params[k] for k in GSP_KEYS}, dtype=DTYPES[dt_name],
@@ -170,9 +181,48 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
                              field=f"objects[{i}].scaler") from None
         model._entries()[obj["name"]] = entry
     active = meta.get("active_object")
-    if active is not None and active in model.objects():
+    if active is not None:
+        if not isinstance(active, str) or active not in model.objects():
+            raise InputError(f"must be null or one of the model's objects {model.objects()}",
+                             file=meta_path, field="active_object", value=active,
+                             has_value=True)
         model.use(active)
     return model
+
+
+def _esn_layout(path: Path, esn_meta: dict[str, Any], params: dict[str, Any],
+                dt_name: str) -> str:
+    """The saved compute layout (checked), and the ``esn`` block's copies of the reservoir
+    settings, which must be those of ``params`` (the reservoir is built from the latter)."""
+    for key in ("bias_scaling", "input_connectivity"):
+        if key not in esn_meta:
+            continue
+        value = esn_meta[key]
+        if (isinstance(value, bool) or not isinstance(value, int | float)
+                or float(value) != params[key]):
+            raise InputError(f"must equal params.{key} ({params[key]!r})", file=path,
+                             field=f"esn.{key}", value=value, has_value=True)
+    layout = esn_meta.get("layout", "auto")
+    if layout not in LAYOUTS:
+        raise InputError(f"must be one of {list(LAYOUTS)}", file=path, field="esn.layout",
+                         value=layout, has_value=True)
+    if layout == "perm" and not (dt_name == "float32" and simd.available()):
+        layout = "auto"  # a compute choice, not part of the model: this host cannot run it
+    return layout
+
+
+def _check_npz_checksum(meta_path: Path, npz_path: Path, meta: dict[str, Any]) -> None:
+    expected = meta.get("npz_sha256")
+    if expected is None:  # saved before the checksum existed
+        return
+    if not isinstance(expected, str):
+        raise InputError("must be a hex string", file=meta_path, field="npz_sha256",
+                         value=expected, has_value=True)
+    if hashlib.sha256(npz_path.read_bytes()).hexdigest() != expected:
+        raise InputError(f"not the arrays this {JSON_NAME} was saved with (its SHA-256 "
+                         f"differs from {JSON_NAME}'s npz_sha256: edited, or from another "
+                         "save that stopped before writing its gsp.json); save the model "
+                         "again", file=npz_path)
 
 
 def _check_reservoir_arrays(path: Path, arrays: dict[str, np.ndarray], n: int) -> None:
@@ -217,7 +267,8 @@ def _check_object_meta(path: Path, obj: dict[str, Any], i: int) -> None:
     if not isinstance(ids, list) or not all(isinstance(t, str) for t in ids):
         raise InputError("must be an array of strings", file=path,
                          field=f"objects[{i}].trial_ids")
-    if not isinstance(obj.get("scaler"), dict):
+    scaler = obj.get("scaler")
+    if not isinstance(scaler, dict) or "low" not in scaler or "high" not in scaler:
         raise InputError("must be an object with \"low\" and \"high\"", file=path,
                          field=f"objects[{i}].scaler")
 

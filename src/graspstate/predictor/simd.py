@@ -219,16 +219,29 @@ def _pattern_kernel(indptr, cols, data, scatter, n, n_slices, n_blocks
 def build_layout(w: sp.csr_array) -> PermLayout:
     """Deal W's non-zeros into 16×32 tiles and one-non-zero-per-row slots (one pass computes
     the slot pattern and fills the slots)."""
+    return build_layout_with_positions(w)[0]
+
+
+def build_layout_with_positions(w: sp.csr_array) -> tuple[PermLayout, np.ndarray]:
+    """:func:`build_layout` and the slot position of each of W's non-zeros in (sorted) CSR
+    order, for :func:`refill_layout`."""
     w = sp.csr_array(w)
     w.sort_indices()
     pat, vals, idx = _pattern(w, scatter=True)
-    return PermLayout(vals, idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n)
+    return PermLayout(vals, idx, pat.tile_ptr, pat.n_slices, pat.n_blocks, pat.n), pat.pos
 
 
-def scale_layout(layout: PermLayout, scale: float) -> PermLayout:
-    """The layout of ``scale · W`` from that of W (values rounded to float32 once more; the
-    slot pattern and offsets are shared, treat them as read-only)."""
-    return layout._replace(vals=layout.vals * np.float32(scale))
+def refill_layout(layout: PermLayout, positions: np.ndarray, data: np.ndarray) -> PermLayout:
+    """The layout of a matrix with the same sparsity pattern and CSR values ``data`` (float64,
+    rounded to float32 once, so equal to :func:`build_layout` of that matrix); the slot
+    pattern and offsets are shared, treat them as read-only.
+
+    (Scaling the float32 slots of the unit W instead rounded every weight twice: a reservoir
+    built from its seed then stepped differently from the same reservoir loaded from its
+    saved float64 W.)"""
+    vals = np.zeros_like(layout.vals)
+    vals[positions] = np.asarray(data, dtype=np.float32)
+    return layout._replace(vals=vals)
 
 
 @cache

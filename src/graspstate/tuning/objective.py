@@ -1,6 +1,7 @@
 """The tuning objective: RMSE of the ordinal readout under the predictability protocol.
 
-Protocol (paper §IV-C-2, for every object at once): the trials of each object, in natural
+Protocol (paper §IV-C-2, for every object at once): the annotated trials of each object that
+are not closed-loop runs (the data ``graspstate train`` and ``evaluate gsp`` use), in natural
 id order, are split into ``min(4, n)`` contiguous groups; fold k trains the object's readout on
 its other groups and tests on group k. Per object and fold:
 
@@ -24,8 +25,8 @@ circular-law estimate of its spectral radius (:func:`circular_law_radius`; ``rad
 gives the predictor's exact reservoir); in a fold every sequence of every object runs through
 it together, ``run_batch`` on a (B, K, 3) tensor (one matrix–matrix product per step), and the
 readouts of all the fold's objects are one batched N x N dual solve
-(:func:`dual_ridge_predict`). Sequences shorter than the longest (a closed-loop trial that
-stopped early) are padded at the end; the padding never reaches the real steps because the
+(:func:`dual_ridge_predict`). Sequences shorter than the longest (a ramp that stopped
+early) are padded at the end; the padding never reaches the real steps because the
 reservoir is causal.
 """
 
@@ -41,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from graspstate.data.store import Dataset
-from graspstate.data.trial import Trial
+from graspstate.data.trial import Trial, is_closed_loop
 from graspstate.errors import InputError
 from graspstate.features import N_FEATURES, FeatureScaler, raw_step_features, trial_states
 from graspstate.predictor.esn import (
@@ -72,9 +73,12 @@ class LabelledSequence:
 
 
 def labelled_sequences(trials: Sequence[Trial]) -> list[LabelledSequence]:
-    """The trials that carry an annotation (human first, else the newest supervisor one)."""
+    """The trials that carry an annotation (human first, else the newest supervisor one),
+    closed-loop runs left out (:func:`is_closed_loop`)."""
     out = []
     for t in trials:
+        if is_closed_loop(t):
+            continue
         ann = t.active_annotation
         if ann is None:
             continue
@@ -137,10 +141,12 @@ class PredictabilityObjective:
     """:class:`graspstate.tuning.study.FoldedObjective` for the predictability protocol."""
 
     def __init__(self, sequences: Sequence[LabelledSequence], n_folds: int = N_FOLDS,
-                 radius: str = "circular", dtype: Any = np.float64) -> None:
+                 radius: str = "circular", dtype: Any = np.float64,
+                 closed_loop_runs: Sequence[str] = ()) -> None:
         if radius not in RADIUS_METHODS:
             raise ValueError(f"radius must be one of {RADIUS_METHODS}, got {radius!r}")
         self.sequences = list(sequences)
+        self.closed_loop_runs_ = list(closed_loop_runs)  # left out, for describe()
         self.radius = radius
         self.dtype = dtype
         by_object: dict[str, list[int]] = {}
@@ -254,6 +260,10 @@ class PredictabilityObjective:
                 f"{self.n_folds}-fold predictability protocol")
         if self.skipped_objects_:
             text += f" (skipped, < 2 annotated trials: {', '.join(self.skipped_objects_)})"
+        if self.closed_loop_runs_:
+            n_runs = len(self.closed_loop_runs_)
+            text += (f" ({n_runs} closed-loop run{'s' if n_runs > 1 else ''} left out, as "
+                     "train and evaluate do)")
         return text
 
 
@@ -306,11 +316,14 @@ def build_reservoir(params: Mapping[str, Any], radius: str = "circular",
 
 
 def build_objective(dataset: str | Path, radius: str = "circular") -> PredictabilityObjective:
-    """The objective on every annotated trial of the dataset at ``dataset``.
+    """The objective on every annotated trial of the dataset at ``dataset`` that is not a
+    closed-loop run.
 
     ``radius="arpack"`` gives exactly :func:`graspstate.evaluation.gsp.predictability_rmse`
     (the predictor's own reservoir) when every object has at least 4 annotated trials; the
     default cheap radius is what the search uses.
     """
-    return PredictabilityObjective(labelled_sequences(list(Dataset(dataset).trials())),
-                                   radius=radius)
+    trials = list(Dataset(dataset).trials())
+    runs = [f"{t.object}/{t.trial_id}" for t in trials if is_closed_loop(t)]
+    return PredictabilityObjective(labelled_sequences(trials), radius=radius,
+                                   closed_loop_runs=runs)

@@ -275,24 +275,29 @@ def fixed_params(base_params: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optuna.Study:
-    """Create the study, or join it after checking it searches the same data and space."""
+    """Create the study, or join it after checking it searches the same data and space.
+
+    Under the claim lock, so that of two runs starting one new study at once on different
+    data the second sees the first's record and is refused (not both record and tune)."""
     store = open_storage(request.storage)
     try:
-        study = optuna.create_study(storage=store.storage, study_name=request.study_name,
-                                    direction="minimize", load_if_exists=True)
-        attrs = study.user_attrs
-        expected = {"format": STUDY_FORMAT, "data": dict(fingerprint), "space": space_to_json(),
-                    "fixed": fixed_params(request.base_params)}
-        if "format" not in attrs:
-            for key, value in expected.items():
-                study.set_user_attr(key, value)
-        else:
-            for key, value in expected.items():
-                if _normalise(attrs.get(key)) != _normalise(value):
-                    raise InputError(
-                        f"study {request.study_name!r} on this storage was made with a "
-                        f"different {key}; use another --study name",
-                        field="--study", value=request.study_name)
+        with store.claim_lock(request.study_name):
+            study = optuna.create_study(storage=store.storage, study_name=request.study_name,
+                                        direction="minimize", load_if_exists=True)
+            attrs = study.user_attrs
+            expected = {"format": STUDY_FORMAT, "data": dict(fingerprint),
+                        "space": space_to_json(), "fixed": fixed_params(request.base_params)}
+            if "format" not in attrs:
+                # "format" last: a run stopped half way leaves a study that is still new
+                for key in ("data", "space", "fixed", "format"):
+                    study.set_user_attr(key, expected[key])
+            else:
+                for key, value in expected.items():
+                    if _normalise(attrs.get(key)) != _normalise(value):
+                        raise InputError(
+                            f"study {request.study_name!r} on this storage was made with a "
+                            f"different {key}; use another --study name",
+                            field="--study", value=request.study_name)
         return study
     finally:
         store.close()
