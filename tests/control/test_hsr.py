@@ -193,3 +193,34 @@ def test_a_command_the_adapter_refused_is_not_counted_as_commanded() -> None:
     assert res.trial is not None
     assert res.trial.extra["control"]["max_commanded_N"] == pytest.approx(0.5)
     assert res.chosen_force_N == pytest.approx(0.5)
+
+
+def test_a_stalled_joint_state_stream_is_a_sensor_timeout() -> None:
+    """hsrb_interface keeps the last /hsrb/joint_states message: when the stream stops, the
+    same effort used to be read as the grip force forever."""
+    from graspstate.control.faults import SensorTimeout
+
+    now = [0.0]
+    stamp = types.SimpleNamespace(secs=100, nsecs=0)
+    js = types.SimpleNamespace(header=types.SimpleNamespace(stamp=stamp),
+                               name=["hand_motor_joint"], effort=[-0.035])
+    g = HsrGripper(FakeGripper(), FakeWholeBody(js), monotonic=lambda: now[0])
+    assert g.read_force() == pytest.approx(0.5)
+    for _ in range(5):                 # publishing at 100 Hz: always fresh
+        now[0] += 0.01
+        stamp.nsecs += 10_000_000
+        assert g.read_force() == pytest.approx(0.5)
+    now[0] += 0.4                      # stalled, but within 0.5 s
+    assert g.read_force() == pytest.approx(0.5)
+    now[0] += 0.2
+    with pytest.raises(SensorTimeout, match=r"joint_states has not changed for 0\.60 s"):
+        g.read_force()
+    stamp.secs += 1                    # the stream is back
+    assert g.read_force() == pytest.approx(0.5)
+    ros2 = types.SimpleNamespace(header=types.SimpleNamespace(
+        stamp=types.SimpleNamespace(sec=5, nanosec=500_000_000)), name=[], effort=[])
+    from graspstate.control.adapters.hsr import stamp_seconds
+
+    assert stamp_seconds(ros2) == pytest.approx(5.5)
+    assert stamp_seconds(js) == pytest.approx(101.05)
+    assert stamp_seconds(FakeJointState([], [])) is None  # no header: not checked

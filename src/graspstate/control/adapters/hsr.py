@@ -15,7 +15,11 @@ HSR limits this adapter respects (``hsrb_interface.end_effector.Gripper``):
 - The HSR has no grip-force sensor. :meth:`HsrGripper.read_force` estimates it from the
   hand motor's joint effort (``hand_motor_joint`` in ``/hsrb/joint_states``, N m) divided by
   the 0.07 m moment arm, or calls a ``force_reader`` you pass (e.g. a fingertip force
-  estimate from XELA's calibrated forces).
+  estimate from XELA's calibrated forces). ``hsrb_interface`` keeps the last message it
+  received, so a stalled ``/hsrb/joint_states`` would be read forever: when the message
+  has a ``header.stamp`` that has not changed for ``force_stale_s`` (0.5 s; the HSR
+  publishes at about 100 Hz) on the adapter's clock, ``read_force`` raises
+  :class:`SensorTimeout` and the controller stops.
 
 ``delicate=None`` (default) uses force control below 0.8 N and the torque path above, as
 ``hsrb_interface`` itself would, without its warning; note the two paths differ, so a ramp
@@ -37,10 +41,11 @@ from __future__ import annotations
 import math
 import signal
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
-from graspstate.control.faults import ActuatorFault, SensorFault
+from graspstate.control.faults import ActuatorFault, SensorFault, SensorTimeout
 
 DELICATE_THRESHOLD_N = 0.8
 HAND_MOMENT_ARM_M = 0.07
@@ -60,9 +65,17 @@ class HsrGripper:
     def __init__(self, gripper: Any = None, whole_body: Any = None, *, robot: Any = None,
                  max_force_N: float = DEFAULT_MAX_FORCE_N, delicate: bool | None = None,
                  sync: bool = False,
-                 force_reader: Callable[[], float] | None = None) -> None:
+                 force_reader: Callable[[], float] | None = None,
+                 force_stale_s: float = 0.5,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         if not (math.isfinite(max_force_N) and max_force_N > 0):
             raise ValueError(f"max_force_N must be positive and finite, got {max_force_N!r}")
+        if not force_stale_s > 0:
+            raise ValueError(f"force_stale_s must be > 0, got {force_stale_s!r}")
+        self.force_stale_s = float(force_stale_s)
+        self._monotonic = monotonic
+        self._stamp: float | None = None      # the joint state's last header stamp (s)
+        self._stamp_seen_at = 0.0             # when it last changed, on the adapter's clock
         self.max_force_N = float(max_force_N)
         self.delicate = delicate
         self.sync = sync
@@ -113,10 +126,27 @@ class HsrGripper:
         if self.force_reader is not None:
             value = float(self.force_reader())
         else:
-            value = hand_force_from_joint_state(self.whole_body.joint_state)
+            joint_state = self.whole_body.joint_state
+            self._check_fresh(joint_state)
+            value = hand_force_from_joint_state(joint_state)
         if not math.isfinite(value):
             raise SensorFault(f"HSR grip force reading is not finite: {value!r}")
         return value
+
+    def _check_fresh(self, joint_state: Any) -> None:
+        """SensorTimeout when the joint state's ``header.stamp`` has not changed for
+        ``force_stale_s`` (messages without a stamp are not checked)."""
+        stamp = stamp_seconds(joint_state)
+        if stamp is None:
+            return
+        now = self._monotonic()
+        if stamp != self._stamp:
+            self._stamp, self._stamp_seen_at = stamp, now
+        elif now - self._stamp_seen_at > self.force_stale_s:
+            raise SensorTimeout(
+                f"/hsrb/joint_states has not changed for {now - self._stamp_seen_at:.2f} s "
+                f"(header stamp {stamp:.3f} s; limit {self.force_stale_s:g} s): the joint "
+                "state stream stalled, so the grip force reading is stale")
 
     def open(self, angle_rad: float = 1.2) -> None:
         """Open the hand (``gripper.command``; 1.2 rad is HSR's widest)."""
@@ -157,6 +187,19 @@ def _call_noting_ctrl_c(call: Callable[[], None]) -> None:
                                 "that goal and returned)")
 
 
+def stamp_seconds(message: Any) -> float | None:
+    """``header.stamp`` in seconds (ROS 1 ``secs``/``nsecs``, ROS 2 ``sec``/``nanosec``),
+    or None when the message has none."""
+    stamp = getattr(getattr(message, "header", None), "stamp", None)
+    if stamp is None:
+        return None
+    for whole, frac in (("secs", "nsecs"), ("sec", "nanosec")):
+        if hasattr(stamp, whole):
+            return float(getattr(stamp, whole)) + float(getattr(stamp, frac, 0)) * 1e-9
+    to_sec = getattr(stamp, "to_sec", None)
+    return float(to_sec()) if callable(to_sec) else None
+
+
 def hand_force_from_joint_state(joint_state: Any) -> float:
     """Grip force (N) = |hand_motor_joint effort (N m)| / 0.07 m, from a JointState message."""
     names = list(getattr(joint_state, "name", []))
@@ -170,4 +213,4 @@ def hand_force_from_joint_state(joint_state: Any) -> float:
 
 
 __all__ = ["DELICATE_THRESHOLD_N", "HAND_MOMENT_ARM_M", "HsrGripper",
-           "hand_force_from_joint_state"]
+           "hand_force_from_joint_state", "stamp_seconds"]
