@@ -401,3 +401,22 @@ def test_figure_under_a_file_is_refused_before_anything_runs(trained, tmp_path: 
     assert main(["control", "--sim", "--object", OBJ, "--dataset", str(ds.root), "--runs",
                  str(runs), "--trials", "1", "--figure", str(tmp_path)]) == 2
     assert "--figure" in _one_error_line(capsys) and not runs.exists()
+
+
+def test_a_camera_video_that_cannot_be_written_keeps_the_run(trained, monkeypatch) -> None:
+    """Writing the MP4 comes after the ramp; a full disk used to raise out of run() and the
+    whole record (chosen force, steps, samples) was lost although the gripper held."""
+    import graspstate.control.force_adjuster as fa
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fa, "write_mp4", full_disk)
+    _, model = trained
+    robot = SimRobot(OBJ, seed=4243)
+    res = sim_adjuster(record_camera=True).run(model, OBJ, robot.gripper, robot.tactile,
+                                               camera=robot.camera, clock=robot.clock)
+    assert res.trial is not None and res.trial.camera_path is None
+    assert res.chosen_force_N is not None and res.steps
+    assert "No space left on device" in res.trial.extra["control"]["camera_error"]
+    assert res.trial.n_steps == len(res.steps)

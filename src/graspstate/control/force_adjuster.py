@@ -463,14 +463,22 @@ class _Run:
             return None
         n = self.n
         camera_path = None
-        if self.frames and camera_dir is not None:
-            camera_path = Path(camera_dir) / f"{object_name}-{trial_id}.mp4"
-            write_mp4(camera_path, self.frames, self.frame_times)
-        elif self.frames:
-            folder = Path(tempfile.mkdtemp(prefix="graspstate-control-"))
-            camera_path = write_mp4(folder / "camera.mp4", self.frames, self.frame_times)
+        camera_error = None
+        try:  # the ramp is over and the gripper holds: a failed video must not lose the run
+            if self.frames and camera_dir is not None:
+                camera_path = Path(camera_dir) / f"{object_name}-{trial_id}.mp4"
+                write_mp4(camera_path, self.frames, self.frame_times)
+            elif self.frames:
+                folder = Path(tempfile.mkdtemp(prefix="graspstate-control-"))
+                camera_path = write_mp4(folder / "camera.mp4", self.frames, self.frame_times)
+        except (OSError, ValueError, RuntimeError) as exc:  # disk full, codec errors (PyAV)
+            camera_path = None
+            camera_error = (f"the camera video ({len(self.frames)} frames) could not be "
+                            f"written: {type(exc).__name__}: {exc}")
         meta = dict(extra or {})
         meta["control"] = control_record(result)
+        if camera_error is not None:
+            meta["control"]["camera_error"] = camera_error
         trial = Trial(object=object_name, trial_id=trial_id, time_s=self.time_s[:n].copy(),
                       force_N=self.force_N[:n].copy(), step=self.step[:n].copy(),
                       tactile=self.tac[:n].copy(), tactile_units="raw_counts",
