@@ -311,3 +311,18 @@ def test_temperature_is_the_models_recommended_one_unless_given(
     assert b.cache_identity()["temperature"] == sent  # another value, another cached answer
     with pytest.raises(ValueError, match=r"temperature must be in \[0, 2\]"):
         backend(server, temperature=float("nan"))
+
+
+def test_a_query_string_in_the_base_url_is_sent_with_every_request(
+        ds: Dataset, server: GeminiServer) -> None:
+    """A gateway key in --base-url (``...?key=abc``): the SDK keeps the query after its own
+    path, and the key stays out of the source and the cache key."""
+    from graspstate.supervisor.cache import cache_key
+
+    b = backend(server, base_url=server.url + "/?gateway_key=abc")
+    assert b.label(request(ds, k=0)).label is not None
+    (call,) = server.calls(":generateContent")
+    assert call.path == f"/v1beta/models/{DEFAULT_MODEL}:generateContent?gateway_key=abc"
+    plain = backend(server)
+    assert b.endpoint == plain.endpoint                       # the key is not in the source
+    assert cache_key(b, request(ds, k=0)) == cache_key(plain, request(ds, k=0))
