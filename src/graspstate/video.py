@@ -17,6 +17,14 @@ frame's time. Cells are drawn as flat squares, so a cell's centre pixel decodes 
 value through the colour map (:func:`decode_heatmap`); that is what the offline heuristic
 supervisor reads.
 
+The video's timeline is the trial's, ``0 .. duration_s`` (:func:`frame_schedule`): one
+frame per camera frame inside the trial (camera frames before 0 or after the last tactile
+sample are left out), and heatmap frames at the camera's frame interval wherever the camera
+has none, so no tactile sample goes unseen: before the camera's first frame and after its
+last one the camera panel is blank ("no camera frame"); in a gap of dropped frames it holds
+the last camera frame. Frame times are whole milliseconds, the MP4's time base, and the
+header prints exactly the time the video carries.
+
 The header prints the commanded force of the current step with 3 significant digits
 (0.05, 0.1, 0.15 N), so steps finer than 0.1 N stay distinguishable.
 
@@ -28,6 +36,7 @@ when its inputs (or the renderer) change.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import warnings
 from collections.abc import Iterator, Sequence
@@ -38,7 +47,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from graspstate.data.atomic import atomic_write_json
+from graspstate.data.atomic import atomic_write_json, file_lock
 from graspstate.data.camera import decoded_frames, iter_frames, read_frame_times, write_mp4
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
@@ -51,11 +60,12 @@ with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1
-RENDERER_VERSION = 4  # bump when the drawing changes, so cached composites are rebuilt
+RENDERER_VERSION = 5  # bump when the drawing changes, so cached composites are rebuilt
 HEADER_PX = 28
 MAX_CAMERA_HEIGHT_PX = 360  # taller cameras are scaled down (keeps requests small)
 NO_CAMERA_HEIGHT_PX = 240
 NO_CAMERA_FPS = 15.0
+GAP_FACTOR = 1.5  # a camera gap longer than this many frame intervals gets heatmap frames
 GRID = 4
 COLORBAR_W = 14
 PAD = 8
@@ -235,12 +245,13 @@ def header_text(frame_index: int, t_s: float, step: int, n_steps: int,
 def draw_composite(layout: CompositeLayout, camera: np.ndarray | None, z: np.ndarray,
                    vmax: float, *, frame_index: int, t_s: float, step: int, n_steps: int,
                    force_step_N: float, units: str) -> np.ndarray:
-    """One composite frame (H, W, 3) uint8; ``z`` is (2, 16) clipped z displacement."""
+    """One composite frame (H, W, 3) uint8; ``z`` is (2, 16) clipped z displacement.
+
+    With a camera panel in the layout, ``camera=None`` draws it blank with the words
+    "no camera frame" (a time before the camera's first frame or after its last)."""
     img = np.zeros((layout.height, layout.width, 3), dtype=np.uint8)
     img[:] = 24
-    if layout.camera is not None:
-        if camera is None:
-            raise ValueError("this layout has a camera panel; pass the camera frame")
+    if layout.camera is not None and camera is not None:
         x0, y0, w, h = layout.camera
         if camera.shape[:2] != (h, w):
             raise ValueError(f"camera frame is {camera.shape[:2]}, layout expects {(h, w)}")
@@ -256,6 +267,11 @@ def draw_composite(layout: CompositeLayout, camera: np.ndarray | None, z: np.nda
     pil = Image.fromarray(img)
     draw = ImageDraw.Draw(pil)
     small = _font(12)
+    if layout.camera is not None and camera is None:
+        x0, y0, w, h = layout.camera
+        left, top, right, bottom = draw.textbbox((0, 0), "no camera frame", font=small)
+        draw.text((x0 + (w - right + left) // 2, y0 + (h - bottom + top) // 2), "no camera frame",
+                  fill=(150, 150, 150), font=small)
     for f, name in enumerate(("L", "R")):
         x0, y0, w, _ = layout.fingers[f]
         draw.text((x0 + w // 2 - 4, y0 - LABEL_PX), name, fill=(235, 235, 235), font=small)
@@ -347,32 +363,111 @@ def _estimate_fps(times: np.ndarray) -> float:
     return round(float(np.clip(1.0 / dt, 1.0, 120.0)), 3) if dt > 0 else NO_CAMERA_FPS
 
 
+def _ms(t: np.ndarray) -> np.ndarray:
+    """Times rounded to whole milliseconds (the composite MP4's time base)."""
+    return np.round(np.asarray(t, dtype=np.float64) * 1000.0) / 1000.0
+
+
+def frame_schedule(camera_times: np.ndarray | None, duration_s: float
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The composite's frames over the trial ``0 .. duration_s``: (times (F,) in whole ms,
+    camera frame shown (F,) as an index into ``camera_times`` or -1 for none, fps).
+
+    Camera frames outside the trial are left out (and one that falls on the same
+    millisecond as the one before it). Where the camera leaves more than ``GAP_FACTOR``
+    frame intervals uncovered (before its first frame, between two frames, after its last),
+    frames are added every interval: -1 before the first and after the last camera frame,
+    the previous camera frame inside a gap. Without a camera: every ``1 / NO_CAMERA_FPS``
+    from 0. Raises ValueError when no camera frame lies inside the trial.
+    """
+    end = float(_ms(np.array([duration_s]))[0])
+    if camera_times is None:
+        fps = NO_CAMERA_FPS
+        times = _ms(np.arange(0.0, end + 1e-9, 1.0 / fps))
+        return times, np.full(times.size, -1, dtype=np.int64), fps
+    cam = _ms(camera_times)
+    keep = (cam >= 0.0) & (cam <= end)
+    idx = np.flatnonzero(keep)
+    if idx.size:
+        idx = idx[np.r_[True, np.diff(cam[idx]) > 0]]
+    if idx.size == 0:
+        raise ValueError(f"no camera frame lies inside the trial (camera {cam[0]:.3f} .. "
+                         f"{cam[-1]:.3f} s, trial 0 .. {end:.3f} s)")
+    fps = _estimate_fps(cam[idx])
+    dt = 1.0 / fps
+    t_parts: list[np.ndarray] = []
+    i_parts: list[np.ndarray] = []
+
+    def fill(start: float, stop: float, shown: int) -> None:
+        t = _ms(np.arange(start, stop, dt))
+        t_parts.append(t)
+        i_parts.append(np.full(t.size, shown, dtype=np.int64))
+
+    first, last = cam[idx[0]], cam[idx[-1]]
+    if first > GAP_FACTOR * dt:
+        fill(0.0, first - dt / 2, -1)
+    for a, b in itertools.pairwise(idx):
+        t_parts.append(cam[a:a + 1])
+        i_parts.append(np.array([a]))
+        if cam[b] - cam[a] > GAP_FACTOR * dt:
+            fill(cam[a] + dt, cam[b] - dt / 2, int(a))
+    t_parts.append(cam[idx[-1]:idx[-1] + 1])
+    i_parts.append(idx[-1:])
+    if end - last > GAP_FACTOR * dt:
+        fill(last + dt, end + 1e-9, -1)
+    return np.concatenate(t_parts), np.concatenate(i_parts), fps
+
+
 def composite_frames(trial: Trial, vmax: float) -> tuple[CompositeLayout, np.ndarray, float,
                                                           Iterator[np.ndarray]]:
-    """(layout, frame times, fps, lazy iterator of composite frames) for one trial."""
+    """(layout, frame times, fps, lazy iterator of composite frames) for one trial; the
+    frames are those of :func:`frame_schedule`."""
     z = taxel_z_displacement(trial)
-    if trial.camera_path is not None:
-        times = read_frame_times(trial.camera_path)
-        if times.size == 0:
-            raise InputError("camera video has no frames", file=trial.camera_path)
-        first = next(iter_frames(trial.camera_path))[1]
+    camera_path = trial.camera_path
+    size: tuple[int, int] | None = None
+    if camera_path is not None:
+        cam_times = read_frame_times(camera_path)
+        if cam_times.size == 0:
+            raise InputError("camera video has no frames", file=camera_path)
+        try:
+            times, shown, fps = frame_schedule(cam_times, trial.duration_s)
+        except ValueError as exc:
+            raise InputError(f"{exc}: are the camera's frame times on the trial's clock?",
+                             file=camera_path) from None
+        first = next(iter_frames(camera_path))[1]
         size = camera_panel_size(first.shape[:2])
         layout = make_layout(size)
-        fps = _estimate_fps(times)
-        source: Iterator[tuple[float, np.ndarray | None]] = (
-            (t, fit_camera(f, size)) for t, f in iter_frames(trial.camera_path))
     else:
+        times, shown, fps = frame_schedule(None, trial.duration_s)
         layout = make_layout(None)
-        fps = NO_CAMERA_FPS
-        times = np.arange(0.0, trial.duration_s + 1e-9, 1.0 / fps)
-        source = ((float(t), None) for t in times)
+
+    def camera_frames() -> Iterator[np.ndarray | None]:
+        """The camera frame (fitted to the panel) for each scheduled frame, decoding once."""
+        if camera_path is None or size is None:
+            yield from (None for _ in shown)
+            return
+        with decoded_frames(camera_path) as decoded:
+            k, current = -1, None
+            for want in shown:
+                if want < 0:
+                    yield None
+                    continue
+                while k < want:
+                    frame = next(decoded, None)
+                    if frame is None:
+                        raise InputError(f"camera frame {want} could not be decoded",
+                                         file=camera_path)
+                    k += 1
+                    if k == want:
+                        current = fit_camera(frame.to_ndarray(format="rgb24"), size)
+                yield current
 
     def frames() -> Iterator[np.ndarray]:
-        for i, (t, cam) in enumerate(source):
+        for i, (t, cam) in enumerate(zip(times, camera_frames(), strict=True)):
             j = int(np.clip(np.searchsorted(trial.time_s, t + 1e-9, side="right") - 1, 0,
                             trial.n_samples - 1))
             step = int(trial.step[j])
-            yield draw_composite(layout, cam, z[j], vmax, frame_index=i, t_s=max(t, 0.0),
+            yield draw_composite(layout, cam, z[j], vmax, frame_index=i, t_s=float(t),
                                  step=step, n_steps=len(trial.force_steps_N),
                                  force_step_N=trial.force_steps_N[step],
                                  units=trial.tactile_units)
@@ -385,11 +480,19 @@ def write_composite(trial: Trial, out_dir: str | Path, vmax: float, *,
     """Write ``out_dir/<trial_id>.mp4`` and its ``.json`` sidecar; reuse them if up to date.
 
     Up to date means: same renderer version, same colour scale and same input content hash.
+    Builds of one composite are serialised by a lock file (``.<trial_id>.lock``), so two
+    processes never pair one's video with the other's sidecar.
     """
     out_dir = Path(out_dir)
+    content = trial_content_hash(trial)
+    with file_lock(out_dir / f".{trial.trial_id}.lock"):
+        return _write_composite_locked(trial, out_dir, vmax, content, force=force)
+
+
+def _write_composite_locked(trial: Trial, out_dir: Path, vmax: float, content: str, *,
+                            force: bool) -> Composite:
     video = out_dir / f"{trial.trial_id}.mp4"
     meta_path = out_dir / f"{trial.trial_id}.json"
-    content = trial_content_hash(trial)
     if not force and meta_path.is_file() and video.is_file():
         try:
             meta = json.loads(meta_path.read_text(encoding="utf-8"))

@@ -182,3 +182,208 @@ def test_read_frames_at_returns_exactly_the_chosen_frames(tmp_path: Path) -> Non
         assert np.array_equal(f, frames[i])
     with pytest.raises(InputError, match="frame 999"):
         read_frames_at(trial.camera_path, [999])
+
+
+# ------------------------------------------------------------ review: timeline and caching
+def _camera(path: Path, times: np.ndarray, *, size: tuple[int, int] = (96, 128)) -> Path:
+    """A camera MP4 whose frame ``i`` is a flat grey ``40 + 3 i`` (mod 200), at ``times``."""
+    from graspstate.data.camera import write_mp4
+
+    frames = [np.full((*size, 3), 40 + (3 * i) % 200, np.uint8) for i in range(times.size)]
+    return write_mp4(path, frames, times, fps=10)
+
+
+def _expected_heatmap(trial, t: float, vmax: float) -> np.ndarray:
+    j = max(int(np.searchsorted(trial.time_s, t + 1e-9, side="right")) - 1, 0)
+    return np.clip(np.clip(tactile_displacement(trial)[j, :, :, 2], 0, None) / vmax, 0, 1)
+
+
+def test_composite_covers_the_trial_when_the_camera_starts_late_and_stops_early(
+        tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "late", contact_step=3, deform_step=8, seed=4,
+                       camera=False)
+    cam_times = np.round(np.arange(1.5, 3.0, 0.1), 3)          # the trial runs 0.05 .. 5.6 s
+    trial.camera_path = _camera(tmp_path / "late.mp4", cam_times)
+    comp = write_composite(trial, tmp_path / "out", 600.0)
+    frames, times = read_mp4(comp.video_path)
+    assert times[0] <= 0.1 and times[-1] >= trial.duration_s - 0.1   # the whole trial
+    assert np.diff(times).max() <= 0.15                              # at the camera's rate
+    assert set(np.round(cam_times, 3)) <= set(np.round(times, 3))     # every camera frame
+    x0, y0, w, h = comp.layout.camera
+    last_cam = read_mp4(trial.camera_path)[0][-1].astype(float)
+    for i in np.flatnonzero(times > 3.0):                            # after the camera: no
+        panel = frames[i, y0:y0 + h, x0:x0 + w].astype(float)       # stale camera frame,
+        assert np.abs(panel - last_cam).mean() > 10.0
+        assert np.abs(decode_heatmap(frames[i], comp.layout)         # but the live heatmap
+                      - _expected_heatmap(trial, times[i], 600.0)).max() < 0.05
+    assert comp.n_frames == times.size
+
+
+def test_camera_frames_after_the_trial_are_left_out(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "long", contact_step=3, deform_step=8, seed=5,
+                       camera=False)
+    trial.camera_path = _camera(tmp_path / "long.mp4", np.round(np.arange(0.0, 7.5, 0.1), 3))
+    comp = write_composite(trial, tmp_path / "out", 600.0)
+    times = read_frame_times(comp.video_path)
+    assert times[-1] <= trial.duration_s + 1e-3      # no header time past the trial's end
+    assert times[-1] >= trial.duration_s - 0.1
+    # a camera on another clock (no frame inside the trial) is an error, not a composite
+    trial.camera_path = _camera(tmp_path / "epoch.mp4", 1000.0 + np.arange(10) * 0.1)
+    with pytest.raises(InputError, match="clock"):
+        write_composite(trial, tmp_path / "out2", 600.0)
+
+
+def test_a_camera_gap_is_filled_with_heatmap_frames(tmp_path: Path) -> None:
+    trial = make_trial(tmp_path, "cup", "gap", contact_step=3, deform_step=8, seed=6,
+                       camera=False)
+    cam_times = np.round(np.r_[np.arange(0.0, 1.0, 0.1), np.arange(3.0, 5.6, 0.1)], 3)
+    trial.camera_path = _camera(tmp_path / "gap.mp4", cam_times)
+    comp = write_composite(trial, tmp_path / "out", 600.0)
+    frames, times = read_mp4(comp.video_path)
+    assert np.diff(times).max() <= 0.15
+    x0, y0, w, h = comp.layout.camera
+    held = read_mp4(trial.camera_path)[0][9].astype(float)     # the frame at 0.9 s
+    inside = np.flatnonzero((times > 1.0) & (times < 3.0))
+    assert inside.size >= 15
+    for i in inside:
+        assert np.abs(frames[i, y0:y0 + h, x0:x0 + w].astype(float) - held).mean() < 4.0
+        assert np.abs(decode_heatmap(frames[i], comp.layout)
+                      - _expected_heatmap(trial, times[i], 600.0)).max() < 0.05
+
+
+def _write_us_camera(path: Path, times: np.ndarray) -> Path:
+    """A camera MP4 on a microsecond clock (time base 1/1e6), as some recorders write."""
+    from fractions import Fraction
+
+    tb = Fraction(1, 1_000_000)
+    with av.open(str(path), mode="w", format="mp4") as c:
+        s = c.add_stream("libx264", rate=10)
+        s.width, s.height, s.pix_fmt = 128, 96, "yuv420p"
+        s.time_base = tb
+        s.codec_context.time_base = tb
+        for i, t in enumerate(times):
+            vf = av.VideoFrame.from_ndarray(np.full((96, 128, 3), 60 + i, np.uint8),
+                                            format="rgb24")
+            vf.pts, vf.time_base = round(t * 1_000_000), tb
+            for p in s.encode(vf):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    return path
+
+
+def test_header_time_is_the_time_the_video_carries(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspstate.video as video
+
+    trial = make_trial(tmp_path, "cup", "us", contact_step=1, deform_step=2, seed=7,
+                       n_steps=4, camera=False)
+    cam_times = np.r_[0.1, 0.2496 + 0.1 * np.arange(13)]  # 0.2496 s is 0.250 s in the MP4
+    trial.camera_path = _write_us_camera(tmp_path / "us.mp4", cam_times)
+    assert np.allclose(read_frame_times(trial.camera_path), cam_times, atol=1e-6)
+    shown: list[float] = []
+    real = video.header_text
+
+    def spy(frame_index: int, t_s: float, *args: object) -> str:
+        shown.append(t_s)
+        return real(frame_index, t_s, *args)
+
+    monkeypatch.setattr(video, "header_text", spy)
+    comp = write_composite(trial, tmp_path / "out", 600.0)
+    times = read_frame_times(comp.video_path)
+    assert len(shown) == times.size
+    # what the header prints is what a reader of the MP4's timestamps prints (openai backend)
+    assert [format_mmss(t) for t in shown] == [format_mmss(float(t)) for t in times]
+
+
+def test_concurrent_builds_leave_a_sidecar_that_matches_its_video(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import threading
+
+    import graspstate.video as video
+
+    trial = make_trial(tmp_path, "cup", "race", contact_step=1, deform_step=2, seed=8,
+                       n_steps=4, camera=False)
+    out = tmp_path / "out"
+    errors: list[BaseException] = []
+
+    def other() -> None:  # a second process, with another colour scale (a trial was added)
+        try:
+            write_composite(trial, out, 1800.0)
+        except BaseException as exc:
+            errors.append(exc)
+
+    b = threading.Thread(target=other)
+    real = video.write_mp4
+    calls = []
+
+    def write_mp4(*args: object, **kwargs: object) -> Path:
+        path = real(*args, **kwargs)
+        calls.append(path)
+        if len(calls) == 1:          # the first writer is slow: the other runs meanwhile
+            b.start()
+            b.join(timeout=0.5)
+        return path
+
+    monkeypatch.setattr(video, "write_mp4", write_mp4)
+    write_composite(trial, out, 600.0)
+    b.join()
+    assert not errors
+    meta = json.loads((out / "race.json").read_text())
+    frames, times = read_mp4(out / "race.mp4")
+    assert meta["video_sha256"] == video.file_sha256(out / "race.mp4")
+    got = decode_heatmap(frames[-1], Composite.load(out / "race.json").layout)
+    assert np.abs(got - _expected_heatmap(trial, times[-1], meta["vmax"])).max() < 0.05
+
+
+def _sheet_trial(tmp_path: Path, cam_times: np.ndarray):
+    trial = make_trial(tmp_path, "cup", "sheet", contact_step=3, deform_step=8, seed=9,
+                       camera=False)
+    trial.camera_path = _camera(tmp_path / "sheet.mp4", cam_times)
+    return trial
+
+
+def test_contact_sheet_keeps_only_its_key_frames_in_memory(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from graspstate.sim.contact_sheet import key_frames
+
+    trial = _sheet_trial(tmp_path, np.round(np.arange(0.0, 5.6, 0.02), 3))  # 280 frames
+    tracemalloc.start()
+    try:
+        picked = key_frames(trial)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert [t for t, _ in picked] == [0.5, 1.26, 3.26, 5.58]
+    assert peak < 3e6            # 4 frames of 37 kB, not all 280 (10 MB): long trials fit
+
+
+def test_contact_sheet_titles_the_force_in_effect_at_the_frame(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspstate.sim.contact_sheet as sheet
+    from graspstate.data.trial import Annotation
+
+    trial = _sheet_trial(tmp_path, np.round(0.02 + np.arange(0.0, 5.5, 0.1), 3))
+    trial.force_steps_N = tuple(round(0.05 * (k + 1), 2) for k in range(14))
+    # grasp marked at 1.21 s: first frame 1.22 s, after step 2's last sample (1.20 s) and
+    # before step 3's first (1.25 s), so the force in effect is step 2's, 0.15 N
+    trial.annotations = [Annotation(1.21, 3.25, "human", "test")]
+    figures = []
+    monkeypatch.setattr(sheet, "atomic_write_png",
+                        lambda path, fig, **kw: figures.append(fig) or Path(path))
+    sheet.write_contact_sheet([trial], tmp_path / "sheet.png")
+    titles = [ax.get_title() for ax in figures[0].axes]
+    assert titles[1] == "at grasp: t=1.22 s, 0.15 N"
+    assert titles[0] == "before grasp: t=0.52 s, 0.1 N"
+
+
+def test_an_annotation_does_not_rebuild_composites(ds: Dataset) -> None:
+    from graspstate.data.trial import Annotation
+
+    before = {tid: c.video_path.stat().st_mtime_ns
+              for tid, c in ensure_composites(ds, "rice_ball").items()}
+    ds.add_annotation("rice_ball", "new_4", Annotation(1.0, 3.0, "supervisor:x:y", "test"))
+    after = {tid: c.video_path.stat().st_mtime_ns
+             for tid, c in ensure_composites(ds, "rice_ball").items()}
+    assert after == before

@@ -1,7 +1,10 @@
 """A contact sheet: hand-camera frames before grasp, at grasp, at deformation and at 1.4 N.
 
 Frames are read back from each trial's MP4 (what an annotator or the supervisor sees), and
-chosen by the trial's physical ground truth.
+chosen by the trial's physical ground truth. Only the four key frames are decoded to RGB and
+kept, so a long trial's video fits. Each title gives the frame's time and the commanded force
+in effect then (the step of the latest sample at or before it, 3 significant digits, as in
+the composite's header).
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from graspstate.data.atomic import atomic_write_png
-from graspstate.data.camera import read_mp4
+from graspstate.data.camera import read_frame_times
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
 
@@ -39,13 +42,16 @@ def key_frames(trial: Trial) -> list[tuple[float, np.ndarray]]:
     if trial.camera_path is None:
         raise InputError("trial has no camera video", file=f"{trial.object}/{trial.trial_id}",
                          field="camera_path")
-    frames, times = read_mp4(trial.camera_path)
-    out = []
+    from graspstate.video import read_frames_at
+
+    times = read_frame_times(trial.camera_path)
+    if times.size == 0:
+        raise InputError("camera video has no frames", file=trial.camera_path)
+    picks = []
     for t in key_frame_times(trial):
         after = np.flatnonzero(times >= t - 1e-6)
-        i = int(after[0]) if after.size else len(times) - 1
-        out.append((float(times[i]), frames[i]))
-    return out
+        picks.append(int(after[0]) if after.size else len(times) - 1)
+    return read_frames_at(trial.camera_path, picks)
 
 
 def write_contact_sheet(trials: Sequence[Trial], path: str | Path, *, dpi: int = 110) -> Path:
@@ -68,9 +74,10 @@ def write_contact_sheet(trials: Sequence[Trial], path: str | Path, *, dpi: int =
             ax.imshow(frame)
             ax.set_xticks([])
             ax.set_yticks([])
-            step = min(int(np.searchsorted(trial.time_s, t)), trial.n_samples - 1)
-            force = trial.force_steps_N[int(trial.step[step])]
-            ax.set_title(f"{COLUMNS[c]}: t={t:.2f} s, {force:.1f} N", fontsize=7)
+            j = int(np.clip(np.searchsorted(trial.time_s, t + 1e-9, side="right") - 1, 0,
+                            trial.n_samples - 1))
+            force = trial.force_steps_N[int(trial.step[j])]
+            ax.set_title(f"{COLUMNS[c]}: t={t:.2f} s, {force:.3g} N", fontsize=7)
             if c == 0:
                 ax.set_ylabel(f"{trial.object}\n{trial.trial_id}", fontsize=8)
         if gt:
