@@ -450,3 +450,133 @@ def test_stability_table_compares_all_objects_with_the_paper_only_for_its_three_
     # was "0.98": the paper's mean over three objects beside a rice ball alone
     assert "0.98" not in all_objects_row(["rice_ball"])
     assert "0.98" in all_objects_row(["rice_ball", "sandwich", "paper_cup"])
+
+
+def _stub_demo_stages(monkeypatch, make_trial, fail_after: int):
+    """run_demo's stages replaced by fast stand-ins: a synthetic "simulated" dataset, a
+    supervisor that labels ``fail_after`` trials per object exactly and fails the rest, and
+    canned SG / predictability / stability results (the stages have tests of their own)."""
+    import numpy as np
+
+    import graspstate.evaluation.gsp as gsp
+    import graspstate.evaluation.sg as sg
+    import graspstate.evaluation.stability as st
+    import graspstate.sim as sim
+    import graspstate.supervisor.runner as runner
+    from graspstate.data.store import Dataset
+    from graspstate.data.trial import Annotation
+
+    def simulate_dataset(out, objects, n_trials, seed):
+        trials = []
+        for obj in objects:
+            for i in range(n_trials):
+                t = make_trial(obj, f"trial_{i + 1:02d}", seed=i, grasp_step=2 + i % 2,
+                               deform_step=8 + i % 3)
+                a = t.annotations[0]
+                t.extra = {"ground_truth": {"t_grasp_s": a.t_grasp_s,
+                                            "t_deform_s": a.t_deform_s, "seed": 1000 + i}}
+                trials.append(t)
+        ds = Dataset.create(out)
+        ds.add_trials(trials)
+        return ds
+
+    def label_dataset(field, backend, shots):
+        summary = runner.RunSummary(backend.name, backend.model, shots)
+        for obj in field.objects():
+            todo = [t for t in field.trials(obj) if t.human_annotation is None]
+            summary.per_object[obj] = {"trials": len(todo) + shots, "targets": len(todo)}
+            for j, t in enumerate(todo):
+                gt = t.ground_truth
+                if j < fail_after:
+                    field.add_annotation(obj, t.trial_id, Annotation(
+                        gt["t_grasp_s"], gt["t_deform_s"], "supervisor:heuristic:x", "sg"))
+                    summary.labelled += 1
+                else:
+                    summary.failures.append({"object": obj, "trial_id": t.trial_id,
+                                             "reason": "invalid JSON"})
+        summary.targets = sum(v["targets"] for v in summary.per_object.values())
+        return summary
+
+    cell = {"accuracy": 0.5, "f1": 0.5, "failed": 1 if fail_after < 2 else 0}
+
+    class Model:
+        def save(self, path):
+            path.mkdir()
+
+    def run_stability(model, objects, **kw):
+        entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
+                    "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
+                    "transport_success": True, "chosen_force_N": 0.5} for o in objects]
+        return {"trials": [{k: v for k, v in e.items() if k[0] != "_"} for e in entries],
+                **st.summarize(entries)}
+
+    monkeypatch.setattr(sim, "simulate_dataset", simulate_dataset)
+    monkeypatch.setattr(sg, "evaluate_sg", lambda ds, backend, shots: {
+        "per_object": {o: {str(k): cell for k in shots} for o in ds.objects()},
+        "mean": {}, "paper": sg.PAPER_TABLE})
+    monkeypatch.setattr(runner, "label_dataset", label_dataset)
+    monkeypatch.setattr(gsp, "prepare", lambda data: data)
+    monkeypatch.setattr(gsp, "predictability", lambda data, params, n_folds: {
+        "per_object": {o: {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0}
+                       for o in data}})
+    monkeypatch.setattr(st, "fit_predictor", lambda ds, objects, params: Model())
+    monkeypatch.setattr(st, "run_stability", run_stability)
+
+
+def test_the_demo_counts_a_failed_supervisor_label_and_says_what_it_trained_on(
+        tmp_path, make_trial, monkeypatch):
+    # a label the supervisor could not give (a VLM's invalid reply) crashed the demo after
+    # the whole SG evaluation: the -1 "no label" states reached macro F1's confusion matrix
+    import io
+
+    from rich.console import Console
+
+    from graspstate.cli.commands_demo import _render, run_demo
+
+    _stub_demo_stages(monkeypatch, make_trial, fail_after=1)
+    notes: list[str] = []
+
+    class Notes:
+        info = staticmethod(notes.append)
+
+    report = run_demo(tmp_path / "D", n_trials=5, output=Notes())
+    rice = report["field_labels"]["vs_ground_truth"]["rice_ball"]
+    # 5 trials: 2 human anchors; the supervisor labelled 1 exactly and failed on 2, which
+    # count as wrong on every step (the SG evaluation's rule)
+    assert (rice["labelled"], rice["failed"]) == (1, 2)
+    assert rice["accuracy"] == pytest.approx(1 / 3)
+    # the GSP was trained on 2 human + 1 supervisor label per object, not "2 + 2"
+    assert any("2 human + 1 supervisor" in n for n in notes), notes
+    buf = io.StringIO()
+    _render(Console(file=buf, width=300), report)
+    row = next(x for x in buf.getvalue().splitlines() if "rice_ball" in x and "0.33" in x)
+    cells = [c.strip() for c in row.split("│")[1:-1]]
+    assert cells[:4] == ["rice_ball", "1", "2", "0.33"]
+    # the SG evaluation's failed labels (counted as wrong) are said too: 1 per cell here
+    assert "9 SG evaluation labels failed (counted as wrong on every step)" in buf.getvalue()
+
+
+def test_from_runs_refuses_the_options_it_would_ignore(tmp_path, capsys):
+    # ``--from-runs`` runs nothing: a --seed, --trials, --model... given with it used to be
+    # dropped without a word, so "--from-runs --seed 1" reported every stored run
+    from graspstate.data.store import Dataset
+
+    runs = tmp_path / "runs"
+    Dataset.create(runs)
+    base = ["evaluate", "stability", str(tmp_path / "DS"), "--from-runs", "--runs", str(runs)]
+    for extra, field in ((["--seed", "1"], "--seed=1"), (["--trials", "5"], "--trials=5"),
+                         (["--model", str(tmp_path / "M")], "--model"),
+                         (["--camera"], "--camera"), (["--max-force", "1.0"], "--max-force")):
+        assert main([*base, *extra]) == 2, extra
+        err = _one_error_line(capsys)
+        assert field in err and "--from-runs" in err, err
+    assert main(base) == 2                      # nothing stored: the report's own error
+    assert "no closed-loop trial stored here" in _one_error_line(capsys)
+
+
+def test_evaluate_stability_help_promises_the_png_only_with_figure(capsys):
+    # the help said "table + PNG"; without --figure no PNG is written
+    with pytest.raises(SystemExit):
+        main(["evaluate", "stability", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "table + PNG" not in text and "PNG with --figure" in text

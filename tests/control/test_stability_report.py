@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy import stats
-from sklearn.metrics import accuracy_score, f1_score
+from sklearn.metrics import accuracy_score, f1_score, jaccard_score
 
 from graspstate.control.force_adjuster import ForceAdjuster
 from graspstate.data.store import Dataset
@@ -92,3 +92,68 @@ def test_pairs_by_hand_with_and_without_the_replayed_next_step() -> None:
 def test_a_run_that_is_not_closed_loop_is_refused(make_trial) -> None:
     with pytest.raises(ValueError, match="not a closed-loop"):
         stability_report([make_trial()])
+
+
+def test_a_run_without_simulator_truth_is_scored_against_its_human_annotation() -> None:
+    # a real-robot run (``control --robot hsr``) records no physics: its ground truth is the
+    # human annotation of its video, as in the paper; it used to be scored against "sliding
+    # on every step" (times of None read as never reached)
+    from graspstate.data.trial import Annotation
+    from graspstate.errors import InputError
+    from graspstate.features import trial_states
+
+    trial = _closed_loop("rice_ball", 5, 0.85, 3, 8, True)
+    del trial.extra["ground_truth"], trial.extra["transport"]
+    with pytest.raises(InputError, match="no ground truth") as err:
+        stability_report([trial])
+    assert "rice_ball/cl-5" in str(err.value) and "graspstate annotate" in str(err.value)
+    times = step_times(trial)
+    trial.annotations = [Annotation(t_grasp_s=float(times[2] - 0.05),
+                                    t_deform_s=float(times[-1] + 1.0), source="human",
+                                    author="me")]
+    report = stability_report([trial])
+    row = report["trials"][0]
+    assert row["ground_truth_source"] == "human annotation"
+    assert row["gt_states"] == trial_states(trial).tolist() == [0, 0] + [1] * 6
+    assert row["in_appropriate_interval"] is True
+    t, p = np.array(row["gt_states"][1:]), np.array(row["predicted_next"][:-1])
+    assert report["overall"]["accuracy"] == pytest.approx(accuracy_score(t, p))
+    assert report["overall"]["f1"] == pytest.approx(f1_score(t, p, average="macro"))
+    assert report["overall"]["iou_appropriate"] == pytest.approx(jaccard_score(t == 1, p == 1))
+
+
+def test_the_reported_appropriate_interval_does_not_stop_at_the_held_step() -> None:
+    # the run holds 0.8 N (step 7); the ground truth stays appropriate up to 0.9 N (the
+    # replayed step 8). The row said "GT appropriate 0.4–0.8", as if the hold were at the top
+    trial = _closed_loop("rice_ball", 6, 0.85, 3, 9, True)
+    trial.extra["ground_truth"]["next_step_state"] = 1
+    row = stability_report([trial])["trials"][0]
+    assert row["chosen_force_N"] == pytest.approx(0.8)
+    assert row["gt_appropriate_N"] == pytest.approx([0.4, 0.9])
+    assert row["gt_appropriate_top_known"] is False   # 1.0 N was never seen
+    trial.extra["ground_truth"]["next_step_state"] = 2
+    row = stability_report([trial])["trials"][0]
+    assert row["gt_appropriate_N"] == pytest.approx([0.4, 0.8])
+    assert row["gt_appropriate_top_known"] is True
+    # a stored run without the replay: the top is open when the last step was appropriate
+    del trial.extra["ground_truth"]["next_step_state"]
+    row = stability_report([trial])["trials"][0]
+    assert row["gt_appropriate_N"] == pytest.approx([0.4, 0.8])
+    assert row["gt_appropriate_top_known"] is False
+
+
+def test_the_trial_table_shows_an_open_interval_and_an_unrecorded_transport() -> None:
+    import io
+
+    from rich.console import Console
+
+    from graspstate.cli.commands_control import _render
+
+    trial = _closed_loop("rice_ball", 6, 0.85, 3, 9, True)
+    trial.extra["ground_truth"]["next_step_state"] = 1
+    del trial.extra["transport"]           # as a real-robot run: the carry is not recorded
+    buf = io.StringIO()
+    _render(Console(file=buf, width=300), stability_report([trial]))
+    line = next(x for x in buf.getvalue().splitlines() if "cl-6" in x)
+    assert "0.4–≥0.9" in line
+    assert "not recorded" in line and "failed" not in line

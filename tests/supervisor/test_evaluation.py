@@ -91,3 +91,32 @@ def test_a_negative_number_of_references_is_an_error() -> None:
         fold_plan(IDS, -1)
     with pytest.raises(InputError, match=">= 1"):
         fold_plan(IDS, 0, n_folds=0)
+
+
+def test_a_human_annotated_closed_loop_run_stays_out_of_the_folds(ds: Dataset) -> None:
+    # a real-robot run stored in the training dataset and annotated for its stability score
+    # (its ramp stops near the appropriate/excessive boundary) is not one of the paper's
+    # data-collection trials: it used to become a fold member, a target and a reference
+    from dataclasses import replace
+
+    src = ds.load("rice_ball", "trial_0")
+    ds.add_trials([replace(src, trial_id="cl-hsr-1",
+                           extra={**src.extra, "control": {"steps": []}})])
+    result = evaluate_sg(ds, HeuristicBackend(), shots=(1,), objects=["rice_ball"])
+    cell = result["per_object"]["rice_ball"]["1"]
+    assert (cell["folds"], cell["targets_per_fold"], cell["steps"]) == (4, 3, 4 * 3 * 14)
+
+
+def test_too_few_annotated_trials_names_the_object_and_the_dataset(ds: Dataset) -> None:
+    # was "shots=4: needs more than 4 annotated trials per object, has 4": which object?
+    with pytest.raises(InputError, match="paper_cup") as err:
+        evaluate_sg(ds, HeuristicBackend(), shots=(0, 4), objects=["paper_cup"])
+    assert str(ds.root) in str(err.value) and err.value.value == 4
+
+
+def test_a_dataset_with_no_trials_is_an_input_error(tmp_path) -> None:
+    # `graspstate evaluate sg EMPTY` ended in a traceback ("ValueError: mean of no values")
+    empty = Dataset.create(tmp_path / "empty")
+    with pytest.raises(InputError, match="no trials") as err:
+        evaluate_sg(empty, HeuristicBackend())
+    assert err.value.file == str(empty.root)

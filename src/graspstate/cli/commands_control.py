@@ -30,7 +30,8 @@ def register(app: App) -> None:
                            "grasp on a Toyota HSR with XELA fingertips (--robot hsr)",
                 _configure_control, _run_control)
     app.command("stability", "the paper's stability protocol: train the GSP on DS, run the "
-                             "closed loop on 3 objects x 3 fresh simulated trials, table + PNG",
+                             "closed loop on 3 objects x 3 fresh simulated trials; the table, "
+                             "and a PNG with --figure",
                 _configure_stability, _run_stability, group="evaluate")
     app.command("rosbag", "import grasp trials from a ROS 1 .bag or ROS 2 .db3/.mcap bag",
                 _configure_import_rosbag, _run_import_rosbag, group="import")
@@ -306,6 +307,10 @@ def _first_contact(trial: Any, model: Any, obj: str) -> dict[str, Any]:
                                   "training_mirrored")}
 
 
+#: ``evaluate stability`` options that only matter when it runs the closed loop.
+FROM_RUNS_UNUSED = ("trials", "seed", "model", "params", "max_force", "camera")
+
+
 def _run_stability(args: argparse.Namespace, out: Output) -> int:
     from graspstate.sim import PAPER_OBJECTS
 
@@ -313,6 +318,13 @@ def _run_stability(args: argparse.Namespace, out: Output) -> int:
         from graspstate.data.store import Dataset
         from graspstate.evaluation.stability import is_closed_loop, stability_report
 
+        for name in FROM_RUNS_UNUSED:  # it runs nothing: these would be ignored
+            value = getattr(args, name)
+            if value != args._parser.get_default(name):
+                raise InputError("does nothing with --from-runs (it runs nothing; it "
+                                 "reports the stored runs)", field="--" + name.replace("_", "-"),
+                                 value=None if isinstance(value, bool) else
+                                 str(value) if isinstance(value, Path) else value)
         _check_figure(args.figure)
         runs = Dataset(args.runs if args.runs is not None else args.dataset)
         known = runs.objects()
@@ -320,7 +332,7 @@ def _run_stability(args: argparse.Namespace, out: Output) -> int:
         trials = [t for o in objects for t in runs.trials(o) if is_closed_loop(t)]
         if not trials:
             raise InputError("no closed-loop trial stored here", file=runs.root)
-        report = stability_report(trials, figure=args.figure)
+        report = stability_report(trials, figure=args.figure, root=runs.root)
         out.emit(report, lambda c: _render(c, report))
         return 0
     return _closed_loop(args, out, args.dataset,
@@ -341,11 +353,13 @@ def _render(console: Console, report: dict[str, Any]) -> None:
     for r in report["trials"]:
         gt = r["gt_appropriate_N"]
         tr = r["transport"]
-        why = "ok" if r["transport_success"] else (
+        why = "ok" if r["transport_success"] else "not recorded" if not tr else (
             "slipped" if tr.get("slipped") else "damaged" if tr.get("damaged") else
             tr.get("reason", "failed"))
+        # "≥": the run never saw a step above the interval, so it may reach further
+        top = "" if r.get("gt_appropriate_top_known", True) else "≥"
         runs.add_row(r["object"], r["trial_id"], fmt(r["chosen_force_N"], 1),
-                     "—" if gt is None else f"{gt[0]:.1f}–{gt[1]:.1f}",
+                     "—" if gt is None else f"{gt[0]:.1f}–{top}{gt[1]:.1f}",
                      "yes" if r["in_appropriate_interval"] else "no", str(r["stop_reason"]),
                      why)
     console.print(runs)

@@ -5,7 +5,7 @@
 3. the field workflow: keep the human labels of two trials per object, let the supervisor
    label the other two (2-shot), and score those labels against the physics;
 4. GSP predictability on the human labels (4-fold CV, paper Table III);
-5. train the GSP on the field labels (2 human + 2 supervisor per object);
+5. train the GSP on the field labels (2 human + the supervisor's of the rest, per object);
 6. closed-loop grasping and transport on fresh simulated trials (paper Table IV).
 """
 
@@ -77,8 +77,6 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     from graspstate.evaluation.gsp import predictability, prepare
     from graspstate.evaluation.sg import evaluate_sg
     from graspstate.evaluation.stability import fit_predictor, run_stability, used_seeds
-    from graspstate.features import step_times, trial_states
-    from graspstate.metrics import score
     from graspstate.predictor.params import load_params
     from graspstate.sim import PAPER_OBJECTS, simulate_dataset
     from graspstate.supervisor.backends import make_backend
@@ -120,20 +118,7 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
             staged.append(replace(trial, annotations=trial.annotations if keep else []))
     field.add_trials(staged)
     summary = label_dataset(field, backend, shots=ANCHORS_PER_OBJECT)
-    label_scores: dict[str, Any] = {}
-    for obj in field.objects():
-        y, p = [], []
-        for trial in field.trials(obj):
-            if trial.human_annotation is not None:
-                continue
-            gt = trial.ground_truth
-            assert gt is not None
-            from graspstate.features import labels_from_times
-
-            y.append(labels_from_times(step_times(trial), gt["t_grasp_s"], gt["t_deform_s"]))
-            states = trial_states(trial)
-            p.append(states if states is not None else np.full(trial.n_steps, -1))
-        label_scores[obj] = score(np.concatenate(y), np.concatenate(p)) if y else None
+    label_scores = field_label_scores(field)
     timings["label_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -143,7 +128,7 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     timings["gsp_predictability_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    info("5/6 training the GSP on 2 human + 2 supervisor labels per object ...")
+    info(f"5/6 training the GSP on {_training_labels(field)} ...")
     model = fit_predictor(field, field.objects(), params)
     model_path = out / "gsp_model"
     model.save(model_path)
@@ -175,6 +160,55 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     return report
 
 
+def field_label_scores(field: Any) -> dict[str, dict[str, Any] | None]:
+    """Per object, the supervisor's labels of the field dataset's trials that have no human
+    annotation, scored against the simulator's physics over their pooled steps (None: no such
+    trial). A trial the supervisor could not label counts as wrong on every step, as in the
+    SG evaluation (:mod:`graspstate.evaluation.sg`); ``labelled``/``failed`` count them."""
+    from graspstate.evaluation.stability import ground_truth_states
+    from graspstate.features import trial_states
+    from graspstate.metrics import accuracy, iou_appropriate, macro_f1
+
+    out: dict[str, dict[str, Any] | None] = {}
+    for obj in field.objects():
+        y, p, failed = [], [], 0
+        for trial in field.trials(obj):
+            if trial.human_annotation is not None:
+                continue
+            gt = trial.ground_truth
+            assert gt is not None, f"{obj}/{trial.trial_id}: a simulated trial has its physics"
+            truth = ground_truth_states(trial, gt.get("t_grasp_s"), gt.get("t_deform_s"))
+            states = trial_states(trial)
+            if states is None:
+                failed += 1
+                states = np.full(truth.shape, -1, dtype=np.int64)
+            y.append(truth)
+            p.append(states)
+        if not y:
+            out[obj] = None
+            continue
+        t, q = np.concatenate(y), np.concatenate(p)
+        out[obj] = {"accuracy": accuracy(t, q),
+                    "f1": macro_f1(t, np.where(q < 0, (t + 1) % 3, q)),
+                    "iou_appropriate": iou_appropriate(t, q),
+                    "labelled": len(y) - failed, "failed": failed}
+    return out
+
+
+def _training_labels(field: Any) -> str:
+    """``"2 human + 2 supervisor labels per object"``, from what the field dataset holds."""
+    counts = {}
+    for obj in field.objects():
+        trials = list(field.trials(obj))
+        human = sum(t.human_annotation is not None for t in trials)
+        counts[obj] = (human, sum(t.active_annotation is not None for t in trials) - human)
+    if len(set(counts.values())) == 1:
+        human, machine = next(iter(counts.values()))
+        return f"{human} human + {machine} supervisor labels per object"
+    return "human + supervisor labels " + ", ".join(
+        f"{o} {h} + {m}" for o, (h, m) in counts.items())
+
+
 def _run(args: argparse.Namespace, out: Output) -> int:
     report = run_demo(args.out, seed=args.seed, n_trials=args.trials,
                       control_trials=args.control_trials, backend_name=args.backend,
@@ -199,18 +233,22 @@ def _render(console: Any, r: dict[str, Any]) -> None:
             cells.append(ours + (f" [{fmt(pk['accuracy'])} / {fmt(pk['f1'])}]" if pk else ""))
         t.add_row(obj, *cells)
     console.print(t)
+    failed = sum(int(c.get("failed", 0)) for row in sg["per_object"].values()
+                 for c in row.values())
+    if failed:
+        console.print(f"{failed} SG evaluation label{'s' if failed != 1 else ''} failed "
+                      "(counted as wrong on every step)")
 
     t = Table(title="Field labels: 2 human anchors, supervisor labels the rest "
-              "(scored against the physics)")
-    for col in ("object", "labelled", "accuracy", "F1", "IoU@A"):
+              "(scored against the physics; a failed label counts as wrong)")
+    for col in ("object", "labelled", "failed", "accuracy", "F1", "IoU@A"):
         t.add_column(col, justify="right")
-    per = r["field_labels"]["summary"].get("per_object", {})
     for obj, s in r["field_labels"]["vs_ground_truth"].items():
-        n = per.get(obj, {}).get("targets", "")
         if s is None:
-            t.add_row(obj, str(n), "—", "—", "—")
+            t.add_row(obj, "0", "0", "—", "—", "—")
         else:
-            t.add_row(obj, str(n), fmt(s["accuracy"]), fmt(s["f1"]), fmt(s["iou_appropriate"]))
+            t.add_row(obj, str(s["labelled"]), str(s["failed"]), fmt(s["accuracy"]),
+                      fmt(s["f1"]), fmt(s["iou_appropriate"]))
     console.print(t)
 
     t = Table(title="GSP predictability, 4-fold CV on human labels (paper in brackets)")

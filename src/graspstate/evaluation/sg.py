@@ -1,9 +1,9 @@
 """The paper's Supervisor Generator evaluation (§IV-B, Table I).
 
-Per object, its human-annotated trials (natural id order) are split into ``n_folds``
-contiguous folds (:func:`graspstate.evaluation.folds.kfold_splits`, the GSP evaluation's
-split; 4 in the paper, fewer if the object has fewer trials). For each fold
-``f`` and each ``k`` in ``shots``, the k references are the first trial of each of the folds
+Per object, its human-annotated trials (natural id order; closed-loop runs left out) are
+split into ``n_folds`` contiguous folds (:func:`graspstate.evaluation.folds.kfold_splits`,
+the GSP evaluation's split; 4 in the paper, fewer if the object has fewer trials). For each
+fold ``f`` and each ``k`` in ``shots``, the k references are the first trial of each of the folds
 ``f+1, f+2, ...`` (cyclically, so they always come from other folds), and the targets are all
 the object's trials that are not references (``n - k`` of them, as in the paper's 12 / 9 / 6
 over three objects of four trials). Every target's predicted times become per-step states
@@ -25,7 +25,7 @@ import numpy as np
 
 from graspstate import metrics
 from graspstate.data.store import Dataset
-from graspstate.data.trial import Trial
+from graspstate.data.trial import Trial, is_closed_loop
 from graspstate.errors import InputError
 from graspstate.evaluation.folds import kfold_splits
 from graspstate.features import labels_from_times, step_times, trial_states
@@ -90,12 +90,18 @@ def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0
                 advance: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run the protocol; returns ``{"per_object": {obj: {"k": {"accuracy", "f1", ...}}}, ...}``."""
     objects = list(objects) if objects else dataset.objects()
+    if not objects:
+        raise InputError("no trials to evaluate (the dataset holds no object)",
+                         file=dataset.root)
     cache = ResponseCache(dataset.cache_dir("supervisor") / "responses") if use_cache else None
     labeller = Labeller(backend, cache, max_attempts)
     jobs: list[_Job] = []
     trials: dict[tuple[str, str], Trial] = {}
     for obj in objects:
-        annotated = [t for t in dataset.trials(obj) if t.human_annotation is not None]
+        # the data-collection trials: closed-loop runs (is_closed_loop) stay out, as they
+        # do of the GSP's training and evaluation, even when a person annotated them
+        annotated = [t for t in dataset.trials(obj)
+                     if t.human_annotation is not None and not is_closed_loop(t)]
         if not annotated:
             raise InputError("no human-annotated trials to evaluate against",
                              file=dataset.root, field="object", value=obj)
@@ -104,7 +110,12 @@ def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0
             trials[(obj, t.trial_id)] = t
         ids = [t.trial_id for t in annotated]
         for k in shots:
-            for f, (refs, targets) in enumerate(fold_plan(ids, k, n_folds)):
+            try:
+                plan = fold_plan(ids, k, n_folds)
+            except InputError as exc:
+                raise InputError(f"{obj}: {exc.reason}", file=dataset.root, field=exc.field,
+                                 value=exc.value) from None
+            for f, (refs, targets) in enumerate(plan):
                 ref_parts = []
                 for r in refs:
                     h = trials[(obj, r)].human_annotation

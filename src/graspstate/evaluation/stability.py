@@ -16,9 +16,12 @@ comes from a counterfactual replay: the simulator is deterministic, so a fresh r
 same seed, the same commands and then one more step shows what that step would have been
 (:func:`next_step_truth`). Without it (stored runs from elsewhere) the last prediction is
 left out. Ground truth comes
-from the simulator's physics (its ``t_grasp_s``, ``t_deform_s`` on the trial clock), never
-from the predictor. Accuracy, macro F1 and IoU@Appropriate are computed per object on the
-concatenated steps of its trials and overall on all steps, as in the paper's table.
+from the simulator's physics (its ``t_grasp_s``, ``t_deform_s`` on the trial clock) or, for a
+run with no simulator record (a real robot's), from its human annotation (a run with neither
+is refused), never from the predictor. A row's ``gt_appropriate_N`` spans the executed steps
+and the replayed one; ``gt_appropriate_top_known`` says whether a step above it was seen.
+Accuracy, macro F1 and IoU@Appropriate are computed per object on the concatenated steps of
+its trials and overall on all steps, as in the paper's table.
 
 Every closed-loop run is stored as a trial (``extra["control"]`` the controller's record,
 ``extra["ground_truth"]`` the simulator's, ``extra["transport"]`` the outcome), and
@@ -85,16 +88,43 @@ def closed_loop_pairs(predicted_next: np.ndarray, gt_states: np.ndarray,
     return g[1:n], p[: n - 1] if n else p[:0]
 
 
-def trial_entry(trial: Trial) -> dict[str, Any]:
+def run_ground_truth(trial: Trial, root: str | Path | None = None
+                     ) -> tuple[np.ndarray, int | None, str]:
+    """(per-step states, state of the step not taken or None, source) of a closed-loop run.
+
+    The simulator's physics (``extra["ground_truth"]``) when the run has it; else the
+    trial's human annotation (a real-robot run: a person marks its video, as for the
+    paper's Table IV). Neither is an :class:`InputError` naming the trial.
+    """
+    gt = trial.ground_truth
+    if gt is not None and ("t_grasp_s" in gt or "t_deform_s" in gt):
+        states = ground_truth_states(trial, gt.get("t_grasp_s"), gt.get("t_deform_s"))
+        nxt = gt.get("next_step_state")
+        return states, None if nxt is None else int(nxt), "simulator"
+    human = trial.human_annotation
+    if human is None:
+        raise InputError("no ground truth to score this closed-loop run against (no "
+                         "simulator record, no human annotation); mark its video with "
+                         "graspstate annotate", file=root, field="trial",
+                         value=f"{trial.object}/{trial.trial_id}")
+    return (labels_from_times(step_times(trial), human.t_grasp_s, human.t_deform_s), None,
+            "human annotation")
+
+
+def trial_entry(trial: Trial, root: str | Path | None = None) -> dict[str, Any]:
     """One closed-loop trial's row of the report, from its stored record alone."""
     control = trial.extra.get("control")
     if not isinstance(control, dict):
         raise ValueError(f"{trial.object}/{trial.trial_id} is not a closed-loop trial")
     gt = trial.ground_truth or {}
-    states = ground_truth_states(trial, gt.get("t_grasp_s"), gt.get("t_deform_s"))
+    states, next_state, gt_source = run_ground_truth(trial, root)
     predicted = np.asarray([s["predicted_next"] for s in control["steps"]], dtype=np.int64)
-    next_state = gt.get("next_step_state")
     truth, pred = closed_loop_pairs(predicted, states, next_state)
+    # the states known: the executed steps' and, from the replay, the step not taken
+    known = states if next_state is None else np.r_[states[:predicted.size], next_state]
+    interval = appropriate_interval_N(trial, known)
+    top_known = bool(interval is not None and
+                     int(np.flatnonzero(known == APPROPRIATE)[-1]) < known.size - 1)
     chosen = control.get("chosen_force_N")
     chosen_step = len(control["steps"]) - 1 if control["steps"] else None
     in_interval = bool(chosen is not None and chosen_step is not None and
@@ -108,7 +138,10 @@ def trial_entry(trial: Trial) -> dict[str, Any]:
         "max_commanded_N": float(control.get("max_commanded_N", 0.0)),
         "stop_reason": control.get("stop_reason"),
         "in_appropriate_interval": in_interval,
-        "gt_appropriate_N": appropriate_interval_N(trial, states),
+        # over the executed steps and the replayed one; top_known: a later step was seen
+        # (not appropriate), so the interval ends there rather than beyond what was run
+        "gt_appropriate_N": interval, "gt_appropriate_top_known": top_known,
+        "ground_truth_source": gt_source,
         "transport_success": bool(transport.get("success", False)),
         "transport": transport,
         "steps": int(states.size),
@@ -174,10 +207,12 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {"per_object": per_object, "overall": overall}
 
 
-def stability_report(trials: Sequence[Trial], *, figure: str | Path | None = None
-                     ) -> dict[str, Any]:
-    """The report (JSON-able) from stored closed-loop trials; optionally the PNG."""
-    entries = [trial_entry(t) for t in trials]
+def stability_report(trials: Sequence[Trial], *, figure: str | Path | None = None,
+                     root: str | Path | None = None) -> dict[str, Any]:
+    """The report (JSON-able) from stored closed-loop trials; optionally the PNG.
+
+    ``root``: the dataset the trials come from, named in errors."""
+    entries = [trial_entry(t, root) for t in trials]
     summary = summarize(entries)
     public = [{k: v for k, v in e.items() if not k.startswith("_")} for e in entries]
     report = {"format_version": REPORT_FORMAT_VERSION, "protocol": "paper §IV-C-3",
