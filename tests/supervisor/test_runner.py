@@ -197,3 +197,19 @@ def test_a_trial_without_camera_is_labelled_under_its_own_prompt_version(
     assert summary.prompt_version == PROMPT_VERSION + "+no-camera"
     (trial,) = ds2.trials("paper_cup")
     assert prompt_version_of(trial.annotations[-1]) == PROMPT_VERSION + "+no-camera"
+
+
+def test_an_annotated_closed_loop_run_is_not_a_default_reference(ds: Dataset) -> None:
+    """``cl-...`` sorts before ``trial_...``: an annotated closed-loop run used to become the
+    first default reference, though the SG evaluation and training leave such runs out."""
+    from dataclasses import replace
+
+    trials = list(ds.trials("paper_cup"))
+    human = next(t for t in trials if t.human_annotation is not None)
+    run = replace(human, trial_id="cl-s0-01", extra={**human.extra, "control": {"steps": []}})
+    both = [run, *trials]
+    assert [t.trial_id for t in pick_references(both, 2)] == ["trial_0", "trial_1"]
+    assert [t.trial_id for t in pick_references(both, 1, ["cl-s0-01"])] == ["cl-s0-01"]
+    n = sum(t.human_annotation is not None for t in trials)
+    with pytest.raises(InputError, match=r"and 1 annotated closed-loop run\(s\), not used"):
+        pick_references(both, n + 1)

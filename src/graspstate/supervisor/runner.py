@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from graspstate.data.store import Dataset
-from graspstate.data.trial import Annotation, Trial, creation_order
+from graspstate.data.trial import Annotation, Trial, creation_order, is_closed_loop
 from graspstate.errors import InputError
 from graspstate.supervisor.backends.base import Backend, BackendError, LabelResult, check_reply
 from graspstate.supervisor.cache import ResponseCache, cache_key, request_identity
@@ -201,8 +201,10 @@ def run_lock(path: Path) -> Iterator[None]:
 def pick_references(trials: Sequence[Trial], shots: int,
                     chosen: Sequence[str] | None = None) -> list[Trial]:
     """``shots`` human-annotated trials: the named ones (exactly ``shots`` of them, no
-    repeats), else the first in id order."""
-    humans = [t for t in trials if t.human_annotation is not None]
+    repeats), else the first in id order that are not closed-loop runs (which the SG
+    evaluation and training leave out too)."""
+    annotated = [t for t in trials if t.human_annotation is not None]
+    humans = [t for t in annotated if not is_closed_loop(t)]
     obj = trials[0].object if trials else "?"
     if chosen:
         if len(set(chosen)) != len(chosen) or len(chosen) != shots:
@@ -211,15 +213,17 @@ def pick_references(trials: Sequence[Trial], shots: int,
                              f"({', '.join(chosen)}) cannot supply exactly {shots} shots; "
                              f"give {shots} distinct reference trial ids", field="shots",
                              value=shots)
-        by_id = {t.trial_id: t for t in humans}
+        by_id = {t.trial_id: t for t in annotated}  # a named run is the user's choice
         missing = [c for c in chosen if c not in by_id]
         if missing:
             raise InputError(f"object {obj!r}: reference trial has no human annotation",
                              field="references", value=missing[0])
         return [by_id[c] for c in chosen]
     if len(humans) < shots:
-        raise InputError(f"object {obj!r} has {len(humans)} human-annotated trials, fewer than "
-                         "the references asked for", field="shots", value=shots)
+        runs = len(annotated) - len(humans)
+        also = f" (and {runs} annotated closed-loop run(s), not used)" if runs else ""
+        raise InputError(f"object {obj!r} has {len(humans)} human-annotated trials{also}, "
+                         "fewer than the references asked for", field="shots", value=shots)
     return humans[:shots]
 
 
