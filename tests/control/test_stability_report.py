@@ -157,3 +157,41 @@ def test_the_trial_table_shows_an_open_interval_and_an_unrecorded_transport() ->
     line = next(x for x in buf.getvalue().splitlines() if "cl-6" in x)
     assert "0.4–≥0.9" in line
     assert "not recorded" in line and "failed" not in line
+
+
+def test_runs_without_a_transport_record_are_not_counted_as_failed_carries(capsys) -> None:
+    """A real robot's runs carry nothing (the motion is the user's code): they used to count
+    as transport failures, so a perfect set of holds read "held and carried 0 of 2"."""
+    import io
+
+    from rich.console import Console
+
+    from graspstate.cli.app import held_and_carried_line
+    from graspstate.cli.commands_control import _render
+    from graspstate.data.trial import Annotation
+
+    real = []
+    for seed in (5, 6):
+        trial = _closed_loop("rice_ball", seed, 0.85, 3, 8, True)
+        del trial.extra["ground_truth"], trial.extra["transport"]
+        times = step_times(trial)
+        trial.annotations = [Annotation(t_grasp_s=float(times[2] - 0.05),
+                                        t_deform_s=float(times[-1] + 1.0), source="human",
+                                        author="me")]
+        real.append(trial)
+    report = stability_report(real)
+    overall = report["overall"]
+    assert (overall["in_appropriate_interval"], overall["transport_recorded"]) == (2, 0)
+    assert overall["held_and_carried"] is None and overall["held_and_carried_ci95"] is None
+    assert held_and_carried_line(overall) == (
+        "held in the appropriate interval: 2 of 2; carried: no transport recorded (on a real "
+        "robot the motion is your code)")
+    buf = io.StringIO()
+    _render(Console(file=buf, width=400), report)
+    row = next(line for line in buf.getvalue().splitlines() if "all objects" in line)
+    assert "not recorded" in row and "0/2" not in row
+    # one simulated run (carried) beside them: only it counts toward held and carried
+    sim = _closed_loop("rice_ball", 7, 0.85, 3, 8, True)
+    mixed = stability_report([*real, sim])["overall"]
+    assert (mixed["held_and_carried_of"], mixed["transport_recorded"]) == (1, 1)
+    assert held_and_carried_line(mixed).endswith("; 2 run(s) without a transport record left out")

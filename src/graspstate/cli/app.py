@@ -210,7 +210,16 @@ def fmt(value: float | None, digits: int = 2) -> str:
 
 
 def held_and_carried_line(overall: dict[str, Any]) -> str:
-    """``held and carried k of n (Wilson 95 % interval a–b of the success rate)``."""
+    """``held and carried k of n (Wilson 95 % interval a–b of the success rate)``, over the
+    trials with a transport record (the others are named)."""
+    n = overall.get("held_and_carried_of", overall["trials"])
+    missing = overall["trials"] - n
+    if overall["held_and_carried"] is None:
+        return (f"held in the appropriate interval: {overall['in_appropriate_interval']} of "
+                f"{overall['trials']}; carried: no transport recorded (on a real robot the "
+                "motion is your code)")
     lo, hi = overall["held_and_carried_ci95"]
-    return (f"held in the appropriate interval and carried: {overall['held_and_carried']} of "
-            f"{overall['trials']} (Wilson 95 % interval of the rate {lo:.2f}–{hi:.2f})")
+    line = (f"held in the appropriate interval and carried: {overall['held_and_carried']} of "
+            f"{n} (Wilson 95 % interval of the rate {lo:.2f}–{hi:.2f})")
+    return line + (f"; {missing} run(s) without a transport record left out" if missing
+                   else "")

@@ -374,7 +374,8 @@ def _render(console: Console, report: dict[str, Any]) -> None:
                       fmt(paper.get("accuracy")), fmt(paper.get("f1")),
                       fmt(paper.get("iou_appropriate")),
                       f"{v['in_appropriate_interval']}/{v['trials']}",
-                      f"{v['transport_success']}/{v['trials']}")
+                      f"{v['transport_success']}/{v.get('transport_recorded', v['trials'])}"
+                      if v.get("transport_recorded", v["trials"]) else "not recorded")
     console.print(table)
     console.print(held_and_carried_line(report["overall"]))
     for r in report["trials"]:

@@ -143,6 +143,8 @@ def trial_entry(trial: Trial, root: str | Path | None = None) -> dict[str, Any]:
         "gt_appropriate_N": interval, "gt_appropriate_top_known": top_known,
         "ground_truth_source": gt_source,
         "transport_success": bool(transport.get("success", False)),
+        # a real robot's run has none (its motion is the user's code): not a failed carry
+        "transport_recorded": bool(transport),
         "transport": transport,
         "steps": int(states.size),
         "gt_states": [int(s) for s in states],
@@ -166,10 +168,19 @@ def appropriate_interval_N(trial: Trial, states: np.ndarray) -> list[float] | No
 def held_and_carried(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Trials that held a force in the appropriate interval *and* carried the object (the
     issue's success criterion), with the Wilson 95 % interval of that rate: with 9 trials
-    one more or one fewer success lies well inside it."""
-    k = sum(bool(e["in_appropriate_interval"] and e["transport_success"]) for e in entries)
-    lo, hi = wilson_interval(k, len(entries))
-    return {"held_and_carried": k, "held_and_carried_ci95": [lo, hi]}
+    one more or one fewer success lies well inside it.
+
+    Only trials with a transport record count (``held_and_carried_of``); with none (runs
+    on a real robot, whose motion is the user's code) both figures are None.
+    """
+    carried = [e for e in entries if e.get("transport_recorded", True)]
+    if not carried:
+        return {"held_and_carried": None, "held_and_carried_ci95": None,
+                "held_and_carried_of": 0}
+    k = sum(bool(e["in_appropriate_interval"] and e["transport_success"]) for e in carried)
+    lo, hi = wilson_interval(k, len(carried))
+    return {"held_and_carried": k, "held_and_carried_ci95": [lo, hi],
+            "held_and_carried_of": len(carried)}
 
 
 def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -190,6 +201,7 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "trials": len(rows), "scored_steps": int(t.size),
             "in_appropriate_interval": sum(e["in_appropriate_interval"] for e in rows),
             "transport_success": sum(e["transport_success"] for e in rows),
+            "transport_recorded": sum(e.get("transport_recorded", True) for e in rows),
             **held_and_carried(rows),
             "paper": PAPER_TABLE.get(obj)}
     t = np.concatenate(all_t) if all_t else np.zeros(0, int)
@@ -200,6 +212,8 @@ def summarize(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
                     "in_appropriate_interval": sum(e["in_appropriate_interval"]
                                                    for e in entries),
                     "transport_success": sum(e["transport_success"] for e in entries),
+                    "transport_recorded": sum(e.get("transport_recorded", True)
+                                              for e in entries),
                     **held_and_carried(entries),
                     # the paper's overall row is over its three objects: beside no other set
                     "paper": PAPER_TABLE["overall"] if set(objects) == set(PAPER_OBJECTS)
