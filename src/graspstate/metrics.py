@@ -56,6 +56,14 @@ def accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     return float(np.mean(t == p))
 
 
+def failed_as_wrong(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
+    """``y_pred`` with each failed step (a state < 0: no label could be made) replaced by a
+    state other than the truth, for :func:`macro_f1`, which takes states only (accuracy and
+    IoU count −1 as wrong as it is)."""
+    t, p = _pair(y_true, y_pred)
+    return np.where(p < 0, (t + 1) % N_STATES, p)
+
+
 def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     c = confusion(y_true, y_pred)
     tp = np.diag(c).astype(np.float64)

@@ -167,7 +167,7 @@ def field_label_scores(field: Any) -> dict[str, dict[str, Any] | None]:
     SG evaluation (:mod:`graspstate.evaluation.sg`); ``labelled``/``failed`` count them."""
     from graspstate.evaluation.stability import ground_truth_states
     from graspstate.features import trial_states
-    from graspstate.metrics import accuracy, iou_appropriate, macro_f1
+    from graspstate.metrics import accuracy, failed_as_wrong, iou_appropriate, macro_f1
 
     out: dict[str, dict[str, Any] | None] = {}
     for obj in field.objects():
@@ -189,7 +189,7 @@ def field_label_scores(field: Any) -> dict[str, dict[str, Any] | None]:
             continue
         t, q = np.concatenate(y), np.concatenate(p)
         out[obj] = {"accuracy": accuracy(t, q),
-                    "f1": macro_f1(t, np.where(q < 0, (t + 1) % 3, q)),
+                    "f1": macro_f1(t, failed_as_wrong(t, q)),
                     "iou_appropriate": iou_appropriate(t, q),
                     "labelled": len(y) - failed, "failed": failed}
     return out

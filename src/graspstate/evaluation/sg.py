@@ -29,7 +29,7 @@ from graspstate.data.trial import Trial, is_closed_loop
 from graspstate.errors import InputError
 from graspstate.evaluation.folds import kfold_splits
 from graspstate.features import labels_from_times, step_times, trial_states
-from graspstate.metrics import accuracy, macro_f1
+from graspstate.metrics import accuracy, failed_as_wrong, macro_f1
 from graspstate.supervisor.backends.base import Backend
 from graspstate.supervisor.cache import ResponseCache, cache_key
 from graspstate.supervisor.prompt import LabelRequest, Reference, prompt_versions
@@ -172,7 +172,7 @@ def _score(jobs: list[_Job], outcomes: dict[str, Outcome], backend: Backend,
                 y_pred.append(pred)
             t, p = np.concatenate(y_true), np.concatenate(y_pred)
             per_object[obj][str(k)] = {
-                "accuracy": accuracy(t, p), "f1": macro_f1(t, np.where(p < 0, (t + 1) % 3, p)),
+                "accuracy": accuracy(t, p), "f1": macro_f1(t, failed_as_wrong(t, p)),
                 "folds": len(folds), "targets_per_fold": n_targets // max(len(folds), 1),
                 "steps": int(t.size), "failed": n_failed}
     mean = {str(k): {m: metrics.mean(per_object[o][str(k)][m] for o in objects)
