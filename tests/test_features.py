@@ -46,6 +46,17 @@ def test_baseline_is_median_of_first_samples_of_step_zero(make_trial):
     trial.tactile[:10, 0, 0, 2] = np.arange(10) + 100.0  # median 104.5
     trial.tactile[10:20, 0, 0, 2] = 1e6  # not among the first 10: ignored
     assert tactile_baseline(trial.tactile, trial.step)[0, 0, 2] == pytest.approx(104.5)
+    # one component's baseline (what the step features use) is that slice of the full one
+    full = tactile_baseline(trial.tactile, trial.step)
+    for axis in range(3):
+        np.testing.assert_array_equal(tactile_baseline(trial.tactile, trial.step, axis=axis),
+                                      full[..., axis])
+
+
+def test_step_last_indices_of_single_and_empty_steps():
+    assert step_last_indices(np.array([0, 0, 1, 2, 2, 2])).tolist() == [1, 2, 5]
+    assert step_last_indices(np.array([3])).tolist() == [0]
+    assert step_last_indices(np.array([], dtype=np.int64)).tolist() == []
 
 
 def test_displacement_units_are_used_as_stored(make_trial):

@@ -29,12 +29,16 @@ FEATURE_NAMES = ("tactile_left", "tactile_right", "force_N")
 
 
 def tactile_baseline(tactile: np.ndarray, step: np.ndarray,
-                     n_samples: int = BASELINE_SAMPLES) -> np.ndarray:
-    """Per-taxel rest reading (2, 16, 3): median of the first samples of step 0."""
+                     n_samples: int = BASELINE_SAMPLES, axis: int | None = None) -> np.ndarray:
+    """Per-taxel rest reading (2, 16, 3): median of the first samples of step 0.
+
+    ``axis`` (0, 1 or 2 for x, y, z): that component's baseline only, (2, 16), the same
+    values as ``tactile_baseline(...)[..., axis]`` for a third of the work.
+    """
     first = np.flatnonzero(step == 0)[:n_samples]
     if first.size == 0:
         raise ValueError("no sample of step 0 to take a baseline from")
-    return np.median(tactile[first], axis=0)
+    return np.median(tactile[first] if axis is None else tactile[first, :, :, axis], axis=0)
 
 
 def tactile_displacement(trial: Trial) -> np.ndarray:
@@ -52,7 +56,9 @@ def clean_tactile(displacement_z: np.ndarray) -> np.ndarray:
 def step_last_indices(step: np.ndarray) -> np.ndarray:
     """Index of the last sample of each step 0..K-1 (steps are contiguous and in order)."""
     step = np.asarray(step)
-    return np.flatnonzero(np.r_[step[1:] != step[:-1], True])
+    if step.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    return np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
 
 
 def step_times(trial: Trial) -> np.ndarray:
@@ -66,8 +72,8 @@ def raw_step_features(trial: Trial) -> np.ndarray:
     if trial.tactile_units == "displacement":
         disp_z = trial.tactile[idx, :, :, 2]
     else:  # as tactile_displacement, at the steps' last samples only
-        disp_z = trial.tactile[idx, :, :, 2] - tactile_baseline(trial.tactile,
-                                                                trial.step)[:, :, 2]
+        disp_z = trial.tactile[idx, :, :, 2] - tactile_baseline(trial.tactile, trial.step,
+                                                                axis=2)
     return np.column_stack([clean_tactile(disp_z), trial.force_N[idx]])
 
 

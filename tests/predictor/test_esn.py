@@ -111,6 +111,30 @@ def test_perm_layout_kernel_and_spectral_radius():
     assert simd.spectral_radius_perm(w) == pytest.approx(exact, rel=1e-5)
 
 
+@pytest.mark.parametrize(("layout", "dtype"), [("perm", np.float32), ("dense", np.float32),
+                                               ("csr", np.float64)])
+def test_run_pair_is_two_runs_bit_for_bit(layout, dtype):
+    """Training runs a trial and its finger mirror together (one pass over W per step):
+    each result must be exactly what run() gives, which predict and step use."""
+    if layout == "perm":
+        simd = pytest.importorskip("graspstate.predictor.simd")
+        if not simd.available():
+            pytest.skip("no AVX-512 on this host")
+    esn = EchoStateNetwork(dtype=dtype, layout=layout)
+    rng = np.random.default_rng(11)
+    U, V = rng.random((14, 3)), rng.random((14, 3))
+    xu, xv = esn.run_pair(U, V)
+    assert np.array_equal(xu, esn.run(U)) and np.array_equal(xv, esn.run(V))
+    assert not np.array_equal(xu, xv)
+    # unequal lengths, and the same sequence twice
+    xu, xw = esn.run_pair(U, V[:9])
+    assert np.array_equal(xu, esn.run(U)) and np.array_equal(xw, esn.run(V[:9]))
+    xa, xb = esn.run_pair(U, U)
+    assert np.array_equal(xa, xb)
+    with pytest.raises(ValueError, match=r"U must have shape \(T, 3\)"):
+        esn.run_pair(U, V[:, :2])
+
+
 @pytest.mark.parametrize("kwargs", [{"leak_rate": 0.0}, {"leak_rate": 1.5},
                                     {"sparsity_meaning": "dense"}, {"n_units": 0},
                                     {"sparsity": 1.0}, {"dtype": np.int32},

@@ -410,6 +410,28 @@ class EchoStateNetwork:
                             out, self._fast)
         return out
 
+    def run_pair(self, U: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(run(U), run(V))``, bit for bit, each from x = 0.
+
+        With the float32 perm layout and equal lengths both sequences go through the
+        reservoir together: one pass over W's slots per step serves both state vectors
+        (:func:`graspstate.predictor.simd.perm_pair_run`), which is what training on a trial
+        and its finger mirror needs. Otherwise this is two :meth:`run` calls.
+        """
+        U_c, V_c = self._inputs(U), self._inputs(V)
+        if self._perm is None or U_c.shape[0] != V_c.shape[0]:
+            return self.run(U_c), self.run(V_c)
+        p = self._perm
+        run2 = simd.perm_pair_run()
+        x, y = self.zero_state(), self.zero_state()
+        out = np.empty((U_c.shape[0], self.n_units_), dtype=self._dt)
+        outy = np.empty_like(out)
+        run2(p.vals, p.idx, p.tile_ptr, p.n_slices, p.n_blocks, self._w_in_t, self._bias_c,
+             self._leak_c, U_c, V_c, x, y, np.zeros(p.padded_x, dtype=np.float32),
+             np.zeros(p.padded_x, dtype=np.float32), np.zeros(p.padded_out, dtype=np.float32),
+             np.zeros(p.padded_out, dtype=np.float32), out, outy)
+        return out, outy
+
     def warmup(self) -> EchoStateNetwork:
         """Compile the step and run kernels now (the perm kernels are compiled on first use,
         ~0.5 s, and cannot be cached to disk), so a control loop's first step is not slow."""

@@ -324,8 +324,16 @@ class GraspStatePredictor:
         return self.esn_.run(scaler.transform(raw)).astype(np.float64, copy=False)
 
     def _states_many(self, scaler: FeatureScaler, raws: list[np.ndarray]) -> list[np.ndarray]:
-        # one run per trial (not run_batch) so that training and prediction share the kernel
-        return [self._states_for(scaler, r) for r in raws]
+        # the trial kernel (not run_batch), so training states are bit for bit the ones
+        # predict and step see; run_pair takes two sequences per pass over W (a trial and
+        # its mirror), with the same result as two runs
+        out: list[np.ndarray] = []
+        for i in range(0, len(raws) - 1, 2):
+            pair = self.esn_.run_pair(scaler.transform(raws[i]), scaler.transform(raws[i + 1]))
+            out.extend(x.astype(np.float64, copy=False) for x in pair)
+        if len(raws) % 2:
+            out.append(self._states_for(scaler, raws[-1]))
+        return out
 
     # --------------------------------------------------------- prediction
     def _resolve(self, trial: Trial, obj: str | None) -> tuple[str, ObjectReadout]:

@@ -69,6 +69,12 @@ def decode_scores(scores: np.ndarray, encoding: str) -> np.ndarray:
     raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
 
 
+def add_to_diagonal(a: np.ndarray, value: float) -> None:
+    """``a += value·I`` in place for a square array, any memory order (a strided flat view:
+    no index arrays)."""
+    a.flat[:: a.shape[0] + 1] += value
+
+
 def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
     """(W, c) by the centred dual form (the fallback when the bordered factor cannot be
     extended, see :func:`ridge_dual_factored`)."""
@@ -79,7 +85,7 @@ def ridge_dual(X: np.ndarray, Y: np.ndarray, ridge: float) -> tuple[np.ndarray, 
     r = g.sum(axis=1) / n_samples
     s = r.sum() / n_samples
     kc = g - r[:, None] - r[None, :] + s
-    kc[np.diag_indices_from(kc)] += ridge
+    add_to_diagonal(kc, ridge)
     alpha = _solve_spd(kc, Y - y_mean)
     # (X - x̄)ᵀ α without materialising the centred copy of X
     w = X.T @ alpha - np.outer(x_mean, alpha.sum(axis=0))
@@ -136,7 +142,7 @@ def ridge_primal(sxx: np.ndarray, sxy: np.ndarray, sx: np.ndarray, sy: np.ndarra
     x_mean = sx / n_samples
     y_mean = sy / n_samples
     a = sxx - n_samples * np.outer(x_mean, x_mean)
-    a[np.diag_indices_from(a)] += ridge
+    add_to_diagonal(a, ridge)
     w = _solve_spd(a, sxy - n_samples * np.outer(x_mean, y_mean))
     return w, y_mean - x_mean @ w
 
@@ -233,7 +239,7 @@ class RidgeReadout:
             # cross.T is (n_old, k) and Fortran-ordered, as LAPACK wants it
             cross = X @ xb[:n_old].T
             block = X @ X.T
-            block[np.diag_indices_from(block)] += float(self.ridge)
+            add_to_diagonal(block, float(self.ridge))
             st["L"] = extend_cholesky(st["L"], cross.T, block)
             st["factored"] = st["L"] is not None
         xb[n_old:n_new] = X

@@ -103,6 +103,101 @@ slice_end:
 done:
   ret void
 }
+
+define void @perm_matvec2(ptr noalias %vals, ptr noalias %idx, ptr noalias %tptr,
+                          ptr noalias %x, ptr noalias %out, ptr noalias %y,
+                          ptr noalias %outy, i64 %nslices, i64 %nblocks) {
+entry:
+  br label %slice
+slice:
+  %s = phi i64 [0, %entry], [%s1, %slice_end]
+  br label %block
+block:
+  %b = phi i64 [0, %slice], [%b1, %block_end]
+  %ba0 = phi <16 x float> [zeroinitializer, %slice], [%ea0, %block_end]
+  %ba1 = phi <16 x float> [zeroinitializer, %slice], [%ea1, %block_end]
+  %ba2 = phi <16 x float> [zeroinitializer, %slice], [%ea2, %block_end]
+  %ba3 = phi <16 x float> [zeroinitializer, %slice], [%ea3, %block_end]
+  %bc0 = phi <16 x float> [zeroinitializer, %slice], [%ec0, %block_end]
+  %bc1 = phi <16 x float> [zeroinitializer, %slice], [%ec1, %block_end]
+  %bc2 = phi <16 x float> [zeroinitializer, %slice], [%ec2, %block_end]
+  %bc3 = phi <16 x float> [zeroinitializer, %slice], [%ec3, %block_end]
+  %xo = mul i64 %b, 32
+  %xpa = getelementptr float, ptr %x, i64 %xo
+  %xa = load <16 x float>, ptr %xpa, align 4
+  %xo2 = add i64 %xo, 16
+  %xpb = getelementptr float, ptr %x, i64 %xo2
+  %xb = load <16 x float>, ptr %xpb, align 4
+  %ypa = getelementptr float, ptr %y, i64 %xo
+  %ya = load <16 x float>, ptr %ypa, align 4
+  %ypb = getelementptr float, ptr %y, i64 %xo2
+  %yb = load <16 x float>, ptr %ypb, align 4
+  %t0 = mul i64 %s, %nblocks
+  %t = add i64 %t0, %b
+  %tp0 = getelementptr i64, ptr %tptr, i64 %t
+  %q0 = load i64, ptr %tp0, align 8
+  %t1 = add i64 %t, 1
+  %tp1 = getelementptr i64, ptr %tptr, i64 %t1
+  %qe = load i64, ptr %tp1, align 8
+  %empty = icmp sge i64 %q0, %qe
+  br i1 %empty, label %block_end, label %slot
+slot:
+  %q = phi i64 [%q0, %block], [%q1, %slot]
+  %a0 = phi <16 x float> [%ba0, %block], [%new, %slot]
+  %a1 = phi <16 x float> [%ba1, %block], [%a0, %slot]
+  %a2 = phi <16 x float> [%ba2, %block], [%a1, %slot]
+  %a3 = phi <16 x float> [%ba3, %block], [%a2, %slot]
+  %c0 = phi <16 x float> [%bc0, %block], [%newc, %slot]
+  %c1 = phi <16 x float> [%bc1, %block], [%c0, %slot]
+  %c2 = phi <16 x float> [%bc2, %block], [%c1, %slot]
+  %c3 = phi <16 x float> [%bc3, %block], [%c2, %slot]
+  %vo = mul i64 %q, 16
+  %vp = getelementptr float, ptr %vals, i64 %vo
+  %v = load <16 x float>, ptr %vp, align 4
+  %ip = getelementptr i8, ptr %idx, i64 %vo
+  %ib = load <16 x i8>, ptr %ip, align 1
+  %ii = zext <16 x i8> %ib to <16 x i32>
+  %g = call <16 x float> @llvm.x86.avx512.vpermi2var.ps.512(<16 x float> %xa, <16 x i32> %ii,
+                                                              <16 x float> %xb)
+  %new = call <16 x float> @llvm.fma.v16f32(<16 x float> %v, <16 x float> %g,
+                                            <16 x float> %a3)
+  %gy = call <16 x float> @llvm.x86.avx512.vpermi2var.ps.512(<16 x float> %ya, <16 x i32> %ii,
+                                                               <16 x float> %yb)
+  %newc = call <16 x float> @llvm.fma.v16f32(<16 x float> %v, <16 x float> %gy,
+                                             <16 x float> %c3)
+  %q1 = add i64 %q, 1
+  %more = icmp slt i64 %q1, %qe
+  br i1 %more, label %slot, label %block_end
+block_end:
+  %ea0 = phi <16 x float> [%ba0, %block], [%new, %slot]
+  %ea1 = phi <16 x float> [%ba1, %block], [%a0, %slot]
+  %ea2 = phi <16 x float> [%ba2, %block], [%a1, %slot]
+  %ea3 = phi <16 x float> [%ba3, %block], [%a2, %slot]
+  %ec0 = phi <16 x float> [%bc0, %block], [%newc, %slot]
+  %ec1 = phi <16 x float> [%bc1, %block], [%c0, %slot]
+  %ec2 = phi <16 x float> [%bc2, %block], [%c1, %slot]
+  %ec3 = phi <16 x float> [%bc3, %block], [%c2, %slot]
+  %b1 = add i64 %b, 1
+  %bmore = icmp slt i64 %b1, %nblocks
+  br i1 %bmore, label %block, label %slice_end
+slice_end:
+  %s01 = fadd <16 x float> %ea0, %ea1
+  %s23 = fadd <16 x float> %ea2, %ea3
+  %sum = fadd <16 x float> %s01, %s23
+  %oo = mul i64 %s, 16
+  %op = getelementptr float, ptr %out, i64 %oo
+  store <16 x float> %sum, ptr %op, align 4
+  %r01 = fadd <16 x float> %ec0, %ec1
+  %r23 = fadd <16 x float> %ec2, %ec3
+  %sumy = fadd <16 x float> %r01, %r23
+  %opy = getelementptr float, ptr %outy, i64 %oo
+  store <16 x float> %sumy, ptr %opy, align 4
+  %s1 = add i64 %s, 1
+  %smore = icmp slt i64 %s1, %nslices
+  br i1 %smore, label %slice, label %done
+done:
+  ret void
+}
 """
 
 
@@ -245,7 +340,7 @@ def refill_layout(layout: PermLayout, positions: np.ndarray, data: np.ndarray) -
 
 
 @cache
-def _compiled() -> tuple[object, int] | None:
+def _compiled() -> tuple[object, int, int] | None:
     import llvmlite.binding as llvm
 
     features = llvm.get_host_cpu_features()
@@ -260,7 +355,8 @@ def _compiled() -> tuple[object, int] | None:
     mod.verify()
     engine = llvm.create_mcjit_compiler(mod, tm)
     engine.finalize_object()
-    return engine, engine.get_function_address("perm_matvec")
+    return (engine, engine.get_function_address("perm_matvec"),
+            engine.get_function_address("perm_matvec2"))
 
 
 PERM_CFUNC = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
@@ -268,13 +364,33 @@ PERM_CFUNC = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_v
                               ctypes.c_int64)
 
 
-@cache
-def perm_matvec_cfunc() -> ctypes._CFuncPtr:
-    """The compiled kernel as a ctypes function (callable from Python and from numba)."""
+PERM2_CFUNC = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                               ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                               ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64)
+
+
+def _addresses() -> tuple[object, int, int]:
     compiled = _compiled()
     if compiled is None:
         raise RuntimeError("the perm layout needs a CPU with AVX-512F")
-    return PERM_CFUNC(compiled[1])
+    return compiled
+
+
+@cache
+def perm_matvec_cfunc() -> ctypes._CFuncPtr:
+    """The compiled kernel as a ctypes function (callable from Python and from numba)."""
+    return PERM_CFUNC(_addresses()[1])
+
+
+@cache
+def perm_matvec2_cfunc() -> ctypes._CFuncPtr:
+    """The paired kernel: ``out = W·x`` and ``outy = W·y`` in one pass over W's slots.
+
+    Each slot's values and offsets are loaded once and used for both vectors; each vector
+    has its own four accumulators, updated in the same order as :func:`perm_matvec_cfunc`'s,
+    so each product is bit-for-bit the single kernel's (no fast-math: no reassociation).
+    """
+    return PERM2_CFUNC(_addresses()[2])
 
 
 def perm_matvec(layout: PermLayout, x_padded: np.ndarray, out_padded: np.ndarray) -> None:
@@ -320,6 +436,39 @@ def perm_kernels() -> tuple[object, object]:
             out[t, :] = x
 
     return step, run
+
+
+@cache
+def perm_pair_run() -> object:
+    """numba kernel: two equal-length input sequences through the reservoir at once.
+
+    ``run2(..., U, V, x, y, xpad, ypad, rec, recy, out, outy)`` leaves in ``out`` and
+    ``outy`` exactly what two calls of :func:`perm_kernels`' ``run`` would (the paired
+    mat-vec is bit-for-bit the single one and the leak update is the same function), for
+    about the cost of one on a memory-bound step: W's slots are read once per step.
+    """
+    from numba import njit
+
+    from graspstate.predictor.kernels import drive_leak_fast32
+
+    cf2 = perm_matvec2_cfunc()
+
+    @njit(boundscheck=False, nogil=True)
+    def run2(vals, idx, tptr, ns, nb, w_in_t, bias, leak_rate, U, V, x, y, xpad, ypad, rec,
+             recy, out, outy):  # pragma: no cover - compiled
+        n = x.shape[0]
+        for t in range(U.shape[0]):
+            for i in range(n):
+                xpad[i] = x[i]
+                ypad[i] = y[i]
+            cf2(vals.ctypes.data, idx.ctypes.data, tptr.ctypes.data, xpad.ctypes.data,
+                rec.ctypes.data, ypad.ctypes.data, recy.ctypes.data, ns, nb)
+            drive_leak_fast32(w_in_t, bias, leak_rate, U[t], x, rec)
+            drive_leak_fast32(w_in_t, bias, leak_rate, V[t], y, recy)
+            out[t, :] = x
+            outy[t, :] = y
+
+    return run2
 
 
 DGKS_ETA = 0.7071067811865476
