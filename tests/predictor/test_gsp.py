@@ -489,6 +489,33 @@ def test_arrays_of_another_save_are_refused(tmp_path, trials):
     assert GraspStatePredictor.load(tmp_path / "b").trial_ids("cup") == ["t1", "t2", "t3"]
 
 
+def test_load_reads_the_arrays_once_and_checks_those_bytes(tmp_path, trials, monkeypatch):
+    """load_predictor parsed gsp.npz and then read it again for its checksum: twice the I/O,
+    and the arrays loaded were not necessarily the bytes that were checked."""
+    import builtins
+    import io
+
+    model = GraspStatePredictor(**SMALL).fit("cup", trials[:3])
+    model.save(tmp_path / "m")
+    opened: list[str] = []
+    real_open = builtins.open
+
+    def counting_open(file, *args, **kwargs):
+        if str(file).endswith("gsp.npz"):
+            opened.append(str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", counting_open)
+    monkeypatch.setattr(io, "open", counting_open)
+    loaded = GraspStatePredictor.load(tmp_path / "m")
+    assert opened == [str(tmp_path / "m" / "gsp.npz")]
+    np.testing.assert_array_equal(loaded.readout("cup").coef_, model.readout("cup").coef_)
+    (tmp_path / "m" / "gsp.npz").unlink()
+    with pytest.raises(InputError, match="missing file") as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(tmp_path / "m" / "gsp.npz")
+
+
 def test_a_model_with_an_explicit_perm_layout_loads_in_float64(tmp_path, trials):
     """The layout is a compute choice: loading such a model with dtype float64 (or on a
     host without AVX-512) used to fail as "inconsistent reservoir arrays" of gsp.npz."""

@@ -124,8 +124,14 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
                          value=dt_name)
     layout = _esn_layout(meta_path, esn_meta, params, dt_name)
     npz_path = folder / NPZ_NAME
-    arrays = read_npz(npz_path)
-    _check_npz_checksum(meta_path, npz_path, meta)
+    if not npz_path.is_file():
+        raise InputError("missing file", file=npz_path)
+    # read once: the arrays loaded are the bytes the checksum is checked on (a save
+    # replacing gsp.npz between two reads could otherwise pair one file's arrays with the
+    # other's check)
+    npz_bytes = npz_path.read_bytes()
+    arrays = read_npz(npz_path, data=npz_bytes)
+    _check_npz_checksum(meta_path, npz_path, meta, npz_bytes)
     n = params["n_units"]
     _check_reservoir_arrays(npz_path, arrays, n)
     try:
@@ -211,14 +217,15 @@ def _esn_layout(path: Path, esn_meta: dict[str, Any], params: dict[str, Any],
     return layout
 
 
-def _check_npz_checksum(meta_path: Path, npz_path: Path, meta: dict[str, Any]) -> None:
+def _check_npz_checksum(meta_path: Path, npz_path: Path, meta: dict[str, Any],
+                        npz_bytes: bytes) -> None:
     expected = meta.get("npz_sha256")
     if expected is None:  # saved before the checksum existed
         return
     if not isinstance(expected, str):
         raise InputError("must be a hex string", file=meta_path, field="npz_sha256",
                          value=expected, has_value=True)
-    if hashlib.sha256(npz_path.read_bytes()).hexdigest() != expected:
+    if hashlib.sha256(npz_bytes).hexdigest() != expected:
         raise InputError(f"not the arrays this {JSON_NAME} was saved with (its SHA-256 "
                          f"differs from {JSON_NAME}'s npz_sha256: edited, or from another "
                          "save that stopped before writing its gsp.json); save the model "
