@@ -133,6 +133,37 @@ def test_written_files_get_ordinary_permissions(tmp_path, make_trial):
             assert stat.S_IMODE(p.stat().st_mode) == 0o777 & ~mask, p
 
 
+def test_renames_are_made_durable_by_syncing_their_folders(tmp_path, make_trial, monkeypatch):
+    """A rename is only on disk once its folder is synced: without that a power cut soon
+    after a save could bring back the old file, or no trial folder, though its data was."""
+    import os
+
+    from graspstate.data.atomic import atomic_write_text
+
+    if not Path("/proc/self/fd").is_dir():
+        pytest.skip("needs /proc to name the synced descriptors")
+    synced: list[Path] = []
+    real_fsync = os.fsync
+
+    def recording_fsync(fd):
+        synced.append(Path(os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", recording_fsync)
+    atomic_write_text(tmp_path / "note.txt", "x")
+    assert tmp_path in synced  # the folder, after the file itself
+    assert synced.index(tmp_path) > max(i for i, p in enumerate(synced)
+                                        if p.name.startswith(".note.txt."))
+    synced.clear()
+    ds = Dataset.create(tmp_path / "ds")
+    trial = make_trial()
+    ds.add_trials([trial])
+    folder = tmp_path / "ds" / trial.object
+    assert folder in synced  # the trial folder's rename into place
+    assert synced.index(folder) > max(i for i, p in enumerate(synced)
+                                      if p.name == "trial.json" or p.name.startswith(".trial"))
+
+
 def test_copied_trial_folder_is_refused_not_loaded_under_the_wrong_id(tmp_path, make_trial):
     import shutil
 

@@ -1,4 +1,8 @@
-"""Atomic file writes (temp file in the same folder, fsync, rename) and advisory locks."""
+"""Atomic file writes (temp file in the same folder, fsync, rename, fsync of the folder) and
+advisory locks.
+
+The folder's fsync makes the rename itself durable: without it a power cut shortly after a
+save can bring back the old file, or no file, though the new one was complete on disk."""
 
 from __future__ import annotations
 
@@ -32,6 +36,32 @@ def stage_dir(parent: Path, name: str) -> Path:
     return stage
 
 
+def fsync_dir(folder: str | Path) -> None:
+    """Flush ``folder``'s entries (a rename or a new name in it) to disk."""
+    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_file(path: str | Path) -> None:
+    """Flush ``path``'s contents to disk (a file written by another library, or copied)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def durable_replace(src: str | Path, dst: str | Path) -> None:
+    """``os.replace(src, dst)``, then fsync of ``dst``'s folder (and of ``src``'s, if another)."""
+    os.replace(src, dst)
+    fsync_dir(Path(dst).parent)
+    if Path(src).parent.resolve() != Path(dst).parent.resolve():
+        fsync_dir(Path(src).parent)
+
+
 def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
     """Write ``path`` through ``writer(file)``; readers see the old or the new file, never half."""
     path = Path(path)
@@ -43,7 +73,7 @@ def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
             fh.flush()
             os.fchmod(fh.fileno(), FILE_MODE)
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        durable_replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

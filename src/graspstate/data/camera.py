@@ -18,7 +18,7 @@ from pathlib import Path
 import av
 import numpy as np
 
-from graspstate.data.atomic import FILE_MODE
+from graspstate.data.atomic import FILE_MODE, durable_replace, fsync_file
 from graspstate.errors import InputError
 
 TIME_BASE = Fraction(1, 1000)
@@ -38,7 +38,8 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], times_s: Iterable[
     try:
         _encode(tmp, frames, times_s, fps=fps, crf=crf)
         os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, path)
+        fsync_file(tmp)
+        durable_replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

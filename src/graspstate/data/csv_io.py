@@ -20,7 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, stage_dir
+from graspstate.data.atomic import (
+    atomic_write_bytes,
+    atomic_write_json,
+    fsync_dir,
+    fsync_file,
+    stage_dir,
+)
 from graspstate.data.store import Dataset
 from graspstate.data.tabular import check_seconds, read_numeric_csv, read_text
 from graspstate.data.trial import (
@@ -267,8 +273,10 @@ def export_trial(trial: Trial, out: str | Path) -> Path:
         atomic_write_bytes(stage / "signals.csv", signals_csv_bytes(trial))
         if trial.camera_path is not None:
             shutil.copyfile(trial.camera_path, stage / "camera.mp4")
+            fsync_file(stage / "camera.mp4")
         atomic_write_json(stage / "trial.json", meta)
         os.rename(stage, folder)
+        fsync_dir(parent)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise

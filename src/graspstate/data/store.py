@@ -29,7 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.data.atomic import atomic_write_bytes, atomic_write_json, file_lock, stage_dir
+from graspstate.data.atomic import (
+    atomic_write_bytes,
+    atomic_write_json,
+    file_lock,
+    fsync_dir,
+    fsync_file,
+    stage_dir,
+)
 from graspstate.data.npz import read_npz
 from graspstate.data.tabular import read_text
 from graspstate.data.trial import (
@@ -229,6 +236,8 @@ class Dataset:
                         final.rmdir()
                     os.rename(stage, final)
                     placed.append(final)
+                for parent in {final.parent for _, final in staged}:
+                    fsync_dir(parent)
             except BaseException:
                 for final in placed:
                     shutil.rmtree(final, ignore_errors=True)
@@ -313,6 +322,7 @@ def _write_trial_files(folder: Path, trial: Trial, *, move_camera: bool) -> None
             shutil.move(trial.camera_path, target)
         else:
             shutil.copyfile(trial.camera_path, target)
+        fsync_file(target)
     atomic_write_json(folder / "trial.json", meta)  # last: marks the folder as a trial
 
 
