@@ -60,7 +60,8 @@ with warnings.catch_warnings():  # cmocean 4 still passes N= to ListedColormap (
 
 COMPOSITE_FORMAT = "graspstate-composite"
 COMPOSITE_FORMAT_VERSION = 1
-RENDERER_VERSION = 5  # bump when the drawing changes, so cached composites are rebuilt
+RENDERER_VERSION = 6  # bump when the drawing or encoding changes, so cached composites are rebuilt
+# (6: the MP4 names its colour encoding, see graspstate.data.camera)
 HEADER_PX = 28
 MAX_CAMERA_HEIGHT_PX = 360  # taller cameras are scaled down (keeps requests small)
 NO_CAMERA_HEIGHT_PX = 240

@@ -72,3 +72,23 @@ def test_frame_times_of_a_file_without_video_name_the_file(tmp_path):
     with pytest.raises(InputError, match="no video stream") as exc:
         read_frame_times(path)
     assert exc.value.file == str(path)
+
+
+def test_the_stream_says_how_its_colours_were_encoded(tmp_path):
+    """Untagged, a player or a VLM front end guesses the YUV matrix (often BT.709, which
+    shifts every colour of the heatmap); the stream now names what the RGB conversion did:
+    BT.601 matrix, limited range, sRGB primaries and transfer."""
+    import av
+
+    rng = np.random.default_rng(3)
+    # 16-pixel blocks of one colour each (like heatmap cells), which yuv420p keeps
+    blocks = rng.integers(0, 256, (2, 2, 3, 3), dtype=np.uint8)
+    frames = [np.kron(b, np.ones((16, 16, 1), dtype=np.uint8)) for b in blocks]
+    path = write_mp4(tmp_path / "c.mp4", frames, [0.0, 0.1])
+    with av.open(str(path)) as container:
+        cc = container.streams.video[0].codec_context
+        assert (cc.colorspace, cc.color_range, cc.color_primaries, cc.color_trc) == (
+            6, 1, 1, 13)  # AVCOL_SPC_SMPTE170M, AVCOL_RANGE_MPEG, AVCOL_PRI_BT709, sRGB
+    # the package's own decoding is what it was: close to the frames written
+    decoded = read_mp4(path)[0]
+    assert np.abs(decoded.astype(int) - np.stack(frames)).mean() < 3

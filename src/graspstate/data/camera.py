@@ -14,6 +14,7 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import av
 import numpy as np
@@ -47,6 +48,23 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], times_s: Iterable[
     return path
 
 
+# What the RGB -> yuv420p conversion (swscale's default) produces, written into the stream so
+# players and VLM front ends decode it back the same way: BT.601 matrix, limited ("MPEG")
+# range, from sRGB input (BT.709 primaries, the sRGB transfer curve). Untagged, a player
+# guesses, and many guess BT.709 for the matrix, which shifts every colour slightly.
+AVCOL_PRI_BT709 = 1
+AVCOL_TRC_IEC61966_2_1 = 13
+AVCOL_SPC_SMPTE170M = 6
+AVCOL_RANGE_MPEG = 1
+
+
+def _tag_colour(codec_context: Any) -> None:
+    codec_context.color_primaries = AVCOL_PRI_BT709
+    codec_context.color_trc = AVCOL_TRC_IEC61966_2_1
+    codec_context.colorspace = AVCOL_SPC_SMPTE170M
+    codec_context.color_range = AVCOL_RANGE_MPEG
+
+
 def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float], *,
             fps: float, crf: int) -> None:
     # faststart: the index (moov) goes first, so a browser can start playing before the end.
@@ -66,6 +84,7 @@ def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float],
                 stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
                 stream.width, stream.height = arr.shape[1], arr.shape[0]
                 stream.pix_fmt = "yuv420p"
+                _tag_colour(stream.codec_context)
                 stream.time_base = TIME_BASE
                 stream.codec_context.time_base = TIME_BASE
                 # mbtree=0: x264's macroblock-tree rate control was seen to give different
