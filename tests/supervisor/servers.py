@@ -9,7 +9,9 @@ the tests run real servers on 127.0.0.1 (port 0) in a thread and assert what arr
   As the real API, it refuses (400 ``INVALID_ARGUMENT``) a part without data: proto3 JSON
   reads ``{"text": ""}`` as an unset ``data`` oneof. An empty answer comes as a candidate
   without ``content`` (as for a ``SAFETY`` stop); ``Reply.blocked`` answers with
-  ``promptFeedback.blockReason`` and no candidate.
+  ``promptFeedback.blockReason`` and no candidate. An error reply has the API's body
+  (:func:`gemini_error`): ``RESOURCE_EXHAUSTED`` for 429, ``UNAVAILABLE`` otherwise, and,
+  with ``Reply.retry_delay``, a ``google.rpc.RetryInfo`` detail carrying that ``retryDelay``.
 - :class:`OpenAIServer`: ``POST /v1/chat/completions``; ``Reply.refusal`` answers with
   ``message.refusal`` and ``content: null`` (a structured-output refusal).
 
@@ -43,6 +45,7 @@ class Reply:
     error_message: str = "scripted error"
     blocked: str = ""       # Gemini: promptFeedback.blockReason, no candidate
     refusal: str = ""       # OpenAI: message.refusal, content null
+    retry_delay: str = ""   # Gemini error: RetryInfo.retryDelay ("37s"), none when ""
 
 
 @dataclass
@@ -170,6 +173,27 @@ class _Server:
         raise NotImplementedError
 
 
+def gemini_error(status: int, message: str = "scripted error",
+                 retry_delay: str = "") -> dict[str, Any]:
+    """A Gemini error body. A 429 is ``RESOURCE_EXHAUSTED`` with, as the real API sends for
+    a quota, a ``QuotaFailure`` detail and, when ``retry_delay`` is given, a ``RetryInfo``
+    detail with that ``retryDelay`` (a protobuf Duration in JSON: "37s", "1.5s")."""
+    err: dict[str, Any] = {"code": status, "message": message,
+                           "status": "RESOURCE_EXHAUSTED" if status == 429 else "UNAVAILABLE"}
+    details: list[dict[str, Any]] = []
+    if status == 429:
+        details.append({"@type": "type.googleapis.com/google.rpc.QuotaFailure",
+                        "violations": [{"quotaMetric": "generativelanguage.googleapis.com/"
+                                        "generate_content_free_tier_requests",
+                                        "quotaId": "GenerateRequestsPerMinutePerProjectPerModel"}]})
+    if retry_delay:
+        details.append({"@type": "type.googleapis.com/google.rpc.RetryInfo",
+                        "retryDelay": retry_delay})
+    if details:
+        err["details"] = details
+    return {"error": err}
+
+
 _PART_DATA = ("text", "inlineData", "inline_data", "fileData", "file_data", "functionCall",
               "function_call", "functionResponse", "function_response")
 
@@ -198,8 +222,7 @@ class GeminiServer(_Server):
             r = self.next_reply(req)
             time.sleep(r.delay_s)
             if r.status != 200:
-                h.send_json(r.status, {"error": {"code": r.status, "message": r.error_message,
-                                                 "status": "UNAVAILABLE"}})
+                h.send_json(r.status, gemini_error(r.status, r.error_message, r.retry_delay))
                 return
             usage = {"promptTokenCount": 1000, "candidatesTokenCount": 25,
                      "totalTokenCount": 1025}

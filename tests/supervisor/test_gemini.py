@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
 import re
 from collections.abc import Iterator
 
@@ -18,7 +19,7 @@ from graspstate.supervisor.runner import label_dataset, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites
 
-from .servers import GeminiServer, Reply
+from .servers import GeminiServer, Reply, gemini_error
 
 
 @pytest.fixture
@@ -326,3 +327,109 @@ def test_a_query_string_in_the_base_url_is_sent_with_every_request(
     plain = backend(server)
     assert b.endpoint == plain.endpoint                       # the key is not in the source
     assert cache_key(b, request(ds, k=0)) == cache_key(plain, request(ds, k=0))
+
+
+# ------------------------------------------------------------------ quota 429 (RetryInfo)
+# The SDK's HttpRetryOptions retry a 429 with their own exponential backoff and ignore the
+# RetryInfo ``retryDelay`` of a quota error; the backend waits that delay (through its
+# ``sleep``, recorded here) once the SDK has given up. ``attempts=2``: each SDK call is two
+# HTTP requests, so the SDK's retries are exercised too.
+QUOTA_LOGGER = "graspstate.supervisor.backends.gemini"
+JITTER_S = 0.01  # backend()'s retry_jitter_s
+
+
+def quota_backend(server: GeminiServer, **kw: object) -> tuple[GeminiBackend, list[float]]:
+    b = backend(server, attempts=2, **kw)
+    sleeps: list[float] = []
+    b.sleep = sleeps.append  # the quota waits, recorded instead of slept
+    return b, sleeps
+
+
+@pytest.mark.parametrize(("retry_delay", "seconds"), [("2s", 2.0), ("0.250s", 0.25)])
+def test_a_quota_429_waits_the_servers_retry_delay_then_succeeds(
+        ds: Dataset, server: GeminiServer, caplog: pytest.LogCaptureFixture,
+        retry_delay: str, seconds: float) -> None:
+    # two quota waits: each after the SDK's two attempts were both refused
+    server.script(*[Reply(status=429, retry_delay=retry_delay)] * 4)
+    b, sleeps = quota_backend(server)
+    with caplog.at_level(logging.WARNING, logger=QUOTA_LOGGER):
+        result = b.label(request(ds, k=0))
+    assert result.label is not None and result.label.t_grasp_s == 1.3
+    assert len(server.calls(":generateContent")) == 5
+    assert len(sleeps) == 2
+    assert all(seconds <= s <= seconds + JITTER_S for s in sleeps), sleeps
+    waits = [r.getMessage() for r in caplog.records if r.name == QUOTA_LOGGER]
+    assert len(waits) == 2 and all("quota" in w for w in waits), waits
+    assert "quota wait 1 of 3" in waits[0] and "quota wait 2 of 3" in waits[1]
+    assert f"waiting {sleeps[0]:.2f} s" in waits[0]
+
+
+def test_a_retry_delay_above_the_cap_is_not_waited_for(ds: Dataset,
+                                                       server: GeminiServer) -> None:
+    server.script(*[Reply(status=429, retry_delay="300s")] * 2)
+    b, sleeps = quota_backend(server)
+    with pytest.raises(BackendError, match=r"quota exceeded \(429 RESOURCE_EXHAUSTED\).* "
+                                           r"asks for 300 s, more than the 120 s"):
+        b.label(request(ds, k=0))
+    assert sleeps == []
+    assert len(server.calls(":generateContent")) == 2
+
+
+@pytest.mark.parametrize("waits", [None, 1, 0])  # None: the default, 3
+def test_a_quota_429_after_the_last_wait_is_a_backend_error_counting_the_waits(
+        ds: Dataset, server: GeminiServer, waits: int | None) -> None:
+    n = 3 if waits is None else waits
+    server.script(*[Reply(status=429, retry_delay="2s")] * (2 * (n + 1) + 2))
+    b, sleeps = quota_backend(server, **({} if waits is None else {"quota_waits": waits}))
+    with pytest.raises(BackendError, match=rf"quota exceeded \(429 RESOURCE_EXHAUSTED\).* "
+                                           rf"after {n} quota wait\(s\)"):
+        b.label(request(ds, k=0))
+    assert len(sleeps) == n
+    assert all(2.0 <= s <= 2.0 + JITTER_S for s in sleeps), sleeps
+    assert len(server.calls(":generateContent")) == 2 * (n + 1)
+
+
+@pytest.mark.parametrize("retry_delay", ["", "soon", "37", "-2s"])
+def test_a_429_without_a_valid_retry_delay_fails_as_before(
+        ds: Dataset, server: GeminiServer, retry_delay: str) -> None:
+    server.script(*[Reply(status=429, retry_delay=retry_delay)] * 2)
+    b, sleeps = quota_backend(server)
+    with pytest.raises(BackendError, match=r"^Gemini API error 429: scripted error$"):
+        b.label(request(ds, k=0))
+    assert sleeps == []
+    assert len(server.calls(":generateContent")) == 2
+
+
+class _FilesQuotaServer(GeminiServer):
+    """The Files API answers its first ``n`` requests to ``step`` ("start": the resumable
+    upload's start, "get": the state poll) with a quota 429 asking for 2 s."""
+
+    def __init__(self, step: str, n: int) -> None:
+        super().__init__()
+        self.step, self.left = step, n
+
+    def handle(self, h: object, req: object) -> None:
+        path: str = req.path  # type: ignore[attr-defined]
+        hit = (path.startswith("/v1beta/files/") if self.step == "get" else
+               path == "/upload/v1beta/files"
+               and req.headers.get("x-goog-upload-command") == "start")  # type: ignore[attr-defined]
+        if hit and self.left > 0:
+            self.left -= 1
+            h.send_json(429, gemini_error(429, "files quota", "2s"))  # type: ignore[attr-defined]
+            return
+        super().handle(h, req)
+
+
+@pytest.mark.parametrize("step", ["start", "get"])
+def test_a_quota_429_on_the_files_api_is_waited_for_too(ds: Dataset, step: str) -> None:
+    with _FilesQuotaServer(step, 2) as s:
+        b, sleeps = quota_backend(s, upload="files")
+        assert b.label(request(ds, k=0)).label is not None
+        assert len(sleeps) == 1 and 2.0 <= sleeps[0] <= 2.0 + JITTER_S
+        assert len(s.calls(":generateContent")) == 1
+    with _FilesQuotaServer(step, 100) as s:
+        b, sleeps = quota_backend(s, upload="files", quota_waits=1)
+        with pytest.raises(BackendError, match=r"quota exceeded .* on the Files API .* "
+                                               r"after 1 quota wait\(s\)"):
+            b.label(request(ds, k=0))
+        assert len(sleeps) == 1 and not s.calls(":generateContent")

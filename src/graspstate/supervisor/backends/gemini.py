@@ -11,7 +11,17 @@ API's filters (``promptFeedback.blockReason``) is the reply's ``refusal``. Gener
 default 1.0 Google recommends keeping, 0 for earlier ones; ``temperature=`` overrides),
 ``response_mime_type="application/json"`` and ``response_json_schema``
 (the label schema). Transport retries (408, 429, 5xx, timeouts) are the SDK's
-``HttpRetryOptions``; what survives them becomes :class:`BackendError`, as do upload
+``HttpRetryOptions`` (tenacity, exponential backoff with jitter: ``initial_delay_s``,
+doubling, at most 60 s, ``attempts`` in all), which ignores the server's advice on when to
+come back. A 429 that survives them and carries a ``google.rpc.RetryInfo`` detail (a quota:
+``RESOURCE_EXHAUSTED`` with ``retryDelay``, e.g. ``"37s"``, often longer than the SDK's
+whole backoff for a per-minute quota) is retried after waiting that delay plus up to
+``retry_jitter_s``, at most ``quota_waits`` times per API call (generation, file upload,
+file poll) and only for a delay up to ``max_quota_wait_s`` (:data:`MAX_QUOTA_WAIT_S`); each
+wait is logged (warning, ``graspstate.supervisor.backends.gemini``). A longer delay, or a
+429 still there after the last wait, is a :class:`BackendError` saying it is a quota error
+(the delay asked, the waits made). Anything else that survives the SDK's retries (a 429
+without a valid ``retryDelay`` included) becomes :class:`BackendError`, as do upload
 failures. A ``base_url`` other than Google's (``--base-url`` or ``GOOGLE_GEMINI_BASE_URL``,
 normalised as the OpenAI backend's) is the backend's ``endpoint``: in the cache key and in the
 source ``supervisor:gemini:<model>@<base_url>``; so is an ``api_version`` other than the
@@ -20,12 +30,17 @@ default in the cache key.
 
 from __future__ import annotations
 
+import functools
+import logging
 import math
 import os
+import re
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
+import numpy as np
 from google import genai
 from google.genai import errors as genai_errors
 from google.genai import types
@@ -46,6 +61,17 @@ RETRY_STATUS_CODES = (408, 429, 500, 502, 503, 504)
 # The API refuses a part without data, and {"text": ""} is one (proto3 reads "" as unset):
 # a rejected empty answer is replayed as this text.
 EMPTY_ANSWER = "(no answer)"
+#: the longest RetryInfo ``retryDelay`` waited for (seconds): a longer one (a daily quota)
+#: fails the call at once rather than stalling the run
+MAX_QUOTA_WAIT_S = 120.0
+#: quota waits per API call by default (0: none, a quota 429 fails at once)
+QUOTA_WAITS = 3
+RETRY_INFO_TYPE = "type.googleapis.com/google.rpc.RetryInfo"
+# protobuf Duration in JSON: decimal seconds with an "s" suffix ("37s", "1.5s", "0.250s")
+_DURATION = re.compile(r"(\d+(?:\.\d+)?)s")
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 def default_temperature(model: str) -> float | None:
@@ -56,6 +82,23 @@ def default_temperature(model: str) -> float | None:
     return None if name.startswith("gemini-3") else 0.0
 
 
+def retry_delay_s(exc: genai_errors.APIError) -> float | None:
+    """The ``retryDelay`` of the ``google.rpc.RetryInfo`` detail in the error's body, in
+    seconds; None when there is none or it is not a protobuf Duration ("37s", "1.5s")."""
+    body = exc.details
+    if isinstance(body, dict) and isinstance(body.get("error"), dict):
+        body = body["error"]
+    details = body.get("details") if isinstance(body, dict) else None
+    if not isinstance(details, list):
+        return None
+    for d in details:
+        if isinstance(d, dict) and d.get("@type") == RETRY_INFO_TYPE:
+            m = _DURATION.fullmatch(str(d.get("retryDelay", "")).strip())
+            if m is not None:
+                return float(m.group(1))
+    return None
+
+
 def inline_size(n_bytes: int) -> int:
     """Bytes a file of ``n_bytes`` takes in the request body (base64, padded)."""
     return 4 * -(-n_bytes // 3)
@@ -64,7 +107,10 @@ def inline_size(n_bytes: int) -> int:
 class GeminiBackend(Backend):
     """``upload`` is "auto" (inline unless the videos, base64-encoded, exceed
     ``INLINE_LIMIT_BYTES``),
-    "inline" or "files". ``timeout_s`` is per HTTP request; ``attempts`` counts the first."""
+    "inline" or "files". ``timeout_s`` is per HTTP request; ``attempts`` counts the first.
+    ``quota_waits`` bounds the waits for a quota 429's ``retryDelay`` per API call (0: none),
+    ``max_quota_wait_s`` the delay waited for; ``sleep`` does those waits (tests pass a
+    recorder)."""
 
     name = "gemini"
 
@@ -74,12 +120,16 @@ class GeminiBackend(Backend):
                  initial_delay_s: float = 1.0, retry_jitter_s: float = 1.0,
                  max_output_tokens: int | None = None,
                  file_poll_s: float = 2.0, file_wait_s: float = 600.0,
-                 temperature: float | None = None) -> None:
+                 temperature: float | None = None, quota_waits: int = QUOTA_WAITS,
+                 max_quota_wait_s: float = MAX_QUOTA_WAIT_S,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         if upload not in ("auto", "inline", "files"):
             raise ValueError(f"upload must be auto, inline or files, not {upload!r}")
         if temperature is not None and not (math.isfinite(temperature)
                                             and 0.0 <= temperature <= 2.0):
             raise ValueError(f"temperature must be in [0, 2], not {temperature!r}")
+        if quota_waits < 0:
+            raise ValueError(f"quota_waits must be >= 0, not {quota_waits!r}")
         key = api_key or os.environ.get("GEMINI_API_KEY")
         if not key:
             raise BackendError("no Gemini API key: set GEMINI_API_KEY or pass --api-key")
@@ -97,6 +147,12 @@ class GeminiBackend(Backend):
         self.max_output_tokens = max_output_tokens
         self.file_poll_s = file_poll_s
         self.file_wait_s = file_wait_s
+        self.quota_waits = quota_waits
+        self.max_quota_wait_s = max_quota_wait_s
+        self.retry_jitter_s = retry_jitter_s
+        self.sleep = sleep
+        # jitter only: spreads concurrent workers' retries, nothing to reproduce
+        self._jitter_rng = np.random.default_rng()
         retry = types.HttpRetryOptions(attempts=attempts, initial_delay=initial_delay_s,
                                        max_delay=60.0, jitter=retry_jitter_s,
                                        http_status_codes=list(RETRY_STATUS_CODES))
@@ -115,6 +171,37 @@ class GeminiBackend(Backend):
             out["api_version"] = self.api_version
         return out
 
+    # -------------------------------------------------------------- quota
+    def _call(self, what: str, call: Callable[[], T]) -> T:
+        """``call()`` (one SDK call, with the SDK's own retries), again after each quota 429
+        that carries a RetryInfo ``retryDelay``: wait it (plus up to ``retry_jitter_s``) at
+        most ``quota_waits`` times, each logged. Other errors, a 429 without a valid
+        ``retryDelay`` included, propagate unchanged; a quota 429 that cannot or may no
+        longer be waited for is a :class:`BackendError`."""
+        waits = 0
+        while True:
+            try:
+                return call()
+            except genai_errors.APIError as exc:
+                delay = retry_delay_s(exc) if exc.code == 429 else None
+                if delay is None:
+                    raise
+                status = f" {exc.status}" if exc.status else ""
+                quota = f"Gemini quota exceeded ({exc.code}{status}) on {what}"
+                if waits >= self.quota_waits:
+                    raise BackendError(f"{quota} after {waits} quota wait(s) (the quota asks "
+                                       f"for another {delay:g} s): {exc.message}") from exc
+                if delay > self.max_quota_wait_s:
+                    raise BackendError(f"{quota}: the quota asks for {delay:g} s, more than "
+                                       f"the {self.max_quota_wait_s:g} s this backend waits "
+                                       f"(after {waits} quota wait(s)): {exc.message}"
+                                       ) from exc
+                waits += 1
+                wait = delay + float(self._jitter_rng.uniform(0.0, max(self.retry_jitter_s, 0.0)))
+                log.warning("%s: waiting %.2f s as the quota asks (quota wait %d of %d)",
+                            quota, wait, waits, self.quota_waits)
+                self.sleep(wait)
+
     # ------------------------------------------------------------- videos
     def _use_files(self, request: LabelRequest) -> bool:
         if self.upload != "auto":
@@ -130,8 +217,10 @@ class GeminiBackend(Backend):
             if done is not None:
                 return done
             try:
-                f = self.client.files.upload(
-                    file=video.path, config=types.UploadFileConfig(mime_type="video/mp4"))
+                f = self._call(f"the Files API upload of {video.path.name}",
+                               lambda: self.client.files.upload(
+                                   file=video.path,
+                                   config=types.UploadFileConfig(mime_type="video/mp4")))
             except (ValueError, KeyError) as exc:  # the SDK's own upload-protocol errors
                 raise BackendError(f"Files API upload of {video.path.name} failed: {exc}"
                                    ) from exc
@@ -145,7 +234,8 @@ class GeminiBackend(Backend):
                     raise BackendError(f"{video.path.name} not ACTIVE after "
                                        f"{self.file_wait_s} s")
                 time.sleep(self.file_poll_s)
-                f = self.client.files.get(name=f.name or "")
+                f = self._call(f"the Files API state of {video.path.name}",
+                               functools.partial(self.client.files.get, name=f.name or ""))
             self._files[video.sha256] = f
             return f
 
@@ -178,8 +268,9 @@ class GeminiBackend(Backend):
             temperature=self.temperature, response_mime_type="application/json",
             response_json_schema=LABEL_JSON_SCHEMA, max_output_tokens=self.max_output_tokens)
         try:
-            resp = self.client.models.generate_content(
-                model=self.model, contents=self.contents(request), config=config)
+            contents = self.contents(request)
+            resp = self._call("generateContent", lambda: self.client.models.generate_content(
+                model=self.model, contents=contents, config=config))
         except genai_errors.APIError as exc:
             raise BackendError(f"Gemini API error {exc.code}: {exc.message}") from exc
         except OSError as exc:
