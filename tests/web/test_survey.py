@@ -1,6 +1,7 @@
 """The survey app against a real uvicorn server on 127.0.0.1, driven over HTTP."""
 
 import contextlib
+import html
 import json
 import re
 import socket
@@ -204,7 +205,7 @@ def test_a_database_from_before_unique_names_is_upgraded_in_place(tmp_path):
     for name in ("alice", "ALICE", " Alice "):
         with pytest.raises(AlreadySubmitted, match="alice"):
             record_submission(engine, name, {("cup", "t1"): 2}, {("cup", "t1")})
-    assert record_submission(engine, "bob", {("cup", "t1"): 2}, {("cup", "t1")}) == 2
+    assert record_submission(engine, "bob", {("cup", "t1"): 2}, {("cup", "t1")}) == (2, False)
     results = survey_results(open_db(old, create=False))
     assert (results["participants"], results["repeat_submissions"]) == (2, 0)
     doubled = _schema_1_db(tmp_path / "doubled.sqlite", ["alice", "bob", "Bob "])
@@ -229,7 +230,7 @@ def test_schema_2_names_are_matched_case_insensitively_after_the_upgrade(tmp_pat
     assert "ix_participant_name_key" in _indexes(tmp_path / "new.sqlite")
     record_submission(fresh, "Straße", {("cup", "t1"): 1}, {("cup", "t1")})
     with pytest.raises(AlreadySubmitted):  # case folding, not just lower-casing
-        record_submission(fresh, "STRASSE", {("cup", "t1"): 1}, {("cup", "t1")})
+        record_submission(fresh, "STRASSE", {("cup", "t1"): 2}, {("cup", "t1")})
     with pytest.raises(InputError, match="at most 200"):
         record_submission(fresh, "x" * 201, {("cup", "t1"): 1}, {("cup", "t1")})
 
@@ -367,28 +368,36 @@ def test_the_survey_on_postgresql(dataset, postgres_url, capsys):
         with _serving(create_app(dataset.root, url)) as server:
             codes: list[int] = []
 
-            def submit(name: str) -> None:
+            again: list[bool] = []
+
+            def submit(name: str, state: int) -> None:
+                answers = {**dict.fromkeys(KEYS, 1), KEYS[0]: state}
                 try:
-                    _post(server + "/api/submit", {"participant": name,
-                                                   "answers": dict.fromkeys(KEYS, 1)})
+                    again.append(_post(server + "/api/submit", {
+                        "participant": name, "answers": answers})["already_recorded"])
                     codes.append(200)
                 except urllib.error.HTTPError as exc:
                     codes.append(exc.code)
 
-            threads = [threading.Thread(target=submit, args=(name,))
-                       for name in [f"p{i}" for i in range(6)] + ["Sam"] * 6]
+            # six people; "Sam" six times with three different answers (one of them stored);
+            # "Ann" four times with the same answers, as a page retrying
+            threads = [threading.Thread(target=submit, args=args) for args in
+                       [(f"p{i}", 1) for i in range(6)] + [("Sam", i % 3) for i in range(6)]
+                       + [("Ann", 2)] * 4]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
-            assert sorted(codes) == [200] * 7 + [409] * 5
+            # Sam: the two with the stored answers get 200, the four others 409
+            assert sorted(codes) == [200] * (6 + 2 + 4) + [409] * 4, codes
+            assert again.count(False) == 8  # stored once per name, the rest already recorded
             with pytest.raises(urllib.error.HTTPError) as exc:
                 _post(server + "/api/submit", {"participant": "eve\x00",
                                                "answers": dict.fromkeys(KEYS, 1)})
             assert exc.value.code == 422
             results = _results(server)
-        assert results["participants"] == 7
-        assert {t["responses"] for t in results["trials"]} == {7}
+        assert results["participants"] == 8 and results["submissions"] == 8
+        assert {t["responses"] for t in results["trials"]} == {8}
         assert main(["survey", "report", "--db", url, "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["trials"] == results["trials"]
         wrong = url.replace(f":{password}@", ":wrong-password@")
@@ -412,25 +421,108 @@ def test_a_state_that_is_not_a_json_integer_is_refused(server, state):
 
 
 _NODE_HARNESS = r"""
+// The page's script in a small fake DOM: its inputs (from the served HTML), the status line,
+// the Submit button, localStorage (or none: access throws, as in a browser that blocks it),
+// and fetch answering from a queue: a canned reply, a network error, or the real server
+// (optionally losing its reply after the server handled the request).
 const script = require('fs').readFileSync(0, 'utf8');
-const [status, payload] = JSON.parse(process.argv[1]);
-const done = {textContent: ''}; const button = {disabled: false}; let handler;
-let reset = false;
-const form = {querySelector: () => button, reset: () => { reset = true; }};
-global.document = {getElementById: (id) => id === 'f'
-  ? {addEventListener: (_, h) => { handler = h; }} : done};
-global.FormData = class { entries() { return [['participant', 'alice'], ['a/b', '1']]; }
-                          get() { return 'alice'; } };
-global.fetch = async () => ({ok: status < 300, status, statusText: 'status ' + status,
-  json: async () => payload, text: async () => JSON.stringify(payload)});
-eval(script);
-handler({preventDefault() {}, target: form}).then(() => {
-  console.log(JSON.stringify({text: done.textContent, disabled: button.disabled, reset}));
-});
+const cfg = JSON.parse(process.argv[1]);
+const realFetch = globalThis.fetch;
+const listeners = {};
+const done = {textContent: ''}; const button = {disabled: false}; let resets = 0;
+const inputs = cfg.inputs.map((i) => ({...i, value: i.type === 'radio' ? i.value : '',
+                                       checked: false}));
+const form = {
+  addEventListener: (type, h) => { (listeners[type] = listeners[type] || []).push(h); },
+  querySelector: (sel) => (sel === 'button[type=submit]' ? button : null),
+  querySelectorAll: (sel) => (sel === 'input' ? inputs.slice() : []),
+  reset: () => {
+    resets += 1;
+    for (const i of inputs) { if (i.type === 'radio') i.checked = false; else i.value = ''; }
+  },
+};
+const fresh = {addEventListener: (type, h) => {
+  (listeners['fresh-' + type] = listeners['fresh-' + type] || []).push(h); }};
+global.document = {getElementById: (id) => ({f: form, done, fresh})[id] || null};
+const store = cfg.storage === null ? null : new Map(Object.entries(cfg.storage));
+const storage = store && {getItem: (k) => (store.has(k) ? store.get(k) : null),
+                          setItem: (k, v) => { store.set(k, String(v)); },
+                          removeItem: (k) => { store.delete(k); }};
+global.window = globalThis;
+Object.defineProperty(globalThis, 'localStorage', {configurable: true, get() {
+  if (!storage) throw new Error('SecurityError: the operation is insecure');
+  return storage;
+}});
+global.FormData = class {
+  constructor() {
+    this.items = inputs.filter((i) => i.type !== 'radio' || i.checked)
+      .map((i) => [i.name, i.value]);
+  }
+  entries() { return this.items[Symbol.iterator](); }
+  get(name) { const hit = this.items.find(([k]) => k === name); return hit ? hit[1] : null; }
+};
+const sent = []; const replies = cfg.replies.slice();
+global.fetch = async (url, opts) => {
+  sent.push(JSON.parse(opts.body));
+  const reply = replies.shift();
+  if (reply.error) throw new TypeError(reply.error);
+  if (reply.server) {
+    const real = await realFetch(cfg.base + url, opts);
+    if (reply.lose) { await real.text(); throw new TypeError('Failed to fetch'); }
+    return real;
+  }
+  return {ok: reply.status < 300, status: reply.status, statusText: 'status ' + reply.status,
+          json: async () => reply.payload};
+};
+function snapshot() {
+  const answers = {}; let participant = null;
+  for (const i of inputs) {
+    if (i.type === 'radio') { if (i.checked) answers[i.name] = i.value; }
+    else if (i.name === 'participant') participant = i.value;
+  }
+  return {text: done.textContent, disabled: button.disabled, resets, participant, answers,
+          storage: store && Object.fromEntries(store), sent: sent.slice()};
+}
+(async () => {
+  eval(script);
+  const shots = [snapshot()];
+  for (const step of cfg.steps) {
+    if (step === 'submit') {
+      for (const h of listeners.submit || []) await h({preventDefault() {}, target: form});
+    } else if (step === 'fresh') {  // the "New participant" button
+      for (const h of listeners['fresh-click'] || []) h({type: 'click'});
+    } else {  // the participant types a name or picks a rating: input, then change, bubble
+      const [name, value] = step;
+      const target = inputs.find((i) => i.name === name
+                                 && (i.type !== 'radio' || i.value === String(value)));
+      if (target.type === 'radio') {
+        for (const i of inputs) if (i.name === name) i.checked = false;
+        target.checked = true;
+      } else target.value = value;
+      for (const type of ['input', 'change'])
+        for (const h of listeners[type] || []) h({type, target});
+    }
+    shots.push(snapshot());
+  }
+  console.log(JSON.stringify(shots));
+})();
 """
 
 
-def _page_script_outcome(page: str, status: int, payload) -> dict:
+def _page_inputs(page: str) -> list[dict]:
+    inputs = []
+    for attrs in re.findall(r"<input ([^>]*)>", page):
+        attr = dict(re.findall(r'([\w-]+)="([^"]*)"', attrs))
+        inputs.append({"name": html.unescape(attr["name"]), "type": attr.get("type", "text"),
+                       "value": html.unescape(attr.get("value", ""))})
+    return inputs
+
+
+def _run_page(page: str, steps=(), replies=(), *, storage: dict | None = None,
+              no_storage: bool = False, base: str | None = None) -> list[dict]:
+    """Run the page's script through ``steps`` (``(input name, value)``, ``"submit"`` or
+    ``"fresh"``, the New participant button),
+    fetch answering from ``replies``; the state after loading and after each step."""
     import shutil
     import subprocess
 
@@ -438,9 +530,22 @@ def _page_script_outcome(page: str, status: int, payload) -> dict:
     if node is None:
         pytest.skip("node is not installed")
     script = page.split("<script>", 1)[1].split("</script>", 1)[0]
-    run = subprocess.run([node, "-e", _NODE_HARNESS, json.dumps([status, payload])],
-                         input=script, capture_output=True, text=True, timeout=30, check=True)
+    cfg = {"inputs": _page_inputs(page), "steps": list(steps), "replies": list(replies),
+           "storage": None if no_storage else dict(storage or {}), "base": base}
+    run = subprocess.run([node, "-e", _NODE_HARNESS, json.dumps(cfg)], input=script,
+                         capture_output=True, text=True, timeout=30, check=True)
     return json.loads(run.stdout)
+
+
+def _filled(answers: dict[str, int], name: str = "alice") -> list:
+    return [("participant", name), *((key, state) for key, state in answers.items())]
+
+
+def _page_script_outcome(page: str, status: int, payload) -> dict:
+    """Fill the whole form, submit, the server answering ``status`` with ``payload``."""
+    last = _run_page(page, [*_filled(dict.fromkeys(KEYS, 1)), "submit"],
+                     [{"status": status, "payload": payload}])[-1]
+    return {"text": last["text"], "disabled": last["disabled"], "reset": last["resets"] > 0}
 
 
 @pytest.mark.parametrize(("status", "payload", "shown"), [
@@ -647,3 +752,335 @@ def test_ratings_csv_has_one_row_per_counted_answer_and_matches_the_report(tmp_p
     assert report["ratings_csv"] == str(out_csv)
     assert main(["survey", "report", "--db", str(db), "--ratings-csv", str(tmp_path)]) == 2
     assert "--ratings-csv: is a folder" in capsys.readouterr().err
+
+
+# --- a reply lost on the way back, look-alike names, a reload mid-survey --------------------
+
+def _page(url: str) -> str:
+    with urllib.request.urlopen(url + "/", timeout=5) as resp:
+        return resp.read().decode()
+
+
+def test_sending_the_stored_answers_again_is_a_success_and_stores_nothing(server):
+    # the page's retry after its first reply was lost on the network: was a 409 telling the
+    # participant "not saved" although their answers were stored
+    answers = {**dict.fromkeys(KEYS, 1), KEYS[1]: 0, KEYS[3]: 2}
+    first = _post(server + "/api/submit", {"participant": "Alice", "answers": answers})
+    assert first == {"participant_id": 1, "answers": 4, "already_recorded": False}
+    for name in ("Alice", " alice ", "ＡＬＩＣＥ"):
+        again = _post(server + "/api/submit", {"participant": name, "answers": answers})
+        assert again == {**first, "already_recorded": True}, name
+    for other in ({**answers, KEYS[0]: 2}, dict.fromkeys(KEYS, 1)):  # other answers: refused
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            _post(server + "/api/submit", {"participant": "alice", "answers": other})
+        assert exc.value.code == 409 and "already submitted (as 'Alice')" in \
+            exc.value.read().decode()
+    results = _results(server)
+    assert (results["participants"], results["submissions"]) == (1, 1)
+    assert {t["responses"] for t in results["trials"]} == {1}
+
+
+def test_a_retry_needs_the_same_trials_and_ratings_as_the_one_stored_submission(tmp_path):
+    t1, t2 = ("cup", "t1"), ("cup", "t2")
+    engine = open_db(tmp_path / "s.sqlite")
+    first = record_submission(engine, "ann", {t1: 1, t2: 0}, {t1, t2})
+    again = record_submission(engine, "Ann", {t2: 0, t1: 1}, {t1, t2})  # was AlreadySubmitted
+    assert (first, again) == ((1, False), (1, True))
+    with pytest.raises(AlreadySubmitted, match="other answers"):
+        record_submission(engine, "ann", {t1: 1, t2: 1}, {t1, t2})
+    with pytest.raises(AlreadySubmitted):  # the stored submission answered more trials
+        record_submission(engine, "ann", {t1: 1}, {t1})
+    assert survey_results(engine)["submissions"] == 1
+    # an older graspstate's submissions: a partial one, or several under one name, are never
+    # "these answers" (its repeats are merged in the report, but not a retry of this page)
+    old = open_db(_old_db(tmp_path / "old.sqlite", [
+        ("bo", "2025-01-01 10:00:00", {"cup/t1": 1}),
+        ("cy", "2025-01-01 10:00:00", {"cup/t1": 1, "cup/t2": 0}),
+        ("Cy", "2025-01-01 10:05:00", {"cup/t1": 1, "cup/t2": 0})]))
+    for name in ("bo", "cy"):
+        with pytest.raises(AlreadySubmitted):
+            record_submission(old, name, {t1: 1, t2: 0}, {t1, t2})
+    assert record_submission(old, "bo", {t1: 1}, {t1}) == (1, True)
+    assert survey_results(old)["submissions"] == 3
+
+
+def test_the_same_answers_sent_at_once_several_times_are_stored_once(server):
+    # a double click or a browser retrying while the first request is still being handled
+    replies: list[dict] = []
+    codes: list[int] = []
+
+    def submit() -> None:
+        try:
+            replies.append(_post(server + "/api/submit", {"participant": "dan",
+                                                          "answers": dict.fromkeys(KEYS, 2)}))
+        except urllib.error.HTTPError as exc:
+            codes.append(exc.code)
+
+    threads = [threading.Thread(target=submit) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert codes == [] and len(replies) == 6  # was five 409s
+    assert sorted(r["already_recorded"] for r in replies) == [False] + [True] * 5
+    assert {r["participant_id"] for r in replies} == {1}
+    assert _results(server)["submissions"] == 1
+
+
+def test_the_page_tells_that_a_submission_without_reply_may_be_saved_and_is_safe_to_retry(
+        server):
+    page = _page(server)
+    shots = _run_page(page, [*_filled(dict.fromkeys(KEYS, 1)), "submit"],
+                      [{"error": "Failed to fetch"}])
+    last = shots[-1]
+    # was "Could not reach the survey server; please try again."
+    assert "may or may not have been saved" in last["text"] and "safe" in last["text"]
+    assert last["disabled"] is False and last["resets"] == 0
+    assert last["answers"] == {k: "1" for k in KEYS} and last["participant"] == "alice"
+
+
+def test_a_reply_lost_after_saving_then_a_retry_thanks_the_participant(server):
+    page = _page(server)
+    shots = _run_page(page, [*_filled(dict.fromkeys(KEYS, 0), "Erin"), "submit", "submit"],
+                      [{"server": True, "lose": True}, {"server": True}], base=server)
+    lost, retried = shots[-2], shots[-1]
+    assert "may or may not have been saved" in lost["text"] and lost["disabled"] is False
+    assert lost["sent"][0] == {"participant": "Erin", "answers": dict.fromkeys(KEYS, 0)}
+    assert retried["sent"][1] == lost["sent"][0]
+    # was "Not saved: participant='Erin': has already submitted ..."
+    assert retried["text"].startswith("Thank you! Your answers had already been saved.")
+    assert retried["disabled"] is True and retried["resets"] == 1 and retried["storage"] == {}
+    results = _results(server)
+    assert (results["participants"], results["submissions"]) == (1, 1)
+
+
+def test_look_alike_spellings_of_a_name_are_one_participant():
+    from graspstate.web.survey_store import name_key
+
+    for a, b in (("Ａｌｉｃｅ", "Alice"), ("ﬁona", "fiona"), ("Alice  Smith", "alice smith"),
+                 ("Alice\u00a0Smith", "Alice Smith"), ("Ａｌｉｃｅ\u3000Ｓｍｉｔｈ", "alice smith"),
+                 (" Straße ", "STRASSE"), ("Zoë", "Zoe\u0308"), ("Ⅻ", "xii")):
+        assert name_key(a) == name_key(b), (a, b)
+    for a, b in (("Alice", "Alicia"), ("Alice Smith", "AliceSmith"), ("Zoë", "Zoe")):
+        assert name_key(a) != name_key(b), (a, b)
+
+
+def test_a_look_alike_name_cannot_submit_twice(server):
+    for first, second in (("Ａｌｉｃｅ", "Alice"), ("ﬁona", "fiona"),
+                          ("Bea  Smith", "bea smith")):
+        _post(server + "/api/submit", {"participant": first, "answers": dict.fromkeys(KEYS, 1)})
+        with pytest.raises(urllib.error.HTTPError) as exc:  # was stored as a second person
+            _post(server + "/api/submit", {"participant": second,
+                                           "answers": dict.fromkeys(KEYS, 0)})
+        assert exc.value.code == 409 and repr(first) in exc.value.read().decode()
+    assert _results(server)["participants"] == 3
+
+
+def test_a_name_whose_normalised_key_overflows_its_column_is_refused(tmp_path):
+    engine = open_db(tmp_path / "s.sqlite")
+    with pytest.raises(InputError, match="too long once normalised"):  # 40 letters, 720 keyed
+        record_submission(engine, "\ufdfa" * 40, {("cup", "t1"): 1}, {("cup", "t1")})
+    assert survey_results(engine)["submissions"] == 0
+
+
+def _schema_3_db(path, submissions):
+    """A database of the previous graspstate: ``name_key`` as it computed it (stripped and
+    case folded only) under the unique index ``ix_participant_name_key``."""
+    _old_db(path, submissions)
+    con = sqlite3.connect(path)
+    with con:
+        con.execute("ALTER TABLE participant ADD COLUMN name_key VARCHAR(600)")
+        for pid, name in con.execute("SELECT id, name FROM participant").fetchall():
+            con.execute("UPDATE participant SET name_key = ? WHERE id = ?",
+                        (name.strip().casefold(), pid))
+        con.execute("CREATE UNIQUE INDEX ix_participant_name_key ON participant (name_key)")
+    con.close()
+    return path
+
+
+def _keys(path):
+    con = sqlite3.connect(path)
+    try:
+        return dict(con.execute("SELECT name, name_key FROM participant").fetchall())
+    finally:
+        con.close()
+
+
+def test_a_database_of_the_previous_version_gets_its_name_keys_recomputed(tmp_path):
+    db = _schema_3_db(tmp_path / "v3.sqlite", [
+        ("Ａｌｉｃｅ", "2025-01-01 10:00:00", {"cup/t1": 1}),
+        ("ﬁona", "2025-01-01 10:01:00", {"cup/t1": 0}),
+        ("bob", "2025-01-01 10:02:00", {"cup/t1": 2})])
+    engine = open_db(db)
+    assert _keys(db) == {"Ａｌｉｃｅ": "alice", "ﬁona": "fiona", "bob": "bob"}
+    assert "ix_participant_name_key" in _indexes(db)  # kept: the new keys are still unique
+    for name, shown in (("alice", "'Ａｌｉｃｅ'"), ("FIONA", "'ﬁona'")):
+        with pytest.raises(AlreadySubmitted, match=shown):  # were accepted as new people
+            record_submission(engine, name, {("cup", "t1"): 2}, {("cup", "t1")})
+    assert record_submission(engine, "fiona", {("cup", "t1"): 0}, {("cup", "t1")}) == (2, True)
+    assert record_submission(engine, "Ｃａｒｏｌ", {("cup", "t1"): 1},
+                             {("cup", "t1")}).already_recorded is False
+    before = db.read_bytes()
+    open_db(db)  # once recomputed, opening again rewrites nothing
+    assert db.read_bytes() == before
+    assert survey_results(open_db(db, create=False))["participants"] == 4
+
+
+def test_previous_version_submissions_that_now_share_a_key_open_and_count_once(tmp_path,
+                                                                               capsys):
+    # the previous rule told "Alice" and "Ａｌｉｃｅ" apart: both submitted
+    db = _schema_3_db(tmp_path / "v3.sqlite", [
+        ("Alice", "2025-01-01 10:00:00", {"cup/t1": 0, "cup/t2": 1}),
+        ("Ａｌｉｃｅ", "2025-01-01 10:05:00", {"cup/t1": 1, "cup/t2": 1}),
+        ("bob", "2025-01-01 10:09:00", {"cup/t1": 2, "cup/t2": 2})])
+    before = db.read_bytes()
+    assert main(["survey", "report", "--db", str(db), "--json"]) == 0  # read only, new rule
+    report = json.loads(capsys.readouterr().out)
+    assert db.read_bytes() == before
+    assert report["participants"] == 2 and report["submissions"] == 3  # were 3 participants
+    assert (report["repeat_submissions"], report["repeat_names"]) == (1, ["Ａｌｉｃｅ"])
+    assert report["trials"][0]["counts"] == {"sliding": 0, "appropriate": 1, "excessive": 1}
+    engine = open_db(db)  # the keys now coincide: opens, without the unique index
+    assert set(_keys(db).values()) == {"alice", "bob"}
+    assert "ix_participant_name_key" not in _indexes(db)
+    for name in ("alice", "ａｌｉｃｅ"):
+        with pytest.raises(AlreadySubmitted):
+            record_submission(engine, name, {("cup", "t1"): 1, ("cup", "t2"): 1},
+                              {("cup", "t1"), ("cup", "t2")})
+    assert survey_results(engine) == report
+
+
+def _draft_key(page: str) -> str:
+    match = re.search(r'const DRAFT_KEY = "(graspstate-survey-draft:[0-9a-f]+)";', page)
+    assert match, "the page names no localStorage key for its drafts"
+    return match.group(1)
+
+
+def test_the_page_keeps_unsent_answers_across_a_reload_and_forgets_them_once_saved(server):
+    page = _page(server)
+    shots = _run_page(page, [("participant", "Gus"), (KEYS[0], 0), (KEYS[2], 2), (KEYS[2], 1)])
+    assert len(shots[-1]["storage"]) == 1, "nothing kept in localStorage"  # was nothing
+    key = _draft_key(page)
+    saved = json.loads(shots[-1]["storage"][key])
+    assert saved == {"participant": "Gus", "answers": {KEYS[0]: "0", KEYS[2]: "1"}}
+    assert json.loads(shots[1]["storage"][key]) == {"participant": "Gus", "answers": {}}
+    # the reload: another page (its own trial order), the same survey, the same key
+    again = _page(server)
+    assert _draft_key(again) == key and again != page
+    rest = [(KEYS[1], 2), (KEYS[3], 0), "submit"]
+    shots = _run_page(again, rest, [{"server": True}], storage=shots[-1]["storage"],
+                      base=server)
+    loaded = shots[0]
+    assert loaded["participant"] == "Gus" and loaded["answers"] == {KEYS[0]: "0",
+                                                                    KEYS[2]: "1"}
+    assert "filled in again" in loaded["text"]
+    assert json.loads(shots[2]["storage"][key])["answers"] == {
+        KEYS[0]: "0", KEYS[1]: "2", KEYS[2]: "1", KEYS[3]: "0"}
+    done = shots[-1]
+    assert done["sent"] == [{"participant": "Gus", "answers": {
+        KEYS[0]: 0, KEYS[1]: 2, KEYS[2]: 1, KEYS[3]: 0}}]
+    assert done["text"].startswith("Thank you! Your answers are saved.")
+    assert done["storage"] == {} and done["resets"] == 1  # the next participant starts blank
+    assert done["participant"] == "" and done["answers"] == {}
+    assert _results(server)["participants"] == 1
+    blank = _run_page(_page(server), storage=done["storage"])[0]
+    assert blank["participant"] == "" and blank["answers"] == {} and blank["text"] == ""
+
+
+def test_new_participant_clears_a_draft_left_by_someone_else(server):
+    """A participant who leaves without submitting leaves their answers in the browser; the
+    next one at that machine must be able to start blank, not rate on top of them."""
+    page = _page(server)
+    left = _run_page(page, [("participant", "Hal"), (KEYS[0], 2)])[-1]["storage"]
+    shots = _run_page(page, ["fresh", ("participant", "Ivy")], storage=left)
+    assert shots[0]["participant"] == "Hal" and 'New participant' in shots[0]["text"]
+    cleared = shots[1]
+    assert cleared["participant"] == "" and cleared["answers"] == {} and cleared["text"] == ""
+    assert cleared["storage"] == {} and cleared["resets"] == 1
+    assert json.loads(shots[2]["storage"][_draft_key(page)]) == {"participant": "Ivy",
+                                                                 "answers": {}}
+
+
+def test_a_refused_or_unanswered_submission_keeps_the_draft(server):
+    page = _page(server)
+    key = _draft_key(page)
+    for reply in ({"status": 409, "payload": {"detail": "has already submitted"}},
+                  {"error": "Failed to fetch"}):
+        last = _run_page(page, [*_filled(dict.fromkeys(KEYS, 1)), "submit"], [reply])[-1]
+        assert last["resets"] == 0 and json.loads(last["storage"][key]) == {
+            "participant": "alice", "answers": dict.fromkeys(KEYS, "1")}
+
+
+def test_the_page_works_without_storage_and_ignores_a_broken_or_foreign_draft(server):
+    page = _page(server)
+    key = _draft_key(page)
+    steps = [*_filled(dict.fromkeys(KEYS, 1)), "submit"]
+    ok = [{"status": 200, "payload": {"participant_id": 1, "answers": 4,
+                                      "already_recorded": False}}]
+    last = _run_page(page, steps, ok, no_storage=True)[-1]  # blocked storage: no draft
+    assert last["text"].startswith("Thank you") and last["storage"] is None
+    other = {"graspstate-survey-draft:0123": json.dumps({"participant": "Zed",
+                                                         "answers": {KEYS[0]: "2"}})}
+    for storage in ({key: "{not json"}, {key: "null"}, {key: '"text"'}, other):
+        shots = _run_page(page, steps, ok, storage=storage)
+        assert shots[0]["participant"] == "" and shots[0]["answers"] == {}, storage
+        assert shots[0]["text"] == ""
+        assert shots[-1]["text"].startswith("Thank you") and key not in shots[-1]["storage"]
+    assert "graspstate-survey-draft:0123" in shots[-1]["storage"]  # another survey's: kept
+
+
+def test_the_draft_key_is_one_per_survey(dataset, tmp_path):
+    from graspstate.web.survey_app import draft_key
+
+    db = tmp_path / "s.sqlite"
+    key = _draft_key(_client(dataset, db).get("/").text)
+    assert _draft_key(_client(dataset, db).get("/").text) == key  # a server restart
+    assert _draft_key(_client(dataset, str(db)).get("/").text) == key
+    other_db = _draft_key(_client(dataset, tmp_path / "t.sqlite").get("/").text)
+    other_trials = _draft_key(_client(dataset, tmp_path / "u.sqlite", selection=["sandwich"])
+                              .get("/").text)
+    assert len({key, other_db, other_trials}) == 3
+    trials = [("a", "1"), ("b", "2")]
+    assert draft_key("sqlite:////x.sqlite", trials) == draft_key("sqlite:////x.sqlite",
+                                                                  trials[::-1])
+    secret = draft_key("postgresql://u:hunter2@db/s", trials)
+    assert secret == draft_key("postgresql://u:other@db/s", trials)  # no password in it
+
+
+@pytest.mark.postgres
+def test_previous_version_keys_are_recomputed_on_postgresql(postgres_url):
+    import uuid
+
+    import sqlalchemy
+
+    schema = f"survey_{uuid.uuid4().hex[:12]}"
+    admin = sqlalchemy.create_engine(postgres_url.replace("postgresql://",
+                                                          "postgresql+psycopg2://", 1))
+    with admin.begin() as conn:
+        conn.execute(sqlalchemy.text(f"CREATE SCHEMA {schema}"))
+    url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    try:
+        engine = open_db(url)
+        with engine.begin() as conn:  # as the previous graspstate keyed them
+            conn.execute(sqlalchemy.text(
+                "INSERT INTO participant (id, name, name_key, created_at) VALUES "
+                "(1, 'Alice', 'alice', now()), (2, 'Ａｌｉｃｅ', 'ａｌｉｃｅ', now()), "
+                "(3, 'ﬁona', 'ﬁona', now())"))
+        engine.dispose()
+        engine = open_db(url)
+        with engine.connect() as conn:
+            keys = dict(conn.execute(sqlalchemy.text(
+                "SELECT name, name_key FROM participant")).all())
+        assert keys == {"Alice": "alice", "Ａｌｉｃｅ": "alice", "ﬁona": "fiona"}
+        assert "ix_participant_name_key" not in {
+            i["name"] for i in sqlalchemy.inspect(engine).get_indexes("participant")}
+        for name in ("ALICE", "Fiona"):
+            with pytest.raises(AlreadySubmitted):
+                record_submission(engine, name, {("cup", "t1"): 1}, {("cup", "t1")})
+        with pytest.raises(InputError, match="too long once normalised"):
+            record_submission(engine, "\ufdfa" * 40, {("cup", "t1"): 1}, {("cup", "t1")})
+        engine.dispose()
+    finally:
+        with admin.begin() as conn:
+            conn.execute(sqlalchemy.text(f"DROP SCHEMA {schema} CASCADE"))
+        admin.dispose()

@@ -4,16 +4,30 @@ Routes: ``GET /`` the questionnaire (trial order shuffled per page load, so orde
 bias the answers), ``GET /video/{object}/{trial_id}`` the trial's camera video,
 ``POST /api/submit`` a JSON body ``{"participant": str, "answers": {"obj/tid": 0|1|2}}``
 answering every trial with a JSON integer (``true``, ``1.0`` or ``"1"`` is a 422; 422 naming
-the missing ones; 409 when that participant already submitted; 503 when the database cannot
-be written, nothing stored), ``GET /api/results`` the tallies, to the server's own machine
-only (403 from other machines: live tallies would show participants how others rated). No
-API console (``/docs``, ``/openapi.json``) is served.
+the missing ones; 409 when that participant, by
+:func:`~graspstate.web.survey_store.name_key`, already submitted other answers; 503 when the
+database cannot be written, nothing stored), answered ``{"participant_id": int, "answers":
+int, "already_recorded": bool}``: ``already_recorded`` is true, and nothing is stored again,
+when that participant's stored submission holds exactly these answers (a retry after the
+reply was lost), ``GET /api/results`` the tallies, to the server's own machine only (403 from
+other machines: live tallies would show participants how others rated). No API console
+(``/docs``, ``/openapi.json``) is served.
+
+The page keeps the answers being given (and the name) in the browser's ``localStorage`` under
+a key of this survey (:func:`draft_key`: its database and trials), restores them when the page
+is loaded again (a reload, a closed tab) and removes them once the server has them, so the
+next participant at the browser starts blank; its "New participant" button removes them too
+(for answers someone left unsent). When no reply comes (network error, 30 s
+timeout) it keeps the answers, enables Submit again and says that they may have been saved
+and that submitting them again is safe.
 """
 
 from __future__ import annotations
 
+import hashlib
 import html
 import ipaddress
+import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -30,6 +44,7 @@ from graspstate.errors import InputError
 from graspstate.web.survey_store import (
     AlreadySubmitted,
     bind_trials,
+    db_url,
     open_db,
     record_submission,
     shown_db,
@@ -67,6 +82,14 @@ def survey_trials(ds: Dataset, selection: list[str] | None = None) -> list[tuple
     return keys
 
 
+def draft_key(db: str | Path, trials: list[tuple[str, str]]) -> str:
+    """The page's ``localStorage`` key for a participant's unsent answers: one per survey (its
+    database, password hidden, and its set of trials), so a draft is never restored into
+    another survey's page; the same across page loads and server restarts."""
+    ident = json.dumps([shown_db(db_url(db)), sorted(trials)])
+    return "graspstate-survey-draft:" + hashlib.sha256(ident.encode()).hexdigest()[:20]
+
+
 def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None = None,
                seed: int = 0) -> FastAPI:
     ds = Dataset(dataset)
@@ -79,13 +102,14 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
         _refuse_missing_videos(ds, engine, db)  # the likelier cause when serving again
         raise
     rng = np.random.default_rng(seed)
+    draft = draft_key(db, trials)
     # no /docs or /openapi.json: participants on the LAN get the questionnaire only
     app = FastAPI(title="graspstate survey", docs_url=None, redoc_url=None, openapi_url=None)
 
     @app.get("/", response_class=HTMLResponse)
     def page() -> str:
         order = [trials[i] for i in rng.permutation(len(trials))]
-        return _page(order)
+        return _page(order, draft)
 
     @app.api_route("/video/{obj}/{trial_id}", methods=["GET", "HEAD"])  # HEAD: size probes
     def video(obj: str, trial_id: str) -> FileResponse:
@@ -104,7 +128,7 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
             obj, _, tid = key.partition("/")
             answers[(obj, tid)] = state
         try:
-            pid = record_submission(engine, body.participant, answers, allowed)
+            recorded = record_submission(engine, body.participant, answers, allowed)
         except AlreadySubmitted as exc:
             raise HTTPException(409, str(exc)) from None
         except InputError as exc:
@@ -114,7 +138,10 @@ def create_app(dataset: str | Path, db: str | Path, selection: list[str] | None 
                         str(getattr(exc, "orig", None) or exc).splitlines()[0])
             raise HTTPException(503, "the survey database cannot be written right now "
                                 "(nothing was stored); please try again in a moment") from None
-        return {"participant_id": pid, "answers": len(answers)}
+        if recorded.already_recorded:
+            log.info("survey answers of %r were stored already (a retry)", body.participant)
+        return {"participant_id": recorded.participant_id, "answers": len(answers),
+                "already_recorded": recorded.already_recorded}
 
     @app.get("/api/results")
     def results(request: Request) -> dict[str, Any]:
@@ -149,7 +176,7 @@ def _is_local(request: Request) -> bool:
     return (mapped or addr).is_loopback
 
 
-def _page(order: list[tuple[str, str]]) -> str:
+def _page(order: list[tuple[str, str]], draft: str) -> str:
     items = []
     for i, (obj, tid) in enumerate(order, 1):
         key = html.escape(f"{obj}/{tid}")
@@ -167,33 +194,87 @@ section{{border-bottom:1px solid #ccc;padding:1em 0}}</style></head><body>
 securely, looks undamaged) or <b>Excessive</b> (squeezed so it dents or loses its shape).</p>
 <form id="f" autocomplete="off">
 <p><label>Your name or code: <input name="participant" required></label></p>
-{''.join(items)}<button type="submit">Submit</button></form><p id="done" role="status"></p>
+{''.join(items)}<button type="submit">Submit</button>
+<button type="button" id="fresh">New participant: clear all answers</button></form>
+<p id="done" role="status"></p>
 <script>
+const DRAFT_KEY = {json.dumps(draft)};  // this survey's unsent answers in localStorage
+const form = document.getElementById('f'); const done = document.getElementById('done');
+const inputs = Array.from(form.querySelectorAll('input'));
+function drafts() {{  // null when the browser keeps no storage (blocked, private mode)
+  try {{ return window.localStorage || null; }} catch (err) {{ return null; }}
+}}
+function saveDraft() {{
+  const draft = {{participant: '', answers: {{}}}};
+  for (const input of inputs) {{
+    if (input.type === 'radio') {{ if (input.checked) draft.answers[input.name] = input.value; }}
+    else if (input.name === 'participant') draft.participant = input.value;
+  }}
+  try {{ drafts().setItem(DRAFT_KEY, JSON.stringify(draft)); }} catch (err) {{}}
+}}
+function clearDraft() {{
+  try {{ drafts().removeItem(DRAFT_KEY); }} catch (err) {{}}
+}}
+function restoreDraft() {{  // after a reload: the answers given so far on this page
+  let draft = null;
+  try {{ draft = JSON.parse(drafts().getItem(DRAFT_KEY)); }} catch (err) {{ return; }}
+  if (!draft || typeof draft !== 'object') return;
+  const answers = draft.answers && typeof draft.answers === 'object' ? draft.answers : {{}};
+  let restored = false;
+  for (const input of inputs) {{
+    if (input.type === 'radio') {{
+      if (Object.prototype.hasOwnProperty.call(answers, input.name)
+          && String(answers[input.name]) === input.value) {{
+        input.checked = true; restored = true;
+      }}
+    }} else if (input.name === 'participant' && typeof draft.participant === 'string'
+               && draft.participant) {{
+      input.value = draft.participant; restored = true;
+    }}
+  }}
+  if (restored) done.textContent = 'Your answers from before the page was reloaded are '
+    + 'filled in again; they are not sent yet. (Not yours? Press "New participant".)';
+}}
+restoreDraft();
+// a participant who left without submitting leaves a draft: the next one starts afresh here
+document.getElementById('fresh').addEventListener('click', () => {{
+  clearDraft(); form.reset(); done.textContent = '';
+}});
+form.addEventListener('input', saveDraft); form.addEventListener('change', saveDraft);
 function reason(detail) {{  // the API's message: a string, or FastAPI's list of field errors
   if (typeof detail === 'string') return detail;
   if (Array.isArray(detail)) return detail.map(
     (d) => (d.loc || []).slice(1).join(' ') + ': ' + d.msg).join('; ');
   return JSON.stringify(detail);
 }}
-document.getElementById('f').addEventListener('submit', async (e) => {{
+form.addEventListener('submit', async (e) => {{
   e.preventDefault();
-  const form = e.target; const done = document.getElementById('done');
   const data = new FormData(form); const answers = {{}};
   for (const [k, v] of data.entries()) if (k !== 'participant') answers[k] = Number(v);
   const body = JSON.stringify({{participant: data.get('participant'), answers}});
-  const button = form.querySelector('button'); button.disabled = true;
+  const button = form.querySelector('button[type=submit]'); button.disabled = true;
+  const abort = new AbortController(); const timer = setTimeout(() => abort.abort(), 30000);
   let r;
   try {{
     r = await fetch('/api/submit', {{method: 'POST',
-      headers: {{'Content-Type': 'application/json'}}, body}});
-  }} catch (err) {{
+      headers: {{'Content-Type': 'application/json'}}, body, signal: abort.signal}});
+  }} catch (err) {{  // no reply: the answers may have been stored before the connection broke
     button.disabled = false;
-    done.textContent = 'Could not reach the survey server; please try again.';
+    done.textContent = 'No reply from the survey server (network problem), so your answers '
+      + 'may or may not have been saved. Please press Submit again: it is safe, answers '
+      + 'that were saved already are not counted twice.';
     return;
+  }} finally {{
+    clearTimeout(timer);
   }}
   if (r.ok) {{  // cleared, so the next person at this browser starts blank
+    let reply = {{}};
+    try {{ reply = await r.json(); }} catch (err) {{}}
+    clearDraft();
     form.reset();
-    done.textContent = 'Thank you! Your answers are saved. (Next participant: reload the page.)';
+    done.textContent = (reply && reply.already_recorded
+      ? 'Thank you! Your answers had already been saved.'
+      : 'Thank you! Your answers are saved.') + ' (Next participant: reload the page.)';
     return;
   }}
   button.disabled = false;

@@ -5,26 +5,35 @@ One database is one survey: :func:`bind_trials` records the survey's trials (tab
 (participant, trial) answer; a participant's
 submission is stored in one transaction, all answers or none. A submission must answer every
 trial of the survey, and a participant submits once: a second submission under the same name
-raises :class:`AlreadySubmitted` (the web app answers 409). Names are compared by
-:func:`name_key` (whitespace stripped, case folded), so "Alice" and " alice" are one person;
-the name is stored as typed (stripped) next to its key ``participant.name_key``.
+with other answers raises :class:`AlreadySubmitted` (the web app answers 409). Sending the
+stored answers again (the same trials, the same ratings: a page retrying after its reply was
+lost) stores nothing and returns the stored submission's id with ``already_recorded`` set.
+Names are compared by :func:`name_key` (Unicode NFKC normalisation, case folding, surrounding
+whitespace stripped and inner runs of it made one space), so "Alice", " alice", "Ａｌｉｃｅ"
+(full-width) and "ALICE" are one person, as are "ﬁona" and "fiona" or "Alice  Smith" and
+"alice smith"; the name is stored as typed (stripped) next to its key ``participant.name_key``.
 
-Databases written by an older graspstate (no ``name_key`` column; its API let a name submit
-more than once, e.g. answering the trials in several goes or changing an answer) open as they
-are: :func:`open_db` adds and fills ``name_key`` in place, and adds the unique index
-``ix_participant_name_key`` when the stored names allow it (no two submissions share a key).
-Where they do not, the old submissions are kept untouched and the one-submission rule for new
-submissions is the check in :func:`record_submission` alone.
+Databases written by an older graspstate open as they are: :func:`open_db` adds ``name_key``
+where it is missing (no such column before schema 3; its API let a name submit more than once,
+e.g. answering the trials in several goes or changing an answer) and recomputes every stored
+key that differs from :func:`name_key` (schema 3 keys were only stripped and case folded), in
+place, then keeps or adds the unique index ``ix_participant_name_key`` when the stored names
+allow it (no two submissions share a key). Where they do not (e.g. "Alice" and "Ａｌｉｃｅ"
+both submitted to an older graspstate), the old submissions are kept untouched, the database
+has no such index, and the one-submission rule for new submissions is the check in
+:func:`record_submission` alone.
 
 Counting (:func:`survey_results`, ``survey report``): each participant (name key) counts once.
 For every trial, a participant's answer is the one from their latest submission that answered
 it (by ``created_at``, then row id); an earlier answer to the same trial is superseded and not
-counted, and a trial answered only in an earlier submission still counts. A database without
-repeats counts exactly as before. The results say what was found: ``submissions`` (rows),
-``repeat_submissions`` (submissions beyond each name's first), ``repeat_names`` (the names
-concerned), ``superseded_answers`` (answers replaced by a later one and left out) and
-``counting`` (this rule in one sentence). :func:`open_db` with ``create=False`` (reports) opens
-an existing survey database only, read-only: it neither migrates nor indexes.
+counted, and a trial answered only in an earlier submission still counts. Keys are computed
+from the stored names when counting, so a report on a database of an older graspstate compares
+names by the current rule too. A database without repeats counts exactly as before. The results
+say what was found: ``submissions`` (rows), ``repeat_submissions`` (submissions beyond each
+name's first), ``repeat_names`` (the names concerned), ``superseded_answers`` (answers replaced
+by a later one and left out) and ``counting`` (this rule in one sentence). :func:`open_db` with
+``create=False`` (reports) opens an existing survey database only, read-only: it neither
+migrates nor indexes.
 
 A ``postgresql://`` (or ``postgres://``) URL without a driver opens with psycopg2 (the
 ``postgres`` extra), as ``graspstate tune`` does, not SQLAlchemy 2.1's default psycopg 3. A
@@ -39,7 +48,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from sqlalchemy import (
     DateTime,
@@ -48,6 +57,7 @@ from sqlalchemy import (
     Integer,
     String,
     UniqueConstraint,
+    bindparam,
     create_engine,
     func,
     inspect,
@@ -56,22 +66,33 @@ from sqlalchemy import (
     text,
     update,
 )
-from sqlalchemy.engine import URL, Engine, make_url
+from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DatabaseError, IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from graspstate.errors import InputError
 from graspstate.states import APPROPRIATE, STATE_NAMES
 
-SURVEY_SCHEMA_VERSION = 3  # 2: one submission per name; 3: names compared by name_key
+# 2: one submission per name; 3: names compared by name_key; 4: name_key NFKC-normalised,
+# inner whitespace collapsed (open_db recomputes schema 3 keys)
+SURVEY_SCHEMA_VERSION = 4
 NAME_MAX = 200
-COUNTING_RULE = ("each participant (name, case and surrounding spaces ignored) counts once; "
-                 "per trial, their latest answer counts and earlier answers to it are "
-                 "superseded")
+KEY_MAX = 3 * NAME_MAX  # the name_key column; a longer key (NFKC can expand) is refused
+COUNTING_RULE = ("each participant counts once (names compared ignoring case, spacing and "
+                 "Unicode compatibility forms such as full-width letters); per trial, their "
+                 "latest answer counts and earlier answers to it are superseded")
 
 
 class AlreadySubmitted(InputError):
-    """This participant has already submitted (the web app answers 409)."""
+    """This participant has already submitted other answers (the web app answers 409)."""
+
+
+class Recorded(NamedTuple):
+    """What :func:`record_submission` did: the participant's id, and whether exactly these
+    answers were stored already under this name (a retry), so that nothing new was stored."""
+
+    participant_id: int
+    already_recorded: bool
 
 
 class Base(DeclarativeBase):
@@ -83,8 +104,9 @@ class Participant(Base):
     __table_args__ = (Index("ix_participant_name_key", "name_key", unique=True),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(NAME_MAX))
-    # casefolding can lengthen a name (ß -> ss), at most threefold
-    name_key: Mapped[str | None] = mapped_column(String(3 * NAME_MAX), nullable=True)
+    # casefolding and NFKC can lengthen a name (ß -> ss, ﷺ -> 18 letters): record_submission
+    # refuses keys longer than KEY_MAX (the column's length in every schema with it)
+    name_key: Mapped[str | None] = mapped_column(String(KEY_MAX), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
@@ -154,8 +176,13 @@ def survey_trial_keys(engine: Engine) -> set[tuple[str, str]]:
 
 
 def name_key(name: str | None) -> str:
-    """Who a name is, for the one-submission rule: stripped and case folded."""
-    return (name or "").strip().casefold()
+    """Who a name is, for the one-submission rule and the report's counting: Unicode NFKC
+    normalised and case folded (NFKC again after folding, so the key is normalised), with
+    surrounding whitespace stripped and every inner run of it made one space. "Ａｌｉｃｅ"
+    (full-width), " ALICE" and "alice" have one key, as do "ﬁona" and "fiona", "Straße" and
+    "STRASSE", "Alice  Smith" and "alice smith"."""
+    folded = unicodedata.normalize("NFKC", unicodedata.normalize("NFKC", name or "").casefold())
+    return " ".join(folded.split())
 
 
 def db_url(db: str | Path) -> str:
@@ -229,22 +256,33 @@ def _engine(url: URL, db: str | Path) -> Engine:
                          file=shown_db(db)) from None
 
 
+def _has_key_index(bind: Engine | Connection) -> bool:
+    return "ix_participant_name_key" in {i["name"] for i in inspect(bind).get_indexes(
+        "participant")}
+
+
 def _upgrade(engine: Engine) -> None:
-    """Bring a database from an older graspstate up to date in place: add and fill
-    ``name_key``, and add its unique index unless stored repeat submissions share a key."""
+    """Bring a database from an older graspstate up to date in place: add ``name_key``, set
+    every key that is missing or differs from :func:`name_key` (an older rule's), and keep or
+    add its unique index unless stored repeat submissions share a key."""
     table = Participant.__table__
+    (index,) = table.indexes
     if "name_key" not in {c["name"] for c in inspect(engine).get_columns("participant")}:
         column_type = table.c.name_key.type.compile(engine.dialect)
         with engine.begin() as conn:
             conn.execute(text(f"ALTER TABLE participant ADD COLUMN name_key {column_type}"))
     with engine.begin() as conn:
-        rows = conn.execute(select(Participant.id, Participant.name)
-                            .where(Participant.name_key.is_(None))).all()
-        for pid, name in rows:
-            conn.execute(update(Participant).where(Participant.id == pid)
-                         .values(name_key=name_key(name)))
-    if "ix_participant_name_key" in {i["name"] for i in inspect(engine).get_indexes(
-            "participant")}:
+        stale = [{"b_id": pid, "b_key": name_key(name)} for pid, name, key in conn.execute(
+            select(table.c.id, table.c.name, table.c.name_key)).all() if key != name_key(name)]
+        if stale:
+            # recomputed keys may coincide (two submissions that the older rule told apart),
+            # even midway through the updates: without the index while they are rewritten,
+            # and it is added back below when the keys allow it
+            if _has_key_index(conn):
+                index.drop(conn)
+            conn.execute(update(table).where(table.c.id == bindparam("b_id"))
+                         .values(name_key=bindparam("b_key")), stale)
+    if _has_key_index(engine):
         return
     with Session(engine) as session:
         repeats = session.scalar(select(func.count()).select_from(
@@ -252,16 +290,18 @@ def _upgrade(engine: Engine) -> None:
             .having(func.count() > 1).subquery()))
     if repeats:
         return  # old repeat submissions: record_submission's check keeps new ones out
-    (index,) = table.indexes
     with contextlib.suppress(IntegrityError):  # a repeat stored since the count: as above
         index.create(engine, checkfirst=True)
 
 
 def record_submission(engine: Engine, participant: str, answers: dict[tuple[str, str], int],
-                      allowed: set[tuple[str, str]]) -> int:
-    """Store one participant's answers, one for every trial in ``allowed``, atomically;
-    returns the participant id. Raises :class:`AlreadySubmitted` when a submission under the
-    same name (by :func:`name_key`) is stored already."""
+                      allowed: set[tuple[str, str]]) -> Recorded:
+    """Store one participant's answers, one for every trial in ``allowed``, atomically.
+
+    Raises :class:`AlreadySubmitted` when a submission under the same name (by
+    :func:`name_key`) is stored already with other answers. When the one stored submission
+    under that name holds exactly these answers (a retry whose first reply was lost), nothing
+    is stored and its id is returned with ``already_recorded`` set."""
     name = participant.strip()
     if not name:
         raise InputError("must not be empty", field="participant", value=participant)
@@ -274,39 +314,64 @@ def record_submission(engine: Engine, participant: str, answers: dict[tuple[str,
     if len(name) > NAME_MAX:
         raise InputError(f"must be at most {NAME_MAX} characters", field="participant",
                          value=name[:40] + "...")
+    key = name_key(name)
+    if not key:
+        raise InputError("must not be only spaces", field="participant", value=name[:40])
+    if len(key) > KEY_MAX:  # a VARCHAR(KEY_MAX) column: PostgreSQL would refuse it
+        raise InputError(f"is too long once normalised (at most {KEY_MAX} characters, got "
+                         f"{len(key)}); use a shorter name or code", field="participant",
+                         value=name[:40] + "...")
     if not answers:
         raise InputError("no answers", field="answers")
-    for key, state in answers.items():
-        if key not in allowed:
+    for trial, state in answers.items():
+        if trial not in allowed:
             raise InputError("not a trial of this survey", field="trial",
-                             value=f"{key[0]}/{key[1]}")
+                             value=f"{trial[0]}/{trial[1]}")
         if state not in (0, 1, 2):
             raise InputError("must be 0 (sliding), 1 (appropriate) or 2 (excessive)",
-                             field=f"answers.{key[0]}/{key[1]}", value=state)
+                             field=f"answers.{trial[0]}/{trial[1]}", value=state)
     missing = sorted(allowed - answers.keys())
     if missing:
         raise InputError(f"no answer for {len(missing)} of the {len(allowed)} trials: "
                          + ", ".join(f"{o}/{t}" for o, t in missing), field="answers")
-    key = name_key(name)
+    with contextlib.suppress(IntegrityError):  # the unique index: a concurrent submission
+        return _store(engine, name, key, answers)  # under this name won; compare with it
+    try:
+        return _store(engine, name, key, answers)
+    except IntegrityError as exc:
+        raise AlreadySubmitted("has already submitted; each participant answers once",
+                               field="participant", value=name) from exc
+
+
+def _store(engine: Engine, name: str, key: str,
+           answers: dict[tuple[str, str], int]) -> Recorded:
+    """One transaction of :func:`record_submission` (IntegrityError when the unique index
+    refuses the new row)."""
     with Session(engine) as session, session.begin():
         # rows without a key were written by an older graspstate after open_db filled them
-        stored = session.execute(select(Participant.name, Participant.name_key).where(or_(
-            Participant.name_key == key, Participant.name_key.is_(None)))).all()
-        earlier = [n for n, k in stored if (k if k is not None else name_key(n)) == key]
+        stored = session.execute(select(Participant.id, Participant.name, Participant.name_key)
+                                 .where(or_(Participant.name_key == key,
+                                            Participant.name_key.is_(None)))).all()
+        earlier = [(pid, n) for pid, n, k in stored
+                   if (k if k is not None else name_key(n)) == key]
         if earlier:
-            raise AlreadySubmitted(f"has already submitted (as {earlier[0]!r}); each "
-                                   "participant answers once", field="participant", value=name)
+            if len(earlier) == 1:  # several: an older graspstate's repeats, never a retry
+                pid = earlier[0][0]
+                theirs = {(o, t): int(s) for o, t, s in session.execute(
+                    select(Rating.object, Rating.trial_id, Rating.state)
+                    .where(Rating.participant_id == pid)).all()}
+                if theirs == {trial: int(state) for trial, state in answers.items()}:
+                    return Recorded(int(pid), True)
+            raise AlreadySubmitted(f"has already submitted (as {earlier[0][1]!r}), other "
+                                   "answers than these; each participant answers once",
+                                   field="participant", value=name)
         person = Participant(name=name, name_key=key, created_at=datetime.now(UTC))
         session.add(person)
-        try:
-            session.flush()
-        except IntegrityError as exc:  # the unique index: a concurrent submission won
-            raise AlreadySubmitted("has already submitted; each participant answers once",
-                                   field="participant", value=name) from exc
+        session.flush()  # IntegrityError here: a concurrent submission under this key
         for (obj, tid), state in sorted(answers.items()):
             session.add(Rating(participant_id=person.id, object=obj, trial_id=tid,
                                state=int(state)))
-        return int(person.id)
+        return Recorded(int(person.id), False)
 
 
 def _counted_answers(engine: Engine) -> tuple[dict[tuple[Any, str, str], tuple[int, int]],
