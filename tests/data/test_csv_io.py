@@ -375,6 +375,21 @@ def test_a_time_in_milliseconds_at_1_khz_is_refused(tmp_path, src, capsys):
     assert "signals.csv: time_s=" in err and "milliseconds" in err
 
 
+def test_a_step_level_log_with_steps_longer_than_a_second_is_imported(tmp_path, src, capsys):
+    """One row per force step, 2 s apart (a logger writing at each step's end) was refused
+    as 'a time in milliseconds?'; a millisecond column has many rows per step, and is still
+    refused (above, at 1 kHz)."""
+    folder = src / "rice_ball" / "trial_02"
+    _write_signals(folder, np.arange(14) * 2.0 + 1.9, 1)
+    assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"]) == 0
+    trial = Dataset(tmp_path / "ds").load("rice_ball", "trial_02")
+    assert trial.n_steps == 14 and trial.time_s[-1] == pytest.approx(27.9)
+    # 10 Hz rows in ms (100 per step) stay refused: 100 rows per step is no step-level log
+    _write_signals(folder, np.arange(1400) * 100.0, 100)
+    err = _import_error(src, tmp_path / "again", capsys)
+    assert "signals.csv: time_s=" in err and "expected seconds" in err
+
+
 def test_a_unix_time_column_is_refused(tmp_path, src, capsys):
     """time_s counts seconds from the trial's start; wall-clock seconds (ROS, time.time())
     made every annotation check [0, 1.7e9 s] and every step time a date."""

@@ -437,6 +437,20 @@ def test_a_force_log_in_milliseconds_is_refused(tmp_path):
     assert (exc.value.file, exc.value.field) == (str(force), "time_s")
 
 
+def test_a_step_level_force_log_with_long_steps_is_read(tmp_path):
+    """A force log with one row per step (its step column), 2.5 s apart, was refused as 'a
+    time in milliseconds?' (median interval above 1 s)."""
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    t = np.asarray([0.0, 2.5, 5.0, 7.5, 10.5])
+    force = _write_force(tmp_path / "force.csv", t, np.asarray([0.1, 0.2, 0.3, 0.4, 0.4]),
+                         step=np.asarray([0, 1, 2, 3, 3]))
+    trial = xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=force,
+                       force_steps_N=(0.1, 0.2, 0.3, 0.4))
+    assert trial.n_steps == 4
+    assert np.flatnonzero(np.diff(trial.step)).tolist() == [99, 199, 299]  # at 2.5, 5, 7.5 s
+
+
 @pytest.mark.parametrize("steps", ["0.2,0.1", "0,0.1", "nan", "0.1,inf"])
 def test_bad_force_steps_name_the_option_not_a_log(tmp_path, capsys, steps):
     """--force-steps 0.2,0.1 was reported against xela_sensor1.csv, a file with no fault."""

@@ -89,7 +89,7 @@ def read_trial_folder(folder: str | Path) -> Trial:
         camera_path=camera if camera.is_file() else None, extra=meta.get("extra", {}))
     try:
         trial.validate(signals_path, first_row=2)
-        check_seconds(signals_path, "time_s", trial.time_s)
+        check_seconds(signals_path, "time_s", trial.time_s, steps=trial.step)
         if trial.time_s[0] > MAX_START_S:
             raise InputError(f"the first row is {trial.time_s[0]:.6g} s after the trial's "
                              "start, but time_s counts seconds from the trial's start, on the "

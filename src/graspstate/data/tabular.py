@@ -161,13 +161,30 @@ PLAUSIBLE_INTERVAL_S = (1e-4, 1.0)
 MAX_SPAN_S = 3600.0
 
 
-def check_seconds(path: str | Path, column: str, times: np.ndarray) -> None:
+# A log with one row (or two) per force step is step-level: its rows are a step apart, up to
+# this long, and a millisecond column cannot look like one (at 1 row per step its interval
+# would be a step's duration in ms, >= 100 for any real ramp).
+MAX_STEP_ROW_INTERVAL_S = 60.0
+MAX_STEP_LEVEL_ROWS = 2
+
+
+def check_seconds(path: str | Path, column: str, times: np.ndarray,
+                  steps: np.ndarray | None = None) -> None:
     """Refuse a time column whose median sample interval is not a plausible number of
-    seconds, or that spans more than :data:`MAX_SPAN_S` (an hour)."""
+    seconds, or that spans more than :data:`MAX_SPAN_S` (an hour).
+
+    ``steps`` (the file's step index per row, if it has one): a step-level log, at most
+    :data:`MAX_STEP_LEVEL_ROWS` rows per step in the median, may have rows up to
+    :data:`MAX_STEP_ROW_INTERVAL_S` apart (a force step lasting more than a second).
+    """
     if times.size < 2:
         return
     dt = float(np.median(np.diff(times)))
     low, high = PLAUSIBLE_INTERVAL_S
+    if steps is not None and high < dt <= MAX_STEP_ROW_INTERVAL_S:
+        _, per_step = np.unique(np.asarray(steps), return_counts=True)
+        if float(np.median(per_step)) <= MAX_STEP_LEVEL_ROWS:
+            high = MAX_STEP_ROW_INTERVAL_S
     if not low <= dt <= high:
         raise InputError(f"median sample interval {dt:.6g}, expected seconds between {low:g} "
                          f"and {high:g} (a time in milliseconds or nanoseconds? convert it to "

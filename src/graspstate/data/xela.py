@@ -224,7 +224,7 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
     if bad.size:
         raise InputError(f"must be strictly increasing (row {bad[0] + 3})", file=path,
                          field="time_s", value=float(raw_t[bad[0] + 1]))
-    check_seconds(path, "time_s", raw_t)
+    check_seconds(path, "time_s", raw_t, steps=cols.get("step"))
     t = raw_t - t0_s
     tol = 1e-6  # s: rounding of large wall-clock stamps after subtracting t0_s
     if t[0] > time_s[0] + tol or t[-1] < time_s[-1] - tol:
