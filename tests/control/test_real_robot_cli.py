@@ -160,3 +160,48 @@ def test_real_robot_failure_leaves_no_empty_runs(make_trial, tmp_path: Path, cap
         main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
               str(tmp_path / "model"), "--runs", str(runs)])
     assert not runs.exists()
+
+
+@pytest.mark.parametrize("when", ["building", "saving"])
+def test_ctrl_c_while_the_run_is_recorded_keeps_the_record(fake_robot, make_trial,
+                                                           tmp_path: Path, capsys, monkeypatch,
+                                                           when) -> None:
+    """A Ctrl-C while the finished ramp was turned into a trial, or while that trial was
+    written to RUNS, aborted both: the run was lost though the gripper held. It is now held
+    until the record is saved; then the command stops as asked (exit 130)."""
+    import os
+    import signal
+
+    from graspstate.control import force_adjuster
+
+    hsr, url = fake_robot
+    model = GraspStatePredictor(n_units=60).fit(
+        "rice_ball", [make_trial(seed=s, trial_id=f"t{s}") for s in range(3)])
+    model.save(tmp_path / "model")
+    if when == "building":
+        real = force_adjuster._Run.to_trial
+
+        def to_trial(self, *args, **kwargs):
+            os.kill(os.getpid(), signal.SIGINT)
+            return real(self, *args, **kwargs)
+
+        monkeypatch.setattr(force_adjuster._Run, "to_trial", to_trial)
+    else:
+        real_add = Dataset.add_trials
+
+        def add_trials(self, *args, **kwargs):
+            os.kill(os.getpid(), signal.SIGINT)
+            return real_add(self, *args, **kwargs)
+
+        monkeypatch.setattr(Dataset, "add_trials", add_trials)
+    runs = tmp_path / "runs"
+    code = main(["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+                 str(tmp_path / "model"), "--runs", str(runs), "--xela-url", url,
+                 "--step-duration", "0.06", "--samples-per-step", "3", "--max-force", "1.0",
+                 "--trial-id", "hsr-1", "--json"])
+    captured = capsys.readouterr()
+    assert code == 130 and "interrupted (after the run was recorded)" in captured.err
+    assert json.loads(captured.out)["recorded"] is True
+    trial = Dataset(runs).load("rice_ball", "hsr-1")
+    assert trial.extra["control"]["commands_N"] == pytest.approx([c[0] for c in hsr.calls])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored

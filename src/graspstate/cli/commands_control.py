@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -217,6 +218,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     from graspstate.control.adapters.xela import XelaWebsocketSensor, max_age_for_step
     from graspstate.control.faults import SensorTimeout
     from graspstate.control.force_adjuster import ForceAdjuster
+    from graspstate.control.interrupts import RecordedInterrupt, sigint_held
     from graspstate.data.store import Dataset
     from graspstate.robot import WallClock
 
@@ -273,12 +275,19 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                 raise InputError(f"no tactile stream, nothing was commanded ({exc}); is "
                                  "xela_server running and streaming?", field="--xela-url",
                                  value=args.xela_url) from None
-            result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
-                                  trial_id=trial_id,
-                                  extra={"robot": {"kind": "hsr", "xela_url": args.xela_url,
-                                                   "xela_sensors": [left, right]}})
-        if result.trial is not None:
-            runs.add_trials([result.trial])
+            interrupted = False
+            try:
+                result = adjuster.run(model, obj, gripper, tactile, clock=WallClock(),
+                                      trial_id=trial_id,
+                                      extra={"robot": {"kind": "hsr",
+                                                       "xela_url": args.xela_url,
+                                                       "xela_sensors": [left, right]}})
+            except RecordedInterrupt as exc:  # Ctrl-C while the record was built: keep it
+                result, interrupted = exc.result, True
+        with sigint_held() as held:  # a Ctrl-C while saving: after the run is saved
+            if result.trial is not None:
+                runs.add_trials([result.trial])
+        interrupted = interrupted or bool(held)
     payload = {"object": obj, "trial_id": trial_id, "runs": str(runs.root),
                "recorded": result.trial is not None, **result.control_record(),
                **_first_contact(result.trial, model, obj)}
@@ -291,6 +300,9 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                     f"training trial of {obj} did: the prediction extrapolated")
 
     out.emit(payload, render)
+    if interrupted:  # the user asked to stop while the run was being recorded
+        print("interrupted (after the run was recorded)", file=sys.stderr)
+        return 130
     return 1 if result.faulted else 0
 
 

@@ -31,6 +31,9 @@ Safety:
 Every sample is recorded; :attr:`ControlResult.trial` is the closed loop as a
 :class:`graspstate.data.Trial` (``extra["control"]`` holds the controller's own record:
 commanded force, u_k, prediction and scores per step, stop reason), so a run is itself data.
+A Ctrl-C while that trial is built (the camera video is encoded then) is held until it is
+complete and then raised as :class:`~graspstate.control.interrupts.RecordedInterrupt`, which
+carries the finished result.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from graspstate.control.faults import ActuatorFault, SensorFault, SensorTimeout
+from graspstate.control.interrupts import RecordedInterrupt, sigint_held
 from graspstate.data.camera import write_mp4
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial
 from graspstate.features import BASELINE_SAMPLES, FeatureScaler
@@ -229,7 +233,13 @@ class ForceAdjuster:
                                stop_reason=reason, detail=detail, steps=run.steps,
                                trial=None, commands_N=list(run.commands),
                                clock_start_s=float(run.t0))
-        result.trial = run.to_trial(object_name, trial_id, ladder, result, camera_dir, extra)
+        # a second Ctrl-C while the record is built (the camera video is encoded here) must
+        # not lose the run: held until it is complete, then raised with the result
+        with sigint_held() as held:
+            result.trial = run.to_trial(object_name, trial_id, ladder, result, camera_dir,
+                                        extra)
+        if held:
+            raise RecordedInterrupt(result)
         return result
 
 
