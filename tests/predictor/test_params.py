@@ -88,3 +88,29 @@ def test_non_finite_values_are_refused(tmp_path, key, text):
     with pytest.raises(InputError, match=rf"{key}=.*must be a finite number") as err:
         load_params(tmp_path / "p.json")
     assert "p.json" in str(err.value)
+
+
+def test_a_reservoir_too_large_for_this_machine_is_refused_before_it_is_built(tmp_path,
+                                                                              monkeypatch):
+    """n_units 100000 (a typo for 1000) spent minutes filling all memory (W alone ~110 GiB)
+    until the system killed the process; now the parameter file is refused at once."""
+    import numpy as np
+
+    from graspstate.predictor import esn
+
+    assert esn.available_memory_bytes() is None or esn.available_memory_bytes() > 0
+    params = {**load_params(None), "n_units": 100000}
+    if esn.available_memory_bytes() is None:
+        pytest.skip("no /proc/meminfo here")
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"format_version": 1, **params}))
+    with pytest.raises(InputError, match=r"needs about 1\d\d\.\d GiB, more than the") as exc:
+        load_params(path)
+    assert (exc.value.file, exc.value.field, exc.value.value) == (str(path), "n_units", 100000)
+    with pytest.raises(ValueError, match=r"n_units=100000: a reservoir of 100000 units"):
+        esn.EchoStateNetwork(n_units=100000)
+    # the check is against what this machine has: 300 units with 1 MB free is refused too
+    monkeypatch.setattr(esn, "available_memory_bytes", lambda: 1_000_000)
+    with pytest.raises(ValueError, match=r"more than the 0\.0 GiB"):
+        esn.EchoStateNetwork(n_units=300, dtype=np.float32)
+    assert esn.EchoStateNetwork(n_units=50).n_units_ == 50  # 50²·0.184·64 B = 29 kB fits

@@ -258,6 +258,9 @@ class EchoStateNetwork:
         c = connectivity_from_sparsity(self.sparsity, self.sparsity_meaning)
         if not 0.0 < c <= 1.0:
             raise ValueError(f"connectivity of W must be in (0, 1], got {c}")
+        too_large = reservoir_too_large(int(self.n_units), float(c))
+        if too_large is not None:
+            raise ValueError(f"n_units={self.n_units}: {too_large}")
         _, rng_in, rng_b = (np.random.default_rng(s) for s in
                             np.random.SeedSequence(self.seed).spawn(3))
         w0, rho, unit_perm = _unit_reservoir(int(self.n_units), float(c), int(self.seed))
@@ -474,6 +477,43 @@ class EchoStateNetwork:
                 "leak_rate": float(self.leak_rate), "seed": int(self.seed),
                 "bias_scaling": float(self.bias_scaling),
                 "input_connectivity": float(self.input_connectivity)}
+
+
+# Memory a built reservoir holds per non-zero of W (its float64 CSR arrays, the float32
+# compute layout and the build's own arrays): 51-69 B measured with tracemalloc for 3000 and
+# 6000 units at the paper's connectivity.
+BYTES_PER_NONZERO = 64
+
+
+def reservoir_bytes(n_units: int, connectivity: float) -> int:
+    """About how much memory a reservoir of ``n_units`` at ``connectivity`` needs (bytes)."""
+    return int(BYTES_PER_NONZERO * connectivity * float(n_units) ** 2)
+
+
+def available_memory_bytes() -> int | None:
+    """``MemAvailable`` of /proc/meminfo (bytes), or None where there is none."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def reservoir_too_large(n_units: int, connectivity: float) -> str | None:
+    """Why a reservoir of this size cannot be built on this machine, or None if it fits.
+
+    Without this check a mistyped ``n_units`` (100000 for 1000) spent minutes filling all
+    memory before the system killed the process.
+    """
+    need, have = reservoir_bytes(n_units, connectivity), available_memory_bytes()
+    if have is None or need <= have:
+        return None
+    return (f"a reservoir of {n_units} units at connectivity {connectivity:.3g} needs about "
+            f"{need / 2**30:.1f} GiB, more than the {have / 2**30:.1f} GiB of memory "
+            "available")
 
 
 def _check_hyperparameters(esn: EchoStateNetwork) -> None:

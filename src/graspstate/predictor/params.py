@@ -32,6 +32,7 @@ from typing import Any
 
 from graspstate.data.atomic import atomic_write_json
 from graspstate.errors import FormatVersionError, InputError
+from graspstate.predictor.esn import reservoir_too_large
 
 PARAMS_FORMAT = "graspstate-gsp-params"
 PARAMS_FORMAT_VERSION = 1
@@ -106,6 +107,9 @@ def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict
     if c <= 0.0:
         raise InputError("leaves W without connections", file=file, field="sparsity",
                          value=out["sparsity"])
+    too_large = reservoir_too_large(out["n_units"], c)
+    if too_large is not None:
+        raise InputError(too_large, file=file, field="n_units", value=out["n_units"])
     return out
 
 
