@@ -83,6 +83,36 @@ def reject_unknown(parser: argparse.ArgumentParser, extras: Sequence[str]) -> No
     parser.error(message)
 
 
+def check_output_file(path: Path | None, option: str, what: str = "file") -> None:
+    """An output file given to ``option``: not a folder, and no part of its folder path is a
+    file (checked before any work, so a long run does not fail at its last write)."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise InputError(f"is a folder; give the {what} to write", file=path, field=option)
+    _check_parents(path, option, what)
+
+
+def check_output_folder(path: Path | None, option: str, what: str = "folder") -> None:
+    """An output folder given to ``option``: not an existing file, and no part of its path
+    is a file."""
+    if path is None:
+        return
+    if path.exists() and not path.is_dir():
+        raise InputError(f"exists and is not a folder; give a {what} path", file=path,
+                         field=option)
+    _check_parents(path, option, what)
+
+
+def _check_parents(path: Path, option: str, what: str) -> None:
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"is not a folder, so the {what} cannot be written under it",
+                                 file=parent, field=option, value=str(path))
+            return
+
+
 def seed_value(text: str) -> int:
     """argparse type of a ``--seed``: an integer >= 0 (numpy's seeds are)."""
     try:

@@ -17,6 +17,7 @@ from graspstate.cli.app import (
     App,
     Output,
     add_objects_option,
+    check_output_file,
     fmt,
     held_and_carried_line,
     parse_objects,
@@ -124,16 +125,7 @@ def _check_max_force(value: float) -> None:
 
 def _check_figure(path: Path | None) -> None:
     """``--figure``: not a folder, and no part of its folder path is a file."""
-    if path is None:
-        return
-    if path.is_dir():
-        raise InputError("is a folder; give the PNG file to write", file=path, field="--figure")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError("is not a folder, so the figure cannot be written under it",
-                                 file=parent, field="--figure", value=str(path))
-            break
+    check_output_file(path, "--figure", "PNG file")
 
 
 def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:

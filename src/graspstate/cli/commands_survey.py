@@ -11,7 +11,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, seed_value
+from graspstate.cli.app import App, Output, check_output_file, seed_value
 from graspstate.errors import InputError
 
 #: Columns of ``survey report --ratings-csv``.
@@ -107,8 +107,7 @@ def _run_report(args: argparse.Namespace, out: Output) -> int:
     from graspstate.web.survey_store import open_db, survey_ratings, survey_results
 
     for option, path in (("--png", args.png), ("--ratings-csv", args.ratings_csv)):
-        if path is not None and path.is_dir():
-            raise InputError("is a folder; give the file to write", file=path, field=option)
+        check_output_file(path, option)
     engine = open_db(args.db, create=False)
     results = survey_results(engine)
     if args.ratings_csv is not None:
