@@ -73,3 +73,143 @@ def test_the_paper_set_is_scored_with_the_unsearched_keys_of_params(tmp_path, ca
     expected = dict(load_params(plain), **{k: paper[k] for k in SEARCHED_KEYS})
     assert payload["paper_params"] == expected
     assert payload["paper_rmse"] == full_rmse(build_objective(root), expected)
+
+
+# ---------------------------------------------------------------- defects of a user review
+
+
+@pytest.mark.parametrize("spec,secret", [
+    ("sqlite:///x.db", None),
+    ("mysql://tuner:s3cretpw@db.lab/optuna", "s3cretpw"),
+    ("redis://:s3cretpw@localhost:6379/0", "s3cretpw"),
+])
+def test_a_storage_url_is_never_a_file_path(tmp_path, tune_dataset, monkeypatch, capsys,
+                                            spec, secret):
+    """`Path(spec).resolve()` ran before the URL check and collapsed "://" to ":/": the study
+    went to a journal in a folder "sqlite:" (or "mysql:") of the cwd, exit 0, and the
+    password was printed in the path."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    out = tmp_path / "out"
+    code = main(["tune", str(tune_dataset), "--trials", "2", "--storage", spec,
+                 "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert "--storage=" in captured.err and "unsupported" in captured.err
+    assert spec.split("://")[0] + "://" in captured.err
+    if secret is not None:
+        assert secret not in captured.err + captured.out
+        assert "***" in captured.err
+    assert list(cwd.iterdir()) == [] and not out.exists()  # nothing created
+
+
+def test_an_unreachable_postgres_url_hides_the_password_and_creates_nothing(tmp_path,
+                                                                            tune_dataset,
+                                                                            capsys):
+    pytest.importorskip("psycopg2")
+    out = tmp_path / "out"
+    # port 1: connection refused at once
+    for spec in ("postgresql://tuner:s3cretpw@127.0.0.1:1/optuna",
+                 "postgres://tuner:s3cr@tpw@127.0.0.1:1/optuna"):  # '@' not written as %40
+        code = main(["tune", str(tune_dataset), "--trials", "2", "--storage", spec,
+                     "--out", str(out)])
+        captured = capsys.readouterr()
+        assert code == 2, captured.err
+        assert "--storage='postgres" in captured.err and "tuner:***@127.0.0.1" in captured.err
+        assert "s3cr" not in captured.err and "tpw" not in captured.err
+        assert not out.exists()
+
+
+def test_out_that_is_an_existing_file_is_an_error_before_any_work(tmp_path, tune_dataset,
+                                                                  capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("keep me\n")
+    code = main(["tune", str(tune_dataset), "--trials", "2", "--out", str(afile)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"error: {afile}: --out: exists and is not a folder")
+    assert afile.read_text() == "keep me\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # no journal anywhere
+    assert main(["tune", str(tune_dataset), "--trials", "2", "--out", str(afile / "sub")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_too_few_annotated_trials_names_the_dataset_and_the_counts(tmp_path, capsys):
+    from dataclasses import replace
+
+    from graspstate.data.store import Dataset
+
+    from .conftest import ramp_trial
+
+    root = make_dataset(tmp_path / "xe1", n_objects=2, n_trials=1)
+    bare = ramp_trial("bare", "trial_01", seed=99, grasp_step=2, deform_step=8)
+    Dataset(root).add_trials([replace(bare, annotations=[])])
+    code = main(["tune", str(root), "--trials", "5"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"error: {root}: annotated trials per object=")
+    assert "{'bare': 0, 'obj0': 1, 'obj1': 1}" in err
+    assert "tuning needs an object with at least 2 annotated trials" in err
+    assert not (root / "_cache" / "tune").exists()  # the output folder was made first
+
+
+def _start_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if line.startswith("study 'r' on ")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_a_rerun_says_what_trials_means_and_reports_the_whole_study(tmp_path, capsys):
+    """--trials is the study's total: a rerun with a smaller N runs nothing, but the log said
+    "N trials" while the summary said the study's count."""
+    root = make_dataset(tmp_path / "ds", n_objects=2, n_trials=2)
+    out = tmp_path / "out"
+    run = ["tune", str(root), "--study", "r", "--out", str(out)]
+    assert main([*run, "--trials", "3"]) == 0
+    captured = capsys.readouterr()
+    assert "3 trials to run, 1 worker(s)" in _start_line(captured.err)
+    assert "3 trials in the study (" in captured.out and "3 new in" in captured.out
+
+    assert main([*run, "--trials", "2"]) == 0
+    captured = capsys.readouterr()
+    line = _start_line(captured.err)
+    assert "3 trials already, --trials 2 is the study's total: no new trial" in line
+    assert "3 trials in the study (" in captured.out and "0 new in" in captured.out
+
+    assert main([*run, "--trials", "4", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "3 trials already, 1 new to reach --trials 4" in _start_line(captured.err)
+    payload = json.loads(captured.out)
+    assert (payload["n_trials"], payload["n_new"], payload["budget"]) == (4, 1, 4)
+
+
+def test_help_of_params_names_exactly_the_keys_taken_from_it(tmp_path, capsys):
+    """The help left out mirror_fingers (and input_connectivity, bias_scaling), which every
+    trial takes from --params as it takes encoding, seed and sparsity_meaning."""
+    import re
+
+    from graspstate.predictor.params import GSP_KEYS, save_params
+    from graspstate.tuning.space import SEARCHED_KEYS
+
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", "--help"])
+    assert exc.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    listed = re.search(r"unsearched keys \(([^)]*)\)", text)
+    assert listed is not None, text
+    unsearched = [k for k in GSP_KEYS if k not in SEARCHED_KEYS]
+    assert sorted(listed.group(1).split(", ")) == sorted(unsearched)
+
+    # ... and they really are what the trials train with, whatever the file says
+    custom = {"sparsity_meaning": "connectivity", "encoding": "onehot", "seed": 3,
+              "mirror_fingers": False, "input_connectivity": 0.5, "bias_scaling": 0.25}
+    assert sorted(custom) == sorted(unsearched)
+    params = tmp_path / "custom.json"
+    save_params(params, dict(load_params(None), **custom))
+    root = make_dataset(tmp_path / "ds", n_objects=2, n_trials=2)
+    code = main(["tune", str(root), "--trials", "1", "--params", str(params), "--out",
+                 str(tmp_path / "out"), "--json", "--quiet"])
+    assert code == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert {k: payload["best_params"][k] for k in custom} == custom

@@ -232,3 +232,25 @@ def test_two_runs_starting_one_study_on_other_data_at_once_cannot_both_join(tmp_
     for t in threads:
         t.join()
     assert len(errors) == 1 and "different data" in str(errors[0])
+
+
+@pytest.mark.parametrize("spec", ["mysql://tuner:s3cretpw@h/db", "sqlite://tuner:s3cretpw@h/x",
+                                  "postgresql://tuner:s3cr@tpw@h/db"])
+def test_a_refused_storage_url_hides_its_password(tmp_path, spec, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError, match="--storage") as exc:
+        open_storage(spec)
+    assert "s3cr" not in str(exc.value) and "tpw" not in str(exc.value)
+    assert "tuner:***@h" in str(exc.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_describe_hides_every_kind_of_url_password():
+    from graspstate.tuning.storage import describe
+
+    assert describe("mysql://u:pw@h/db") == "mysql://u:***@h/db"
+    assert describe("postgresql://u:p@w@h:5432/db") == "postgresql://u:***@h:5432/db"
+    assert describe("postgresql:///db?host=/tmp&password=pw") == (
+        "postgresql:///db?host=/tmp&password=***")
+    assert describe("postgresql://h:5432/db") == "postgresql://h:5432/db"
+    assert describe("/a/b:c/study.journal") == "/a/b:c/study.journal"

@@ -10,10 +10,15 @@ from typing import Any
 
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt, seed_value
+from graspstate.cli.app import App, Output, check_output_folder, fmt, seed_value
 from graspstate.errors import InputError
 
 STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+# The keys of a hyperparameter file that are not searched: every trial takes them from
+# --params (graspstate.predictor.params.GSP_KEYS minus tuning.space.SEARCHED_KEYS; written out
+# here so that `--help` does not import optuna; tests/tuning/test_cli_tune.py checks it).
+UNSEARCHED_KEYS = ("sparsity_meaning", "encoding", "seed", "mirror_fingers",
+                   "input_connectivity", "bias_scaling")
 
 
 def register(app: App) -> None:
@@ -26,19 +31,22 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path,
                    help="dataset folder; its annotated trials are used (objects need at least 2)")
     p.add_argument("--trials", type=int, default=60,
-                   help="trial budget of the study, counted over all workers and earlier runs "
-                        "(complete + pruned; default 60)")
+                   help="the study's total number of trials (complete + pruned), counted over "
+                        "all workers and earlier runs, not new trials: on an existing study "
+                        "only the missing ones run (default 60)")
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes on this machine (default 1)")
     p.add_argument("--storage", default=None,
                    help="journal file path, or postgresql://user:pass@host:port/db for workers "
-                        "on several machines (default OUT/study.journal)")
+                        "on several machines; other URLs (sqlite://, mysql://, ...) are "
+                        "refused (default OUT/study.journal)")
     p.add_argument("--study", default="gsp", help="study name (default gsp); the same "
                    "--storage and --study join an existing study")
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the TPE sampler (default 0)")
     p.add_argument("--params", type=Path, default=None,
-                   help="hyperparameter file whose unsearched keys (encoding, seed, "
-                        "sparsity_meaning) the search keeps (default: the paper's set)")
+                   help="hyperparameter file whose unsearched keys ("
+                        + ", ".join(UNSEARCHED_KEYS)
+                        + ") every trial keeps (default: the paper's file)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for params.json, history.png, summary.json (default "
                         "DATASET/_cache/tune/STUDY)")
@@ -51,7 +59,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     from graspstate.tuning.objective import build_objective
     from graspstate.tuning.plot import history_png
     from graspstate.tuning.space import SEARCHED_KEYS
-    from graspstate.tuning.storage import describe, is_postgres_url
+    from graspstate.tuning.storage import check_storage, describe
     from graspstate.tuning.study import (
         TuneRequest,
         full_rmse,
@@ -68,24 +76,29 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     if not STUDY_NAME.fullmatch(args.study):
         raise InputError("letters, digits, '.', '_' and '-' only (at most 64)",
                          field="--study", value=args.study)
+    # Every check before anything is created: a URL is never taken for a file path (resolving
+    # "sqlite:///x.db" made it the folder "sqlite:"), and a bad --out fails now, not at the end.
+    storage = check_storage(args.storage) if args.storage is not None else None
+    check_output_folder(args.out, "--out")
     dataset = Dataset(args.dataset)
-    out_dir = args.out if args.out is not None else dataset.cache_dir("tune") / args.study
-    out_dir.mkdir(parents=True, exist_ok=True)
-    storage = args.storage if args.storage is not None else str(out_dir / "study.journal")
-    if not is_postgres_url(storage):
-        storage = str(Path(storage).resolve())
     paper_file = load_params(None)
     base = load_params(args.params) if args.params is not None else paper_file
     # the paper's six searched values, trained as every trial of this study is (the unsearched
     # keys of --params: mirror_fingers, encoding, seed, ...), so the comparison is like for like
     paper = {**base, **{k: paper_file[k] for k in SEARCHED_KEYS}}
     objective = build_objective(args.dataset)  # validates the data before any worker starts
+    out_dir = args.out if args.out is not None else dataset.cache_dir("tune") / args.study
+    if storage is None:
+        storage = check_storage(out_dir / "study.journal")
     request = TuneRequest(dataset=args.dataset.resolve(), n_trials=args.trials,
                           storage=storage, study_name=args.study, seed=args.seed,
                           workers=args.workers, base_params=dict(base))
-    prepare_study(request, objective.fingerprint())
-    out.info(f"study {args.study!r} on {describe(storage)}: {args.trials} trials, "
-             f"{args.workers} worker(s), {objective.describe()}")
+    prepare_study(request, objective.fingerprint())  # opens (a journal: creates) the storage
+    out_dir.mkdir(parents=True, exist_ok=True)
+    before = summarize(storage, args.study, base)
+    out.info(f"study {args.study!r} on {describe(storage)}: "
+             f"{_plan(before.n_trials, before.n_running, args.trials, args.workers)}; "
+             f"{objective.describe()}")
 
     started = time.perf_counter()
     with out.progress("tuning", args.trials) as advance:
@@ -120,7 +133,8 @@ def _run(args: argparse.Namespace, out: Output) -> int:
                 title=f"study {args.study}: {summary.n_trials} trials "
                       f"({summary.n_pruned} pruned)")
     payload: dict[str, Any] = {
-        "n_trials": summary.n_trials, "n_complete": summary.n_complete,
+        "n_trials": summary.n_trials, "n_new": summary.n_trials - before.n_trials,
+        "budget": args.trials, "n_complete": summary.n_complete,
         "n_pruned": summary.n_pruned, "n_failed": summary.n_failed,
         "best_rmse": summary.best_rmse, "paper_rmse": paper_rmse,
         "best_no_worse_than_paper": (summary.best_rmse is not None
@@ -153,11 +167,25 @@ def _render(console: Any, p: dict[str, Any]) -> None:
     table.add_row("RMSE (exact ρ, as evaluate gsp)", fmt(ex["best_rmse"], 4),
                   fmt(ex["paper_rmse"], 4))
     console.print(table)
-    console.print(f"{p['n_trials']} trials ({p['n_complete']} complete, {p['n_pruned']} pruned, "
-                  f"{p['n_failed']} failed) in {p['elapsed_s']:.1f} s on {p['storage']}")
+    console.print(f"{p['n_trials']} trials in the study ({p['n_complete']} complete, "
+                  f"{p['n_pruned']} pruned, {p['n_failed']} failed), {p['n_new']} new in "
+                  f"{p['elapsed_s']:.1f} s, on {p['storage']}")
     if p["params_file"]:
         console.print(f"best set: {p['params_file']}  (use with --params)")
     console.print(f"history: {p['history_png']}")
+
+
+def _plan(n_existing: int, n_running: int, budget: int, workers: int) -> str:
+    """What this run will do: ``--trials`` is the study's total, not a number of new trials."""
+    running = f", {n_running} running" if n_running else ""
+    if n_existing == 0 and not n_running:
+        return f"{budget} trials to run, {workers} worker(s)"
+    to_run = max(0, budget - n_existing - n_running)
+    if to_run == 0:
+        return (f"{n_existing} trials already{running}, --trials {budget} is the study's "
+                f"total: no new trial (give a larger --trials to extend it)")
+    return (f"{n_existing} trials already{running}, {to_run} new to reach --trials {budget}, "
+            f"{workers} worker(s)")
 
 
 def optuna_quiet() -> None:

@@ -142,7 +142,10 @@ class PredictabilityObjective:
 
     def __init__(self, sequences: Sequence[LabelledSequence], n_folds: int = N_FOLDS,
                  radius: str = "circular", dtype: Any = np.float64,
-                 closed_loop_runs: Sequence[str] = ()) -> None:
+                 closed_loop_runs: Sequence[str] = (), source: str | Path | None = None,
+                 all_objects: Sequence[str] = ()) -> None:
+        """``source`` (the dataset folder) and ``all_objects`` (every object in it, annotated
+        or not) only make the error for data too small to tune on name what it counted."""
         if radius not in RADIUS_METHODS:
             raise ValueError(f"radius must be one of {RADIUS_METHODS}, got {radius!r}")
         self.sequences = list(sequences)
@@ -154,8 +157,14 @@ class PredictabilityObjective:
             by_object.setdefault(s.object, []).append(i)
         self.objects_ = {o: idx for o, idx in by_object.items() if len(idx) >= 2}
         if not self.objects_:
-            raise InputError("tuning needs an object with at least 2 annotated trials",
-                             field="trials", value={o: len(i) for o, i in by_object.items()})
+            counts = {o: 0 for o in all_objects}
+            counts.update({o: len(i) for o, i in by_object.items()})
+            left_out = len(self.closed_loop_runs_)
+            note = (f" ({left_out} closed-loop run{'s' if left_out > 1 else ''} left out)"
+                    if left_out else "")
+            raise InputError(f"tuning needs an object with at least 2 annotated trials{note}",
+                             file=source, field="annotated trials per object", value=counts,
+                             has_value=True)
         self.skipped_objects_ = sorted(set(by_object) - set(self.objects_))
         groups = {o: np.array_split(np.asarray(idx), min(n_folds, len(idx)))
                   for o, idx in self.objects_.items()}
@@ -326,4 +335,5 @@ def build_objective(dataset: str | Path, radius: str = "circular") -> Predictabi
     trials = list(Dataset(dataset).trials())
     runs = [f"{t.object}/{t.trial_id}" for t in trials if is_closed_loop(t)]
     return PredictabilityObjective(labelled_sequences(trials), radius=radius,
-                                   closed_loop_runs=runs)
+                                   closed_loop_runs=runs, source=dataset,
+                                   all_objects=sorted({t.object for t in trials}))

@@ -13,9 +13,11 @@ leak_rate      0.05 .. 1.0      lin   0.808      a fraction (x <- (1-a) x + a ta
 ridge          1e-8 .. 10       log   0.0045     regularisation spans orders of magnitude
 ============== ================ ===== ========== =====================================
 
-Keys not searched (``encoding``, ``seed``, ``sparsity_meaning``) are copied from the base set
-(the paper's file by default), so every trial uses the same reservoir random stream and the
-same readout encoding and differs only in the six searched values.
+Every other key of a hyperparameter file (``sparsity_meaning``, ``encoding``, ``seed``,
+``mirror_fingers``, ``input_connectivity``, ``bias_scaling``: ``GSP_KEYS`` of
+:mod:`graspstate.predictor.params` minus ``SEARCHED_KEYS``) is copied from the base set (the
+``--params`` file, the paper's by default), so every trial uses the same reservoir random
+stream and training and differs only in the six searched values.
 """
 
 from __future__ import annotations

@@ -4,7 +4,10 @@
 journal file (append-only log, safe for several processes of one machine; Optuna advises
 against SQLite for parallel workers; see :class:`FlushedJournalFileBackend`), or a
 ``postgresql://`` URL, opened as :class:`RDBStorage` with heartbeats so a trial of a killed
-worker is failed after a grace period instead of blocking the study forever.
+worker is failed after a grace period instead of blocking the study forever. Anything else
+with ``://`` in it (``sqlite://``, ``mysql://``, ...) is refused, never taken for a path;
+:func:`check_storage` does that before anything is created, and :func:`describe` is how a
+spec is shown (any password as ``***``).
 
 Workers agree on the trial count through a *claim lock* held while counting the study's
 trials and asking for the next one: an ``fcntl`` lock on ``<journal>.claim.lock`` for a
@@ -18,6 +21,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import threading
 import warnings
 from collections.abc import Iterator
@@ -36,6 +40,8 @@ POSTGRES_SCHEMES = ("postgresql://", "postgresql+psycopg2://", "postgres://")
 HEARTBEAT_INTERVAL_S = 20
 HEARTBEAT_GRACE_S = 120
 SQLITE_MAGIC = b"SQLite format 3\x00"
+URL_SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
+_QUERY_SECRET = re.compile(r"(?i)([?&;](?:password|passwd|pwd|pass)=)[^&;#]*")
 
 
 class FlushedJournalFileBackend(JournalFileBackend):
@@ -67,16 +73,57 @@ def is_postgres_url(spec: str) -> bool:
     return spec.startswith(POSTGRES_SCHEMES)
 
 
-def describe(spec: str) -> str:
-    """The storage spec with any password replaced by ``***`` (for logs and JSON)."""
-    if not is_postgres_url(spec):
-        return spec
-    from sqlalchemy.engine import make_url
+def is_url(spec: str) -> bool:
+    """``spec`` looks like a URL (``scheme://...``, or ``://`` anywhere), not a file path."""
+    return "://" in spec
 
-    try:
-        return make_url(spec).render_as_string(hide_password=True)
-    except Exception:  # unparsable: show the scheme only, never a password
-        return spec.split("://", 1)[0] + "://***"
+
+def describe(spec: str) -> str:
+    """The storage spec with any password replaced by ``***`` (for logs, errors and JSON).
+
+    For every URL, not only the supported ones: ``user:pass@`` becomes ``user:***@`` (up to
+    the last ``@``, so a password with an unescaped ``@`` is hidden whole) and a
+    ``password=`` query value becomes ``password=***``."""
+    if not is_url(spec):
+        return spec
+    scheme, _, rest = spec.partition("://")
+    at = rest.rfind("@")
+    if at >= 0:
+        colon = rest.find(":")
+        if 0 <= colon < at:
+            rest = rest[:colon + 1] + "***" + rest[at:]
+    return scheme + "://" + _QUERY_SECRET.sub(r"\1***", rest)
+
+
+def check_storage(spec: str | Path) -> str:
+    """The ``--storage`` spec to open, checked without creating anything: a supported URL as
+    given, or a journal file path made absolute (workers may run in another folder).
+
+    InputError (naming ``--storage``, password hidden) for an empty spec, a URL of another
+    scheme (``sqlite://``, ``mysql://``, ...), a folder, or an existing file that is not a
+    journal."""
+    spec = str(spec)
+    if not spec:
+        raise InputError("empty storage", field="--storage", value=spec)
+    if is_postgres_url(spec):
+        if spec.split("?", 1)[0].count("@") > 1:  # libpq would take part of it for the host
+            raise InputError("more than one '@' in the URL: write an '@' of the user name or "
+                             "password as %40", field="--storage", value=describe(spec))
+        return spec
+    if is_url(spec):
+        match = URL_SCHEME.match(spec)
+        scheme = match.group(1) if match else ""
+        why = (" (Optuna advises against SQLite for parallel workers)"
+               if scheme.lower().startswith("sqlite") else "")
+        raise InputError(f"unsupported {scheme + '://' if scheme else ''} URL: storage must "
+                         f"be a journal file path or a postgresql:// URL{why}",
+                         field="--storage", value=describe(spec))
+    path = Path(spec)
+    if path.is_dir():
+        raise InputError("storage is a folder; give a journal file path inside it",
+                         field="--storage", value=spec)
+    _check_journal_file(path)
+    return str(path.resolve())
 
 
 def _sqlalchemy_url(spec: str) -> str:
@@ -161,20 +208,13 @@ def _advisory_key(study_name: str) -> int:
 
 
 def open_storage(spec: str | Path) -> StudyStorage:
-    """Open ``spec``: a ``postgresql://`` URL, or a journal file path (created if missing)."""
+    """Open ``spec``: a ``postgresql://`` URL, or a journal file path (created if missing);
+    anything else is refused as :func:`check_storage` refuses it."""
     spec = str(spec)
-    if not spec:
-        raise InputError("empty storage", field="--storage", value=spec)
-    if is_postgres_url(spec):
-        return _open_postgres(spec)
-    if "://" in spec:
-        raise InputError("storage must be a journal file path or a postgresql:// URL",
-                         field="--storage", value=spec)
+    checked = check_storage(spec)
+    if is_postgres_url(checked):
+        return _open_postgres(checked)
     path = Path(spec)
-    if path.is_dir():
-        raise InputError("storage is a folder; give a journal file path inside it",
-                         field="--storage", value=spec)
-    _check_journal_file(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     backend = FlushedJournalFileBackend(str(path))
     return StudyStorage(spec=str(path), storage=JournalStorage(backend), _journal=backend)
@@ -224,7 +264,19 @@ def _open_postgres(spec: str) -> StudyStorage:
                                  engine_kwargs={"pool_pre_ping": True})
     except (OperationalError, sqlalchemy.exc.ArgumentError) as exc:
         reason = str(getattr(exc, "orig", exc) or exc).strip().splitlines()[0]
+        password = _url_password(url)
+        if password:
+            reason = reason.replace(password, "***")
         raise InputError(f"cannot open PostgreSQL storage: {reason}", field="--storage",
                          value=describe(spec)) from None
     engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
     return StudyStorage(spec=spec, storage=storage, _engine=engine)
+
+
+def _url_password(url: str) -> str | None:
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).password
+    except Exception:
+        return None
