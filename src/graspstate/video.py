@@ -427,7 +427,7 @@ def composite_frames(trial: Trial, vmax: float) -> tuple[CompositeLayout, np.nda
     camera_path = trial.camera_path
     size: tuple[int, int] | None = None
     if camera_path is not None:
-        cam_times = read_frame_times(camera_path)
+        cam_times = read_frame_times(camera_path, decode_check=False)  # decoded below
         if cam_times.size == 0:
             raise InputError("camera video has no frames", file=camera_path)
         try:
@@ -507,7 +507,7 @@ def _write_composite_locked(trial: Trial, out_dir: Path, vmax: float, content: s
             return Composite.load(meta_path)
     layout, times, fps, frames = composite_frames(trial, vmax)
     write_mp4(video, frames, times, fps=fps)
-    written_times = read_frame_times(video)
+    written_times = read_frame_times(video, decode_check=False)  # just written
     meta = {
         "format": COMPOSITE_FORMAT,
         "format_version": COMPOSITE_FORMAT_VERSION,

@@ -92,3 +92,135 @@ def test_the_stream_says_how_its_colours_were_encoded(tmp_path):
     # the package's own decoding is what it was: close to the frames written
     decoded = read_mp4(path)[0]
     assert np.abs(decoded.astype(int) - np.stack(frames)).mean() < 3
+
+
+# ---------------------------------------------------------- cut-off and damaged files
+def _packets(path):
+    """(byte offset, size, is keyframe) of each video packet, in file order."""
+    import av
+
+    with av.open(str(path)) as container:
+        return [(p.pos, p.size, p.is_keyframe) for p in container.demux(video=0) if p.size]
+
+
+def _video(tmp_path, n=40, name="camera.mp4"):
+    return write_mp4(tmp_path / name, _frames(n), np.arange(n) / 15.0)
+
+
+def _decoders(path):
+    """Every way the package decodes a video's pixels."""
+    from graspstate.data.camera import decoded_frames, iter_frames
+
+    def through_decoded_frames():
+        with decoded_frames(path) as frames:
+            for _ in frames:
+                pass
+
+    return [lambda: read_mp4(path), lambda: list(iter_frames(path)), through_decoded_frames]
+
+
+@pytest.mark.parametrize("cut", ["inside the last packet", "inside a middle packet",
+                                 "inside the first packet", "at a packet boundary"])
+def test_a_cut_off_video_is_an_input_error_naming_it(tmp_path, cut):
+    """`head -c 300000 camera.mp4` made a file whose frame times read fine (the index is at the
+    front) and whose decoding raised av.error.InvalidDataError: import took it, `graspstate
+    video` and `contact-sheet` crashed with a traceback. Now the frame times read the packets
+    (a short one, or fewer than the index lists, is a cut-off file) and every decoding path
+    names the file."""
+    path = _video(tmp_path)
+    packets = _packets(path)
+    data = path.read_bytes()
+    pos, size, _ = {"inside the last packet": packets[-1], "inside a middle packet":
+                    packets[len(packets) // 2], "inside the first packet": packets[0],
+                    "at a packet boundary": (packets[-1][0], 0, False)}[cut]
+    path.write_bytes(data[:pos + size // 2])
+    with pytest.raises(InputError, match="cut off") as exc:
+        read_frame_times(path)
+    assert exc.value.file == str(path)
+    with pytest.raises(InputError, match="cut off"):
+        read_frame_times(path, decode_check=False)  # the packets alone show it
+    if size:  # a packet cut short: the decoder rejects it
+        for decode in _decoders(path):
+            with pytest.raises(InputError, match="cannot decode") as exc:
+                decode()
+            assert exc.value.file == str(path)
+
+
+def _damage(path, packet):
+    """Overwrite the packet's first NAL length with garbage: the file's structure is whole,
+    the decoder rejects the packet."""
+    pos = _packets(path)[packet][0]
+    data = bytearray(path.read_bytes())
+    data[pos:pos + 4] = b"\xff\xff\xff\xff"
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("packet", [0, 20, -1])
+def test_a_damaged_video_is_found_by_decoding(tmp_path, packet):
+    path = _video(tmp_path)
+    _damage(path, packet)
+    with pytest.raises(InputError, match="cannot decode") as exc:
+        read_frame_times(path)  # what the importer calls: decodes the file (one GOP here)
+    assert exc.value.file == str(path)
+    for decode in _decoders(path):
+        with pytest.raises(InputError, match="cannot decode") as exc:
+            decode()
+        assert exc.value.file == str(path)
+    assert read_frame_times(path, decode_check=False).size == 40  # the packets look whole
+
+
+def _multi_gop_mp4(path, n=35, gop=10):
+    import av
+
+    with av.open(str(path), "w", format="mp4") as container:
+        stream = container.add_stream("libx264", rate=15)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.options = {"g": str(gop), "keyint_min": str(gop), "sc_threshold": "0"}
+        for i, arr in enumerate(_frames(n)):
+            frame = av.VideoFrame.from_ndarray(arr, format="rgb24")
+            frame.pts = i
+            for p in stream.encode(frame):
+                container.mux(p)
+        for p in stream.encode():
+            container.mux(p)
+    return path
+
+
+@pytest.mark.parametrize("packet", [0, -1])
+def test_the_decode_check_reads_the_first_frame_and_the_last_keyframe_interval(tmp_path,
+                                                                             packet):
+    """A long video is not decoded whole: its first frame and its last keyframe interval
+    (the last frame and the frames it depends on) are, and a failure there is named."""
+    path = _multi_gop_mp4(tmp_path / "long.mp4")
+    keys = [i for i, (_, _, key) in enumerate(_packets(path)) if key]
+    assert len(keys) >= 3  # several keyframe intervals: the seek path is taken
+    assert read_frame_times(path).size == 35
+    _damage(path, packet)
+    with pytest.raises(InputError, match="cannot decode") as exc:
+        read_frame_times(path)
+    assert exc.value.file == str(path)
+
+
+@pytest.mark.parametrize("keep", ["half", "first packet and a bit"])
+def test_csv_import_refuses_a_cut_off_camera(tmp_path, make_trial, capsys, keep):
+    """`graspstate import csv` imported a camera.mp4 cut off by `head -c` (exit 0); the
+    importer's camera check (read_frame_times) now finds it: exit 2, one line naming it,
+    and no dataset written."""
+    from graspstate.cli import main
+    from graspstate.data.csv_io import export_trial
+
+    src = tmp_path / "src"
+    trial = make_trial(trial_id="trial_01", seed=1)
+    cam_times = np.arange(0.0, float(trial.time_s[-1]), 1 / 15.0)
+    trial.camera_path = write_mp4(tmp_path / "cam.mp4", _frames(len(cam_times)), cam_times)
+    export_trial(trial, src)
+    camera = src / trial.object / "trial_01" / "camera.mp4"
+    data = camera.read_bytes()
+    first = _packets(camera)[0]
+    camera.write_bytes(data[:len(data) // 2] if keep == "half"
+                       else data[:first[0] + first[1] + 100])
+    capsys.readouterr()
+    assert main(["import", "csv", str(src), "-d", str(tmp_path / "DS"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {camera}: ") and "cut off" in err and err.count("\n") == 1
+    assert not (tmp_path / "DS" / trial.object / "trial_01").exists()

@@ -77,3 +77,45 @@ def test_contact_sheet_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert payload["png"] == str(png)
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make any simulation or sheet drawing fail loudly: the paths are checked before."""
+    import graspstate.cli.commands_sim as cmd
+
+    def boom(*_a: object, **_k: object) -> None:
+        raise AssertionError("work was done before the output path was checked")
+
+    for name in ("simulate_trial", "simulate_dataset", "write_contact_sheet"):
+        monkeypatch.setattr(cmd, name, boom)
+
+
+@pytest.mark.parametrize("where", ["a folder", "under a file"])
+def test_contact_sheet_checks_out_before_any_work(tmp_path: Path, where: str,
+                                                  capsys: pytest.CaptureFixture[str],
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--out adir` ended, after simulating and drawing, in an IsADirectoryError traceback
+    and `--out afile/x.png` in FileExistsError; now exit 2 first, one line naming the path."""
+    _no_work(monkeypatch)
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("keep")
+    out, named = {"a folder": (tmp_path / "adir", tmp_path / "adir"),
+                  "under a file": (tmp_path / "afile" / "x.png", tmp_path / "afile")}[where]
+    assert main(["contact-sheet", "--out", str(out), "--objects", "rice_ball", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {named}: --out") and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]
+    assert not list((tmp_path / "adir").iterdir())
+    assert (tmp_path / "afile").read_text() == "keep"
+
+
+def test_simulate_out_under_a_file_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """`simulate --out afile/DS` ended in a NotADirectoryError traceback."""
+    _no_work(monkeypatch)
+    (tmp_path / "afile").write_text("keep")
+    assert main(["simulate", "--out", str(tmp_path / "afile" / "DS"), "--no-video",
+                 "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {tmp_path / 'afile'}: --out") and err.count("\n") == 1
+    assert (tmp_path / "afile").read_text() == "keep"

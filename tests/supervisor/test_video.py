@@ -387,3 +387,45 @@ def test_an_annotation_does_not_rebuild_composites(ds: Dataset) -> None:
     after = {tid: c.video_path.stat().st_mtime_ns
              for tid, c in ensure_composites(ds, "rice_ball").items()}
     assert after == before
+
+
+def _spoil(camera: Path, how: str) -> None:
+    """Cut the file in half (`head -c`), or garble one packet in its middle (the file's
+    structure stays whole, the decoder rejects the packet)."""
+    data = bytearray(camera.read_bytes())
+    if how == "cut off":
+        camera.write_bytes(bytes(data[:len(data) // 2]))
+        return
+    with av.open(str(camera)) as container:
+        packets = [p.pos for p in container.demux(video=0) if p.size]
+    pos = packets[len(packets) // 2]
+    data[pos:pos + 4] = b"\xff\xff\xff\xff"
+    camera.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("how", ["cut off", "damaged"])
+def test_video_and_contact_sheet_name_a_spoilt_camera(tmp_path: Path, how: str,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    """A camera.mp4 spoilt in a dataset (cut off by `head -c` before an import that took it,
+    or damaged since) made `graspstate video` and `contact-sheet` end in a traceback
+    (av.error.InvalidDataError from avcodec_send_packet); now exit 2 with one line naming
+    the file, and nothing written."""
+    from graspstate.cli import main
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(tmp_path, "rice_ball", "trial_01", contact_step=3,
+                              deform_step=8, seed=5)])
+    camera = ds.load("rice_ball", "trial_01").camera_path
+    assert camera is not None
+    _spoil(camera, how)
+    capsys.readouterr()
+    assert main(["video", str(ds.root), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {camera}: ") and err.count("\n") == 1
+    assert not list(composite_dir(ds, "rice_ball").glob("*.mp4"))
+    png = tmp_path / "sheet.png"
+    assert main(["contact-sheet", "--dataset", str(ds.root), "--out", str(png), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {camera}: ") and err.count("\n") == 1
+    assert not png.exists()

@@ -10,7 +10,14 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, add_objects_option, parse_objects
+from graspstate.cli.app import (
+    App,
+    Output,
+    add_objects_option,
+    check_output_file,
+    check_output_folder,
+    parse_objects,
+)
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Trial
 from graspstate.errors import InputError
@@ -64,6 +71,7 @@ def _run_simulate(args: argparse.Namespace, out: Output) -> int:
                          value=args.first_trial)
     if args.seed < 0:
         raise InputError("must be >= 0", field="--seed", value=args.seed)
+    check_output_folder(args.out, "--out", "dataset folder")
     start = time.perf_counter()
     with out.progress("simulating", len(objects) * args.trials) as advance:
         ds = simulate_dataset(args.out, objects=objects, n_trials=args.trials, seed=args.seed,
@@ -129,6 +137,7 @@ def _run_sheet(args: argparse.Namespace, out: Output) -> int:
     number, tid = _sheet_trial(args.trial, simulating=args.dataset is None)
     if args.seed < 0:
         raise InputError("must be >= 0", field="--seed", value=args.seed)
+    check_output_file(args.out, "--out", "PNG file")  # before the trials are simulated
     with tempfile.TemporaryDirectory(prefix="graspstate-sheet-") as tmp:
         if args.dataset is not None:
             ds = Dataset(args.dataset)

@@ -110,18 +110,45 @@ def _encode(target: str, frames: Iterable[np.ndarray], times_s: Iterable[float],
         container.close()
 
 
-@contextlib.contextmanager
-def decoded_frames(path: str | Path) -> Iterator[Iterator[av.VideoFrame]]:
-    """The video's decoded frames (PyAV's, not yet converted) in presentation order; an
-    unreadable file or one without a video stream is an InputError naming it."""
+def _open_video(path: str | Path) -> Any:
+    """The container, open, with a video stream; else an InputError naming the file."""
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError) as exc:
         raise InputError(f"cannot open video: {exc}", file=path) from exc
-    with container:
-        if not container.streams.video:
-            raise InputError("no video stream", file=path)
-        yield container.decode(video=0)
+    if not container.streams.video:
+        container.close()
+        raise InputError("no video stream", file=path)
+    return container
+
+
+def _decode_error(path: str | Path, exc: Exception, decoded: int) -> InputError:
+    return InputError(f"cannot decode video after {decoded} frame(s), is it cut off or "
+                      f"damaged? {exc}", file=path)
+
+
+def _checked(frames: Iterator[av.VideoFrame], path: str | Path) -> Iterator[av.VideoFrame]:
+    """``frames``, with a PyAV error while decoding turned into an InputError naming
+    ``path`` (a cut-off or damaged file is the user's input, not a bug)."""
+    decoded = 0
+    while True:
+        try:
+            frame = next(frames)
+        except StopIteration:
+            return
+        except av.error.FFmpegError as exc:
+            raise _decode_error(path, exc, decoded) from exc
+        decoded += 1
+        yield frame
+
+
+@contextlib.contextmanager
+def decoded_frames(path: str | Path) -> Iterator[Iterator[av.VideoFrame]]:
+    """The video's decoded frames (PyAV's, not yet converted) in presentation order; an
+    unreadable file, one without a video stream or one that fails to decode (cut off,
+    damaged) is an InputError naming it."""
+    with _open_video(path) as container:
+        yield _checked(container.decode(video=0), path)
 
 
 def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
@@ -142,18 +169,55 @@ def read_mp4(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(frames), np.asarray(times)
 
 
-def read_frame_times(path: str | Path) -> np.ndarray:
-    """Frame times (F,) in seconds, without decoding pixels."""
-    try:
-        container = av.open(str(path))
-    except (av.error.FFmpegError, OSError) as exc:
-        raise InputError(f"cannot open video: {exc}", file=path) from exc
-    with container:
-        if not container.streams.video:
-            raise InputError("no video stream", file=path)
+def read_frame_times(path: str | Path, *, decode_check: bool = True) -> np.ndarray:
+    """Frame times (F,) in seconds, from the packets' headers; the file is checked whole.
+
+    Every packet is read (not decoded): one cut short, or fewer packets than the file's
+    index lists, is a cut-off file. With ``decode_check`` (the default, what an import
+    needs) the first frame and the last keyframe interval (the last frame and every frame
+    it depends on) are decoded too, so a file the decoder rejects is found now, not when a
+    video is built from it. Callers that decode the whole file anyway pass False. Any of
+    these is an InputError naming the file.
+    """
+    with _open_video(path) as container:
         stream = container.streams.video[0]
+        pts: list[int] = []
+        packets = 0
+        last_key = (0, None)  # (packet index, pts) of the last keyframe
         try:
-            pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None)
+            for packet in container.demux(stream):
+                if packet.size == 0 and packet.pts is None:
+                    continue  # the demuxer's end-of-stream packet
+                if packet.is_corrupt:
+                    raise InputError(f"video is cut off or damaged: frame {packets + 1} of "
+                                     f"{stream.frames or '?'} is incomplete", file=path)
+                if packet.is_keyframe:
+                    last_key = (packets, packet.pts)
+                if packet.pts is not None:
+                    pts.append(packet.pts)
+                packets += 1
         except av.error.FFmpegError as exc:
             raise InputError(f"cannot read video: {exc}", file=path) from exc
-        return np.asarray(pts, dtype=np.float64) * float(stream.time_base)
+        if stream.frames and packets < stream.frames:
+            raise InputError(f"video is cut off: its index lists {stream.frames} frames, the "
+                             f"file holds {packets}", file=path)
+        time_base = float(stream.time_base)
+    if decode_check and packets:
+        _decode_ends(path, *last_key)
+    return np.asarray(sorted(pts), dtype=np.float64) * time_base
+
+
+def _decode_ends(path: str | Path, last_key_index: int, last_key_pts: int | None) -> None:
+    """Decode the first frame and, from the last keyframe on, every frame to the end."""
+    with _open_video(path) as container:
+        stream = container.streams.video[0]
+        if last_key_index > 0 and last_key_pts is not None:
+            if next(_checked(container.decode(stream), path), None) is None:
+                raise InputError("the video's first frame cannot be decoded", file=path)
+            try:
+                container.seek(last_key_pts, stream=stream)
+            except av.error.FFmpegError as exc:
+                raise InputError(f"cannot seek in video: {exc}", file=path) from exc
+        decoded = sum(1 for _ in _checked(container.decode(stream), path))
+        if decoded == 0:
+            raise InputError("no frame of the video can be decoded", file=path)

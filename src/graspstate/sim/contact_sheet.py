@@ -44,7 +44,8 @@ def key_frames(trial: Trial) -> list[tuple[float, np.ndarray]]:
                          field="camera_path")
     from graspstate.video import read_frames_at
 
-    times = read_frame_times(trial.camera_path)
+    # no decode check: read_frames_at decodes up to the last key frame (errors named)
+    times = read_frame_times(trial.camera_path, decode_check=False)
     if times.size == 0:
         raise InputError("camera video has no frames", file=trial.camera_path)
     picks = []
