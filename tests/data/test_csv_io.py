@@ -11,6 +11,7 @@ from graspstate.data.camera import write_mp4
 from graspstate.data.csv_io import SIGNAL_COLUMNS, export_trial, import_csv
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Annotation, trials_equal
+from graspstate.errors import InputError
 
 
 def snapshot(root: Path) -> dict[str, bytes]:
@@ -445,3 +446,39 @@ def test_real_xela_trials_survive_export_and_import(tmp_path, xela_sample_dir):
     b = Dataset(tmp_path / "b")
     for tid, _ in ds_a:
         assert trials_equal(a.load("box", tid), b.load("box", tid))
+
+
+@pytest.mark.parametrize(("rename", "field", "value"), [
+    (lambda src: (src / "rice_ball").rename(src / "sandwich"), "object", "rice_ball"),
+    (lambda src: (src / "rice_ball" / "trial_02").rename(src / "rice_ball" / "trial_07"),
+     "trial_id", "trial_02")], ids=["object", "trial_id"])
+def test_trial_json_not_matching_its_folder_names_the_field(tmp_path, src, capsys, rename,
+                                                            field, value):
+    """A renamed object folder was reported as trial_id='sandwich/trial_01'."""
+    rename(src)
+    ds = tmp_path / "ds"
+    assert main(["import", "csv", str(src), "--dataset", str(ds), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"trial.json: {field}={value!r}: does not match its " \
+        f"<{field}> folder " in err, err
+    assert not ds.exists()
+
+
+@pytest.mark.parametrize("where", ["file", "under a file"])
+def test_export_onto_a_file_is_refused_before_writing(tmp_path, make_trial, capsys, where):
+    """export csv DS afile: a NotADirectoryError traceback from mkdir."""
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial(trial_id="t1")])
+    afile = tmp_path / "afile"
+    afile.write_text("keep\n")
+    out = afile if where == "file" else afile / "sub"
+    assert main(["export", "csv", str(ds.root), str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith(f"error: {afile}: out"), err
+    assert "is not a folder" in err and "Traceback" not in err
+    assert afile.read_text() == "keep\n"
+    before = snapshot(tmp_path)
+    with pytest.raises(InputError, match="is not a folder") as exc:
+        csv_io.export_csv(ds.root, out)  # the library call too
+    assert (exc.value.file, exc.value.field) == (str(afile), "out")
+    assert snapshot(tmp_path) == before

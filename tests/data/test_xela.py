@@ -191,7 +191,8 @@ def _episode(folder, n=40, seed=0):
 
 def test_one_force_log_for_several_episodes_is_refused(tmp_path, capsys):
     eps = [_episode(tmp_path / f"ep{i}", seed=2 * i) for i in (1, 2)]
-    force = _write_force(tmp_path / "force.csv", np.arange(40) * 0.025, np.full(40, 0.1))
+    force = _write_force(tmp_path / "force.csv", np.arange(40) * 0.025,
+                         np.repeat([0.1, 0.2], 20))
     ds = tmp_path / "ds"
     code = main(["import", "xela", *map(str, eps), "--object", "cup", "--dataset", str(ds),
                  "--force-log", str(force), "--force-steps", "0.1,0.2", "-q"])
@@ -244,9 +245,11 @@ def test_xela_errors_name_the_problem(tmp_path):
         xela_trial(left, left, object="o", trial_id="t", rate_hz=40)
     bad = tmp_path / "bad.csv"
     bad.write_text("txl1_x,txl1_y\n1,2\n")
-    with pytest.raises(InputError, match="expected 48 taxel columns") as exc:
+    with pytest.raises(InputError, match=r"not a XELA sensor log: 2 taxel columns; expected "
+                       r"the 48 taxel columns txl1_x, txl1_y, \.\.\., txl16_z") as exc:
         read_xela_sensor_csv(bad)
-    assert "bad.csv" in str(exc.value)
+    assert (exc.value.file, exc.value.field) == (str(bad), "columns")
+    assert exc.value.value == ["txl1_x", "txl1_y"]
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -460,3 +463,202 @@ def test_bad_force_steps_name_the_option_not_a_log(tmp_path, capsys, steps):
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith(f"error: --force-steps={steps!r}: ")
     assert "xela_sensor" not in err and not (tmp_path / "ds").exists()
+
+
+# ------------------------------------------------------ new-user review (force, options)
+def _real_episode(xela_sample_dir):
+    """The 696-row episode at frequency_hz 41.34 (16.8 s)."""
+    return sorted(p for p in xela_sample_dir.iterdir() if p.is_dir())[0]
+
+
+def _ladder_force_log(path, gain=1.0, span_s=17.0, n_steps=14):
+    """100 Hz log of the default ladder (0.1..1.4 N) over ``span_s``, measured = gain x cmd."""
+    t = np.arange(0, span_s, 0.01)
+    cmd = 0.1 * (np.minimum((t / (span_s / n_steps)).astype(int), n_steps - 1) + 1)
+    return _write_force(path, t, gain * cmd)
+
+
+def _import_real(xela_sample_dir, tmp_path, *extra):
+    ep = _real_episode(xela_sample_dir)
+    return main(["import", "xela", str(ep), "--object", "box", "--dataset",
+                 str(tmp_path / "ds"), *map(str, extra)])
+
+
+def test_a_negated_force_log_of_a_real_episode_is_refused(tmp_path, xela_sample_dir, capsys):
+    """force_N negated (a load cell reading compression as negative) imported as a one-step
+    trial with no word."""
+    neg = _ladder_force_log(tmp_path / "force_neg.csv", gain=-1.0)
+    code = _import_real(xela_sample_dir, tmp_path, "--force-log", neg, "-q")
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0, err
+    assert err.startswith(f"error: {neg}: force_N=-1.4: is negative throughout"), err
+    assert "negate force_N" in err
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("step_column", [False, True], ids=["measured", "step-column"])
+def test_a_negative_force_is_refused_with_its_row_and_value(tmp_path, step_column):
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    steps = (0.1, 0.2, 0.3, 0.4)
+    t = np.arange(0, 10.5, 0.01)
+    k = np.minimum((t // 2.5).astype(int), 3)
+    measured = -np.asarray(steps)[k]
+    measured[:50] = 0.004  # noise above 0 N before contact: not "negative throughout"
+    force = _write_force(tmp_path / "force.csv", t, measured, k if step_column else None)
+    with pytest.raises(InputError, match=r"never rises above 0\.15 N .* falls to -0\.4 N.*"
+                       r"row 752\).*negate force_N") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=force,
+                   force_steps_N=steps)
+    assert (exc.value.file, exc.value.field, exc.value.value) == (str(force), "force_N", -0.4)
+
+
+def test_a_force_log_that_never_reaches_step_1_is_refused(tmp_path):
+    """A ramp logged in kN (max 0.0014) imported as a one-step trial."""
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    kn = _ladder_force_log(tmp_path / "force_kN.csv", gain=1e-3, span_s=10.5)
+    with pytest.raises(InputError, match=r"never reaches step 1: .* 0\.0014 N \(row \d+\), not "
+                       r"above 0\.15 N, halfway from step 0 \(0\.1 N\) to step 1") as exc:
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=kn)
+    assert (exc.value.file, exc.value.field) == (str(kn), "force_N")
+    assert exc.value.value == pytest.approx(0.0014)
+
+
+def test_a_partial_ramp_is_imported_and_reported(tmp_path, xela_sample_dir, capsys):
+    """A force log scaled by 0.3 gave a 4-step trial of a 14-step ladder without a word."""
+    scaled = _ladder_force_log(tmp_path / "force_03.csv", gain=0.3)
+    assert _import_real(xela_sample_dir, tmp_path, "--force-log", scaled, "--json", "-q") == 0
+    captured = capsys.readouterr()
+    said = "force_N reaches only 4 of the 14 force steps (step 3, 0.4 N; the ladder goes up " \
+           "to 1.4 N; measured maximum 0.42 N)"
+    assert said in captured.err and captured.err.startswith("warning: box/")
+    report = json.loads(captured.out)["imported"][0]
+    assert (report["steps"], report["ladder_steps"]) == (4, 14)
+    assert len(report["warnings"]) == 1 and said in report["warnings"][0]
+    trial = next(Dataset(tmp_path / "ds").trials("box"))
+    assert trial.n_steps == 4 and said in trial.notes
+    # the full ladder says nothing
+    full = _ladder_force_log(tmp_path / "force.csv")
+    ep = _real_episode(xela_sample_dir)
+    assert main(["import", "xela", str(ep), "--object", "box", "--dataset",
+                 str(tmp_path / "ds2"), "--force-log", str(full), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["imported"][0]["warnings"] == []
+
+
+def test_a_rate_hz_against_the_episodes_frequency_hz_is_refused(tmp_path, xela_sample_dir,
+                                                                capsys):
+    """--rate-hz 1000 overrode frequency_hz=41.34 silently: a 16.8 s trial lasted 0.695 s."""
+    ep = _real_episode(xela_sample_dir)
+    code = _import_real(xela_sample_dir, tmp_path, "--rate-hz", "1000", "--commanded-ramp", "-q")
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0, err
+    assert err.startswith(f"error: {ep / 'meta_data.csv'}: frequency_hz=41.3393447983: "
+                          "--rate-hz=1000 is 24.2 times this episode's rate"), err
+    assert not (tmp_path / "ds").exists()
+    # within 5 %: --rate-hz is used, and the notes say which rate and where it came from
+    assert _import_real(xela_sample_dir, tmp_path, "--rate-hz", "40", "--commanded-ramp",
+                        "--json") == 0
+    capsys.readouterr()
+    trial = next(Dataset(tmp_path / "ds").trials("box"))
+    assert trial.duration_s == pytest.approx(695 / 40)
+    assert "rows evenly spaced at 40 Hz (--rate-hz; frequency_hz=41.3393 of" in trial.notes
+    # without --rate-hz: frequency_hz, recorded too
+    assert main(["import", "xela", str(ep), "--object", "box", "--dataset",
+                 str(tmp_path / "ds2"), "--commanded-ramp", "-q"]) == 0
+    trial = next(Dataset(tmp_path / "ds2").trials("box"))
+    assert trial.duration_s == pytest.approx(695 / 41.3393447983)
+    assert (f"rows evenly spaced at 41.3393 Hz (frequency_hz of {ep / 'meta_data.csv'})"
+            in trial.notes)
+
+
+def test_a_rate_against_the_logs_time_column_is_refused(tmp_path):
+    left = _write_log(tmp_path / "l.csv", time_col="timestamp")  # 40 Hz
+    right = _write_log(tmp_path / "r.csv", time_col="timestamp", seed=1)
+    with pytest.raises(InputError, match=r"rows are 40 Hz apart .* but rate_hz gives 100 Hz"
+                       ) as exc:  # was ignored: the log's times were used without a word
+        xela_trial(left, right, object="cup", trial_id="t", rate_hz=100, commanded_ramp=True,
+                   force_steps_N=(0.1, 0.2))
+    assert (exc.value.file, exc.value.field) == (str(left), "timestamp")
+    assert exc.value.value == pytest.approx(40.0, rel=1e-4)  # stamps printed to 1 us
+    trial = xela_trial(left, right, object="cup", trial_id="t", rate_hz=41, commanded_ramp=True,
+                       force_steps_N=(0.1, 0.2))
+    assert trial.time_s[-1] == pytest.approx(0.975)  # the log's own times
+
+
+def test_trial_id_names_one_episodes_trial(tmp_path, capsys):
+    """--trial-id was ignored for an episode (the trial took the folder's name)."""
+    eps = [_episode(tmp_path / f"ep{i}", seed=2 * i) for i in (1, 2)]
+    ds = tmp_path / "ds"
+    common = ["--object", "cup", "--dataset", str(ds), "--commanded-ramp", "-q"]
+    assert main(["import", "xela", str(eps[0]), "--trial-id", "foo", *common]) == 0
+    assert Dataset(ds).trial_ids("cup") == ["foo"]
+    assert main(["import", "xela", *map(str, eps), "--trial-id", "bar", *common]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --trial-id='bar': names one trial, but 2 episodes"), err
+    assert Dataset(ds).trial_ids("cup") == ["foo"]
+
+
+@pytest.mark.parametrize(("given", "missing"), [
+    (["--left"], "--right"), (["--right"], "--left"), (["--left", "--right"], "--trial-id"),
+    (["--trial-id", "--left"], "--right")])
+def test_left_right_and_trial_id_name_the_missing_option(tmp_path, capsys, given, missing):
+    """--left alone said '--trial-id=None: ... go together', naming the wrong option."""
+    ep = _episode(tmp_path / "ep")
+    values = {"--left": ep / "xela_sensor1.csv", "--right": ep / "xela_sensor2.csv",
+              "--trial-id": "t1"}
+    argv = [str(a) for opt in given for a in (opt, values[opt])]
+    code = main(["import", "xela", *argv, "--object", "cup", "--dataset", str(tmp_path / "ds"),
+                 "--commanded-ramp", "--rate-hz", "40", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith(f"error: {missing}: missing: "), err
+    assert "None" not in err and not (tmp_path / "ds").exists()
+
+
+def test_empty_force_steps_are_refused(tmp_path, capsys):
+    """--force-steps "" fell back to the default ladder."""
+    ep = _episode(tmp_path / "ep")
+    code = main(["import", "xela", str(ep), "--object", "cup", "--dataset",
+                 str(tmp_path / "ds"), "--commanded-ramp", "--force-steps", "", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("error: --force-steps='': must be comma-separated"), err
+    assert not (tmp_path / "ds").exists()
+
+
+def test_one_file_for_both_fingers_is_refused(tmp_path, capsys):
+    ep = _episode(tmp_path / "ep")
+    log = ep / "xela_sensor1.csv"
+    for right in (log, ep / ".." / "ep" / "xela_sensor1.csv"):
+        code = main(["import", "xela", "--left", str(log), "--right", str(right),
+                     "--trial-id", "t", "--object", "cup", "--dataset", str(tmp_path / "ds"),
+                     "--commanded-ramp", "--rate-hz", "40", "-q"])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and err.startswith("error: --right='"), err
+        assert f": is the same file as --left={str(log)!r}: give each fingertip's own" in err
+        assert not (tmp_path / "ds").exists()
+
+
+def test_a_meta_data_csv_given_as_a_sensor_log_is_named(tmp_path, xela_sample_dir, capsys):
+    """The real meta_data.csv as --left was reported as 'columns=0'."""
+    ep = _real_episode(xela_sample_dir)
+    code = main(["import", "xela", "--left", str(ep / "meta_data.csv"), "--right",
+                 str(ep / "xela_sensor2.csv"), "--trial-id", "t", "--object", "box",
+                 "--dataset", str(tmp_path / "ds"), "--commanded-ramp", "--rate-hz", "41", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0, err
+    assert err.startswith(f"error: {ep / 'meta_data.csv'}: columns=['object_name', "), err
+    assert "not a XELA sensor log: it has no taxel column; expected the 48 taxel columns " \
+           "txl1_x, txl1_y, ..., txl16_z" in err
+    assert "this is an episode's meta_data.csv" in err and "columns=0" not in err
+    with pytest.raises(InputError, match=r"robot_state\.csv") as exc:
+        read_xela_log(ep / "robot_state.csv")
+    assert exc.value.field == "columns" and exc.value.value[0] == "position_panda_joint1"
+
+
+def test_import_xela_help_prints(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["import", "xela", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "frequency_hz within 5 %" in " ".join(out.split()) and "--trial-id" in out

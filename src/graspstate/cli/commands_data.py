@@ -10,7 +10,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, add_objects_option, parse_objects
+from graspstate.cli.app import (
+    App,
+    Output,
+    add_objects_option,
+    check_output_folder,
+    parse_objects,
+)
 from graspstate.data.csv_io import export_csv, import_csv
 from graspstate.data.store import Dataset
 from graspstate.data.trial import (
@@ -19,7 +25,12 @@ from graspstate.data.trial import (
     Annotation,
     check_name,
 )
-from graspstate.data.xela import read_episode_rate, xela_trial
+from graspstate.data.xela import (
+    RATE_TOLERANCE,
+    partial_ramp_note,
+    read_episode_rate,
+    xela_trial,
+)
 from graspstate.errors import InputError
 from graspstate.features import FeatureScaler, raw_step_features, step_times, trial_states
 from graspstate.states import STATE_NAMES
@@ -75,13 +86,18 @@ def _run_import_csv(args: argparse.Namespace, out: Output) -> int:
 def _configure_import_xela(p: argparse.ArgumentParser) -> None:
     p.add_argument("episodes", nargs="*", type=Path,
                    help="episode folders with xela_sensor1.csv (left), xela_sensor2.csv "
-                        "(right) and meta_data.csv (frequency_hz); trial id = folder name")
+                        "(right) and meta_data.csv (frequency_hz); trial id = folder name "
+                        "(or --trial-id for one episode)")
     p.add_argument("--left", type=Path, help="left fingertip log (instead of episodes)")
-    p.add_argument("--right", type=Path, help="right fingertip log")
-    p.add_argument("--trial-id", help="trial id for --left/--right")
+    p.add_argument("--right", type=Path, help="right fingertip log (another file than --left)")
+    p.add_argument("--trial-id", help="trial id: required with --left/--right; for one episode "
+                                      "instead of its folder name")
     p.add_argument("--object", required=True, help="object name")
     p.add_argument("--dataset", "-d", type=Path, required=True)
-    p.add_argument("--rate-hz", type=float, help="row rate when the logs have no time column")
+    p.add_argument("--rate-hz", type=float,
+                   help="row rate when the logs have no time column; with an episode's "
+                        "meta_data.csv it must agree with its frequency_hz within "
+                        f"{RATE_TOLERANCE * 100:g} %% (leave it out to use frequency_hz)")
     p.add_argument("--force-log", type=Path,
                    help="CSV time_s,force_N[,step] on the tactile loggers' clock (for "
                         "--left/--right or one episode)")
@@ -92,19 +108,74 @@ def _configure_import_xela(p: argparse.ArgumentParser) -> None:
                    help="comma-separated force steps in N (default 0.1..1.4 by 0.1)")
 
 
+def _parse_force_steps(text: str | None) -> tuple[float, ...]:
+    """``--force-steps``: comma-separated, positive, finite, strictly increasing (an empty
+    value is refused, not read as the default ladder)."""
+    if text is None:
+        return DEFAULT_FORCE_STEPS_N
+    try:
+        steps = tuple(float(s) for s in text.split(","))
+    except ValueError:
+        raise InputError("must be comma-separated numbers in N (leave the option out for the "
+                         "default ladder 0.1..1.4)", field="--force-steps", value=text) from None
+    if not all(math.isfinite(f) and f > 0 for f in steps) or any(
+            b <= a for a, b in itertools.pairwise(steps)):
+        raise InputError("must be positive, finite and strictly increasing",
+                         field="--force-steps", value=text)
+    return steps
+
+
+def _check_left_right(args: argparse.Namespace) -> None:
+    """--left, --right and --trial-id: all three, two different files, no episodes."""
+    missing = [opt for opt, v in (("--left", args.left), ("--right", args.right),
+                                  ("--trial-id", args.trial_id)) if v is None]
+    if missing:
+        given = [o for o in ("--left", "--right", "--trial-id") if o not in missing]
+        raise InputError(f"missing: {' and '.join(given)} given without it; --left and --right "
+                         "are the two fingertips' logs and --trial-id names their trial",
+                         field=missing[0])
+    if args.episodes:
+        raise InputError("give episode folders or --left/--right, not both",
+                         field="episodes", value=[str(e) for e in args.episodes])
+    same = args.left == args.right
+    if not same and args.left.exists() and args.right.exists():
+        same = args.left.resolve() == args.right.resolve() or args.left.samefile(args.right)
+    if same:
+        raise InputError(f"is the same file as --left={str(args.left)!r}: give each "
+                         "fingertip's own log", field="--right", value=str(args.right))
+
+
+def _episode_rate(ep: Path, rate_hz: float | None) -> tuple[float | None, str]:
+    """The row rate of an episode and where it came from.
+
+    ``frequency_hz`` of ``meta_data.csv`` unless ``--rate-hz`` is given; both given, they must
+    agree within :data:`RATE_TOLERANCE` (a rate off by more times the whole trial wrongly),
+    and ``--rate-hz`` is used.
+    """
+    meta = ep / "meta_data.csv"
+    if not meta.is_file():
+        return rate_hz, "--rate-hz"
+    if rate_hz is None:
+        return read_episode_rate(meta), f"frequency_hz of {meta}"
+    try:
+        meta_rate = read_episode_rate(meta)
+    except InputError as exc:
+        if exc.reason == "missing column":  # a meta_data.csv without a rate: --rate-hz it is
+            return rate_hz, f"--rate-hz; {meta} has no frequency_hz"
+        raise
+    if abs(rate_hz / meta_rate - 1.0) > RATE_TOLERANCE:
+        raise InputError(f"--rate-hz={rate_hz:g} is {rate_hz / meta_rate:.3g} times this "
+                         f"episode's rate (they may differ by {RATE_TOLERANCE:.0%}), so the "
+                         f"trial would last {meta_rate / rate_hz:.3g} times as long as recorded: "
+                         "leave out --rate-hz to use frequency_hz, or correct meta_data.csv",
+                         file=meta, field="frequency_hz", value=meta_rate)
+    return rate_hz, f"--rate-hz; frequency_hz={meta_rate:g} of {meta} agrees within " \
+        f"{RATE_TOLERANCE:.0%}"
+
+
 def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
     check_name(args.object, None, "--object")  # before any log is read
-    steps = DEFAULT_FORCE_STEPS_N
-    if args.force_steps:
-        try:
-            steps = tuple(float(s) for s in args.force_steps.split(","))
-        except ValueError:
-            raise InputError("must be comma-separated numbers", field="--force-steps",
-                             value=args.force_steps) from None
-        if not all(math.isfinite(f) and f > 0 for f in steps) or any(
-                b <= a for a, b in itertools.pairwise(steps)):
-            raise InputError("must be positive, finite and strictly increasing",
-                             field="--force-steps", value=args.force_steps)
+    steps = _parse_force_steps(args.force_steps)
     if args.force_log is None and not args.commanded_ramp:
         raise InputError("XELA logs carry no force: give --force-log FILE (CSV time_s,"
                          "force_N[,step]) or --commanded-ramp (equal steps of the commanded "
@@ -115,18 +186,15 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
     if args.rate_hz is not None and not (args.rate_hz > 0 and args.rate_hz < float("inf")):
         raise InputError("must be a positive number of rows per second", field="--rate-hz",
                          value=args.rate_hz)
+    if args.trial_id is not None:
+        check_name(args.trial_id, None, "--trial-id")
     trials = []
     if args.left or args.right:
-        if not (args.left and args.right and args.trial_id):
-            raise InputError("--left, --right and --trial-id go together", field="--trial-id",
-                             value=args.trial_id, has_value=True)
-        if args.episodes:
-            raise InputError("give episode folders or --left/--right, not both",
-                             field="episodes", value=[str(e) for e in args.episodes])
+        _check_left_right(args)
         trials.append(xela_trial(args.left, args.right, object=args.object,
                                  trial_id=args.trial_id, rate_hz=args.rate_hz,
                                  force_log=args.force_log, commanded_ramp=args.commanded_ramp,
-                                 force_steps_N=steps))
+                                 force_steps_N=steps, rate_source="--rate-hz"))
     else:
         if not args.episodes:
             raise InputError("give episode folders or --left/--right", field="episodes")
@@ -134,21 +202,33 @@ def _run_import_xela(args: argparse.Namespace, out: Output) -> int:
             raise InputError(f"one force log cannot serve {len(args.episodes)} episodes; "
                              "import each episode separately with its own --force-log",
                              field="--force-log", value=str(args.force_log))
+        if args.trial_id is not None and len(args.episodes) > 1:
+            raise InputError(f"names one trial, but {len(args.episodes)} episodes are given "
+                             "(each is named after its folder): leave --trial-id out, or "
+                             "import each episode separately", field="--trial-id",
+                             value=args.trial_id)
         for ep in args.episodes:
             _check_episode_folder(ep)
-            meta = ep / "meta_data.csv"
-            rate = args.rate_hz if args.rate_hz else (
-                read_episode_rate(meta) if meta.is_file() else None)
+            rate, source = _episode_rate(ep, args.rate_hz)
             trials.append(xela_trial(ep / "xela_sensor1.csv", ep / "xela_sensor2.csv",
-                                     object=args.object, trial_id=ep.name, rate_hz=rate,
-                                     force_log=args.force_log,
-                                     commanded_ramp=args.commanded_ramp, force_steps_N=steps))
+                                     object=args.object, trial_id=args.trial_id or ep.name,
+                                     rate_hz=rate, force_log=args.force_log,
+                                     commanded_ramp=args.commanded_ramp, force_steps_N=steps,
+                                     rate_source=source))
     with Dataset.writing(args.dataset) as ds:
         ds.add_trials(trials)
-    payload = {"dataset": str(args.dataset), "imported": [
-        {"object": t.object, "trial_id": t.trial_id, "samples": t.n_samples,
-         "steps": t.n_steps, "duration_s": t.duration_s} for t in trials]}
-    out.emit(payload, lambda c: c.print(f"imported {len(trials)} trial(s) into {args.dataset}"))
+    imported = []
+    for t in trials:
+        warnings = [w for w in (partial_ramp_note(t.step, t.force_N, t.force_steps_N),)
+                    if w is not None]
+        for w in warnings:  # even with --quiet (which only turns off progress bars)
+            out.err.print(f"warning: {t.object}/{t.trial_id}: {w} (recorded in the trial's "
+                          "notes)", markup=False)
+        imported.append({"object": t.object, "trial_id": t.trial_id, "samples": t.n_samples,
+                         "steps": t.n_steps, "ladder_steps": len(t.force_steps_N),
+                         "duration_s": t.duration_s, "notes": t.notes, "warnings": warnings})
+    out.emit({"dataset": str(args.dataset), "imported": imported},
+             lambda c: c.print(f"imported {len(trials)} trial(s) into {args.dataset}"))
     return 0
 
 
@@ -175,6 +255,7 @@ def _configure_export_csv(p: argparse.ArgumentParser) -> None:
 
 
 def _run_export_csv(args: argparse.Namespace, out: Output) -> int:
+    check_output_folder(args.out, "out", "destination folder")  # before the dataset is read
     known = Dataset(args.dataset).objects()
     objects = parse_objects(args.objects, known=known, default=known, where=args.dataset)
     ds = Dataset(args.dataset)

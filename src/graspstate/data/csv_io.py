@@ -223,10 +223,13 @@ def import_csv(src: str | Path, dataset: str | Path) -> list[Trial]:
     folders = find_trial_folders(src)
     trials = [read_trial_folder(f) for f in folders]
     for folder, trial in zip(folders, trials, strict=True):
-        if (folder.parent.name, folder.name) != (trial.object, trial.trial_id):
-            raise InputError(f"does not match its folder {folder.parent.name}/{folder.name}",
-                             file=folder / "trial.json", field="trial_id",
-                             value=f"{trial.object}/{trial.trial_id}")
+        for key, value, name, where in (
+                ("object", trial.object, folder.parent.name, "<object>"),
+                ("trial_id", trial.trial_id, folder.name, "<trial_id>")):
+            if value != name:
+                raise InputError(f"does not match its {where} folder {name!r} (in "
+                                 f"{folder.parent.name}/{folder.name}/); make them agree",
+                                 file=folder / "trial.json", field=key, value=value)
     with Dataset.writing(dataset) as ds:
         ds.add_trials(trials, sources=[f / "signals.csv" for f in folders])
     return trials
@@ -283,19 +286,35 @@ def export_trial(trial: Trial, out: str | Path) -> Path:
     return folder
 
 
+def _check_export_folder(out: Path) -> None:
+    """``out`` is a folder to write into: not an existing file, and not under one (the same
+    check as the CLI's ``check_output_folder``, for callers of :func:`export_csv`)."""
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder; give a folder to export into",
+                         file=out, field="out")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError("is not a folder, so the export folder cannot be made under "
+                                 "it", file=parent, field="out", value=str(out))
+            return
+
+
 def export_csv(dataset: str | Path, out: str | Path, objects: list[str] | None = None) -> int:
     """Export every trial (of ``objects``) of ``dataset`` to ``out``; returns the count.
 
-    All or nothing: an existing ``out/<object>/<trial_id>`` is refused before anything is
-    written, and on any error the trial folders (and empty folders) this call made are removed.
+    All or nothing: an ``out`` that is a file (or lies under one) and an existing
+    ``out/<object>/<trial_id>`` are refused before anything is written, and on any error the
+    trial folders (and empty folders) this call made are removed.
     """
+    out = Path(out)
+    _check_export_folder(out)
     ds = Dataset(dataset)
     known = ds.objects()
     for obj in objects or known:
         if obj not in known:
             raise InputError("no such object in the dataset", file=ds.root, field="object",
                              value=obj)
-    out = Path(out)
     pairs = [(obj, tid) for obj in objects or known for tid in ds.trial_ids(obj)]
     for obj, tid in pairs:
         if (out / obj / tid).exists():

@@ -1,7 +1,11 @@
 """XELA uSkin CSV logs: one file per sensor, columns ``txl1_x, txl1_y, txl1_z, ...,
 txl16_z`` (raw Hall-effect counts, taxel 1 top-left, row by row), an optional time column
 (``time_s``, ``time`` or ``timestamp``; seconds, made relative to the first row) or rows at an
-even rate (``--rate-hz``, or ``frequency_hz`` of an episode's ``meta_data.csv``).
+even rate (``--rate-hz``, or ``frequency_hz`` of an episode's ``meta_data.csv``; the trial's notes
+say which rate and where it came from). A rate given for logs that have a time column must agree
+with it within :data:`RATE_TOLERANCE` (5 %), or the import is refused naming both. A file without
+the 48 taxel columns (an episode's ``meta_data.csv`` given as a sensor log) is refused as "not a
+XELA sensor log", naming the columns it has and the ones expected.
 
 Counts must be uint16 (0..65535) and may not move by half that range from one row to the next
 (a count wrapping past 65535, a taxel dropping out to 0 and back): such a log is refused with
@@ -20,6 +24,14 @@ or settling low or high by less than half a gap, overshoot above the top step, u
 and a release inside the recording (the maximum holds) all keep the commanded step. The
 recording must start in step 0 and no step may be shorter than one tactile sample; errors name
 the force log's row and value.
+
+A force that is negative while the tactile logs record (negative throughout, or never above
+step 1's midpoint and further below zero than above it) is refused with the row and value of
+its most negative row: a load cell that reports compression as negative, to be negated. A
+force log whose steps come from its measured force and that never reaches step 1's midpoint
+is refused too (a force in other units, a wrong ladder). A force log that
+reaches only k of the ladder's N steps is imported (a ramp stopped early is a trial) and says
+so in the trial's notes (:func:`partial_ramp_note`), which ``graspstate import xela`` prints.
 """
 
 from __future__ import annotations
@@ -44,6 +56,9 @@ from graspstate.errors import InputError
 XELA_COLUMNS: list[str] = [f"txl{t}_{a}" for t in range(1, N_TAXELS + 1) for a in "xyz"]
 TIME_COLUMNS = ("time_s", "time", "timestamp")
 COUNT_RANGE = (0, 65535)  # XELA raw counts are uint16
+# A rate given for logs with a time column may differ from the column's own rate by this much
+# (the CLI applies the same bound between --rate-hz and an episode's frequency_hz).
+RATE_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -72,8 +87,7 @@ def read_xela_log(path: str | Path) -> XelaLog:
     check_separator(path, header)
     taxel_cols = [h for h in header if h.startswith("txl")]
     if len(taxel_cols) != len(XELA_COLUMNS):
-        raise InputError(f"expected {len(XELA_COLUMNS)} taxel columns (16 taxels x 3 axes)",
-                         file=path, field="columns", value=len(taxel_cols))
+        _not_a_xela_log(path, header, taxel_cols)
     time_cols = [c for c in header if c in TIME_COLUMNS]
     _, cols = read_numeric_csv(path, required=XELA_COLUMNS, optional=tuple(time_cols))
     n = cols["txl1_x"].shape[0]
@@ -90,6 +104,25 @@ def read_xela_log(path: str | Path) -> XelaLog:
                              field=time_cols[0], value=float(cols[time_cols[0]][bad[0] + 1]))
         check_seconds(path, time_cols[0], times)
     return XelaLog(counts, times, path, t0, time_cols[0] if time_cols else None)
+
+
+def _not_a_xela_log(path: Path, header: list[str], taxel_cols: list[str]) -> None:
+    """A file without the 48 taxel columns: say what it is not and what was expected."""
+    expected = (f"expected the {len(XELA_COLUMNS)} taxel columns {XELA_COLUMNS[0]}, "
+                f"{XELA_COLUMNS[1]}, ..., {XELA_COLUMNS[-1]} (16 taxels x 3 axes) and "
+                "optionally a time column")
+    if not taxel_cols:
+        hint = ""
+        if "frequency_hz" in header:
+            hint = ("; this is an episode's meta_data.csv: give the episode folder, or its "
+                    "xela_sensor1.csv (left) and xela_sensor2.csv (right) as --left/--right")
+        elif any(h.startswith(("position_", "velocity_")) for h in header):
+            hint = ("; this looks like an episode's robot_state.csv: the sensor logs are "
+                    "xela_sensor1.csv (left) and xela_sensor2.csv (right)")
+        raise InputError(f"not a XELA sensor log: it has no taxel column; {expected}{hint}",
+                         file=path, field="columns", value=header)
+    raise InputError(f"not a XELA sensor log: {len(taxel_cols)} taxel columns; {expected}",
+                     file=path, field="columns", value=header)
 
 
 def _check_counts(path: Path, counts: np.ndarray) -> None:
@@ -151,8 +184,14 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                rate_hz: float | None = None, force_log: str | Path | None = None,
                commanded_ramp: bool = False,
                force_steps_N: tuple[float, ...] = DEFAULT_FORCE_STEPS_N,
-               notes: str = "") -> Trial:
-    """Build a raw-count Trial from a left and a right XELA log."""
+               notes: str = "", rate_source: str = "rate_hz") -> Trial:
+    """Build a raw-count Trial from a left and a right XELA log.
+
+    ``rate_hz`` times rows of logs without a time column; ``rate_source`` says where it came
+    from (``--rate-hz``, an episode's ``meta_data.csv``), for the trial's notes and errors.
+    Logs with a time column keep their times, and a ``rate_hz`` that disagrees with them by
+    more than :data:`RATE_TOLERANCE` is an error naming both.
+    """
     lg, rg = read_xela_log(left), read_xela_log(right)
     if lg.counts.shape[0] != rg.counts.shape[0]:
         raise InputError(f"left has {lg.counts.shape[0]} rows, right has "
@@ -160,12 +199,17 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                          value=rg.counts.shape[0])
     n = lg.counts.shape[0]
     _check_rows_pair(lg, rg)
+    if rate_hz is not None and (not np.isfinite(rate_hz) or rate_hz <= 0):
+        raise InputError("must be positive", field="rate_hz", value=rate_hz)
+    said: list[str] = [notes] if notes else []
     if lg.time_s is not None:
         time_s = lg.time_s
+        if rate_hz is not None:
+            _check_rate_matches_times(lg, rate_hz, rate_source)
     elif rate_hz is not None:
-        if not np.isfinite(rate_hz) or rate_hz <= 0:
-            raise InputError("must be positive", field="rate_hz", value=rate_hz)
         time_s = np.arange(n, dtype=np.float64) / rate_hz
+        said.append(f"time_s: the XELA logs have no time column; rows evenly spaced at "
+                    f"{rate_hz:.6g} Hz ({rate_source}).")
     else:
         raise InputError("no time column; give a rate (--rate-hz or an episode meta_data.csv)",
                          file=lg.path, field="time_s")
@@ -174,7 +218,9 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                          value=str(force_log))
     if force_log is not None:
         force, step = _force_from_log(Path(force_log), time_s, force_steps_N, lg.t0_s)
-        note = notes
+        partial = partial_ramp_note(step, force, force_steps_N)
+        if partial is not None:
+            said.append(partial)
     elif commanded_ramp:
         k = len(force_steps_N)
         if n < k:
@@ -182,17 +228,46 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                              value=n)
         step = np.minimum((np.arange(n) * k) // n, k - 1).astype(np.int64)
         force = np.asarray(force_steps_N, dtype=np.float64)[step]
-        note = (notes + " " if notes else "") + (
-            "force_N is the commanded ramp split evenly over the recording; "
-            "the log had no force channel.")
+        said.append("force_N is the commanded ramp split evenly over the recording; "
+                    "the log had no force channel.")
     else:
         raise InputError("XELA logs carry no force: give a force log (time_s,force_N[,step]) "
                          "or choose the commanded ramp", field="force_log")
     tactile = np.stack([lg.counts, rg.counts], axis=1)
     trial = Trial(object=object, trial_id=trial_id, time_s=time_s, force_N=force, step=step,
                   tactile=tactile, tactile_units="raw_counts", force_steps_N=force_steps_N,
-                  sensor_model="xela_uskin_4x4", notes=note)
+                  sensor_model="xela_uskin_4x4", notes=" ".join(said))
     return trial.validate(lg.path)
+
+
+def partial_ramp_note(step: np.ndarray, force: np.ndarray,
+                      force_steps_N: tuple[float, ...]) -> str | None:
+    """A sentence for a trial whose steps reach only k of the ladder's N steps (else None).
+
+    Such a trial is kept (a ramp stopped early, a closed-loop trial), but a force log scaled
+    by 0.3 or in other units looks the same, so the importer says so rather than nothing.
+    """
+    k, n = int(np.max(step)) + 1, len(force_steps_N)
+    if k >= n:
+        return None
+    return (f"force_N reaches only {k} of the {n} force steps (step {k - 1}, "
+            f"{force_steps_N[k - 1]:g} N; the ladder goes up to {force_steps_N[-1]:g} N; "
+            f"measured maximum {float(np.max(force)):.4g} N): a ramp stopped early, or a "
+            "force log that is scaled or in other units?")
+
+
+def _check_rate_matches_times(log: XelaLog, rate_hz: float, source: str) -> None:
+    """A rate given for a log with a time column must agree with the column's rate."""
+    assert log.time_s is not None
+    if log.time_s.size < 2:
+        return
+    log_rate = 1.0 / float(np.median(np.diff(log.time_s)))
+    if abs(rate_hz / log_rate - 1.0) > RATE_TOLERANCE:
+        raise InputError(
+            f"the rows are {log_rate:.4g} Hz apart by this time column (median interval), "
+            f"but {source} gives {rate_hz:g} Hz, more than {RATE_TOLERANCE:.0%} off; the "
+            "log's own times are used: leave the rate out, or check that these are the "
+            "right logs", file=log.path, field=log.time_column, value=log_rate)
 
 
 def _check_rows_pair(left: XelaLog, right: XelaLog) -> None:
@@ -238,6 +313,7 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
     # The force row in effect at each sample: the newest at or before it.
     idx = np.clip(np.searchsorted(t, time_s + tol, side="right") - 1, 0, t.size - 1)
     lo, hi = int(idx[0]), int(idx[-1]) + 1  # rows that set a step of this recording
+    _check_force_sign(path, cols["force_N"], force_steps_N, lo, hi)
     if "step" in cols:
         row_step = cols["step"]
         frac = np.flatnonzero(row_step[lo:hi] != np.round(row_step[lo:hi]))
@@ -270,12 +346,22 @@ def _steps_from_force(path: Path, force: np.ndarray, force_steps_N: tuple[float,
     that lie below the running maximum of the measured force from row lo on. So noise or
     settling of less than half a gap, overshoot above the top step (which stays the top
     step), an uneven ladder and a release (the maximum holds) all give the commanded step,
-    and the step never goes down. Row lo must be in step 0. Rows outside lo..hi-1 are
-    unused and get step 0.
+    and the step never goes down. Row lo must be in step 0, and some row must pass step 1's
+    midpoint (a force that never does is in other units, or not this ladder's). Rows outside
+    lo..hi-1 are unused and get step 0.
     """
     steps = np.asarray(force_steps_N, dtype=np.float64)
     mids = np.sort((steps[:-1] + steps[1:]) / 2)
     row_step = np.zeros(force.size, dtype=np.int64)
+    top = lo + int(np.argmax(force[lo:hi]))
+    if mids.size and force[top] <= mids[0]:
+        raise InputError(
+            f"never reaches step 1: the largest force while the tactile logs record is "
+            f"{force[top]:.6g} N (row {top + 2}), not above {mids[0]:.6g} N, halfway from step "
+            f"0 ({steps[0]:g} N) to step 1 ({steps[1]:g} N) of the force steps "
+            f"{list(force_steps_N)}: a force in other units (kN, or an unconverted sensor "
+            "reading), the wrong force log, or other force steps?", file=path,
+            field="force_N", value=float(force[top]))
     running = np.maximum.accumulate(force[lo:hi])
     row_step[lo:hi] = np.searchsorted(mids, running, side="left")  # midpoints < maximum
     if row_step[lo] != 0:
@@ -284,6 +370,28 @@ def _steps_from_force(path: Path, force: np.ndarray, force_steps_N: tuple[float,
                          f"halfway to step 1 (steps {list(force_steps_N)})", file=path,
                          field="force_N", value=float(force[lo]))
     return row_step
+
+
+def _check_force_sign(path: Path, force: np.ndarray, force_steps_N: tuple[float, ...],
+                      lo: int, hi: int) -> None:
+    """Refuse a force that is negative over rows lo..hi-1 (the rows in effect during the
+    recording): negative throughout, or never reaching step 1's midpoint above zero while
+    going further below zero. A grip force is positive; a load cell that reports compression
+    as negative (a common convention) gives such a log, which would otherwise import as a
+    one-step trial, or with negative force features."""
+    seg = force[lo:hi]
+    low = lo + int(np.argmin(seg))
+    fmin, fmax = float(force[low]), float(np.max(seg))
+    steps = np.asarray(force_steps_N, dtype=np.float64)
+    reach = float((steps[0] + steps[1]) / 2) if steps.size > 1 else 0.0
+    if fmin < 0 and -fmin > fmax and (fmax <= 0 or fmax <= reach):
+        what = ("is negative throughout the recording" if fmax <= 0 else
+                f"never rises above {reach:g} N (halfway to step 1) but falls to {fmin:.6g} N")
+        raise InputError(
+            f"{what}: from {fmax:.6g} N down to {fmin:.6g} N (row {low + 2}) while the tactile "
+            "logs record; a grip force is positive: a load cell that reports compression as "
+            "negative? negate force_N (multiply the column by -1)", file=path,
+            field="force_N", value=fmin)
 
 
 def _check_step_order(path: Path, field: str, row_step: np.ndarray, shown: np.ndarray,
