@@ -81,12 +81,18 @@ def test_evaluate_predictability_text_names_every_missed_transition(dataset, sma
     res = json.loads(capsys.readouterr().out)
     assert main(["evaluate", "gsp", str(dataset), "--params", str(small_params)]) == 0
     text = capsys.readouterr().out
-    expected = [f"{obj} {b['trial_id']}: {name} transition predicted at step "
-                f"{b[f'predicted_{name}_step']}, labelled at step {b[f'{name}_step']}"
+
+    def said(pred, truth):
+        return (f"predicted at step {pred}, labelled at step {truth}" if pred is not None
+                else "never predicted (no step announced")
+
+    expected = [f"{obj} {b['trial_id']}: {name} transition "
+                f"{said(b[f'predicted_{name}_step'], b[f'{name}_step'])}"
                 for obj, r in res["per_object"].items() for split in r["splits"]
                 for b in split["boundaries"] for name in ("grasp", "deform")
                 if b[f"predicted_{name}_step"] != b[f"{name}_step"]]
-    lines = [line for line in text.splitlines() if " transition predicted at step " in line]
+    lines = [line for line in text.splitlines()
+             if " transition predicted at step " in line or " transition never " in line]
     # the 80-unit reservoir misses some transitions of this fixture (seeded): lines to check
     assert len(lines) == len(expected) > 0
     assert all(line.startswith(e) for line, e in zip(lines, expected, strict=True))
@@ -172,3 +178,71 @@ def test_unknown_object_names_the_option_and_value(dataset, capsys):
     assert main(["evaluate", "gsp", str(dataset), "--objects", "sandwich,tofu"]) == 2
     err = capsys.readouterr().err
     assert "--objects='tofu'" in err and str(dataset) in err and err.count("\n") == 1
+
+
+def _one_line_error(capsys) -> str:
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert captured.out == "" and err.startswith("error: ") and "\n" not in err
+    return err
+
+
+def test_train_refuses_an_out_that_is_or_lies_under_a_file(tmp_path, dataset, small_params,
+                                                           capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("not a model")
+    base = ["train", str(dataset), "--params", str(small_params), "--objects", "sandwich"]
+    assert main([*base, "--out", str(afile / "m")]) == 2
+    err = _one_line_error(capsys)
+    assert f"{afile}: --out='{afile / 'm'}': is not a folder" in err
+    assert main([*base, "--out", str(afile)]) == 2
+    err = _one_line_error(capsys)
+    assert f"{afile}: --out: exists and is not a folder" in err
+    assert afile.read_text() == "not a model"
+
+
+@pytest.mark.parametrize("where", ["folder", "under_a_file", "default_is_a_folder"])
+def test_adaptability_figure_path_is_checked_before_the_evaluation(tmp_path, dataset,
+                                                                   small_params, capsys,
+                                                                   monkeypatch, where):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    (tmp_path / "adir").mkdir()
+    args = ["evaluate", "gsp", str(dataset), "--protocol", "adaptability", "--params",
+            str(small_params), "--no-baselines", "--json"]
+    if where == "folder":
+        args += ["--figure", str(tmp_path / "adir")]
+        expected = f"{tmp_path / 'adir'}: --figure: is a folder; give the PNG file to write"
+    elif where == "under_a_file":
+        args += ["--figure", str(afile / "x.png")]
+        expected = f"{afile}: --figure='{afile / 'x.png'}': is not a folder"
+    else:
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "gsp_adaptability.png").mkdir()
+        expected = "gsp_adaptability.png: --figure: is a folder"
+    assert main(args) == 2
+    assert expected in _one_line_error(capsys)
+    assert afile.read_text() == "x" and not any((tmp_path / "adir").iterdir())
+
+
+def test_predictability_text_says_when_a_transition_was_never_predicted(tmp_path, make_trial,
+                                                                         capsys):
+    # three trials deform only at their last step and one at step 4: held out, the second
+    # trial is never announced excessive (the readout's score stays below 1.5; seeded)
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial("rice_ball", f"trial_{i + 1:02d}", seed=i, grasp_step=g,
+                              deform_step=d)
+                   for i, (g, d) in enumerate([(2, 13), (3, 13), (2, 13), (3, 4)])])
+    params = tmp_path / "params.json"
+    save_params(params, dict(load_params(None), n_units=120))
+    args = ["evaluate", "gsp", str(ds.root), "--params", str(params), "--no-baselines"]
+    code, res = run_json(capsys, [*args, "--json"])
+    assert code == 0
+    (b,) = [b for split in res["per_object"]["rice_ball"]["splits"]
+            for b in split["boundaries"] if b["trial_id"] == "trial_02"]
+    assert b["predicted_deform_step"] is None and b["deform_step"] == 13
+    assert main(args) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert ("rice_ball trial_02: deform transition never predicted (no step announced "
+            "excessive), labelled at step 13") in text
+    assert "step None" not in text

@@ -15,7 +15,7 @@ import pytest
 from graspstate.cli import main
 from graspstate.data.store import Dataset
 
-from .servers import GeminiServer, OpenAIServer
+from .servers import GeminiServer, OpenAIServer, Reply
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:
@@ -154,3 +154,111 @@ def test_temperature_option_reaches_the_request_and_is_checked(ds: Dataset, caps
         assert "temperature must be in [0, 2], not 3.0" in capsys.readouterr().err
     assert main(["label", str(ds.root), "--temperature", "0.3"]) == 2  # the heuristic has none
     assert "--temperature=0.3: only for --backend gemini or openai" in capsys.readouterr().err
+
+
+def _openai_eval_args(ds: Dataset, url: str, *extra: str) -> list[str]:
+    return ["evaluate", "sg", str(ds.root), "--backend", "openai", "--base-url", url + "/v1",
+            "--model", "local-vlm", "--max-frames", "4", "--shots", "1", "--objects",
+            "rice_ball", "--attempts", "1", *extra]
+
+
+def test_evaluate_sg_says_why_every_label_failed_and_exits_1(ds: Dataset, capsys) -> None:
+    reason = ("request failed: OpenAI-compatible server error 400: Error code: 400 - model "
+              "not loaded")
+    with OpenAIServer() as server:
+        server.state.default = lambda req: Reply(status=400, error_message="model not loaded")
+        code = main(_openai_eval_args(ds, server.url))
+        captured = capsys.readouterr()
+        text = " ".join(captured.out.split())
+        assert code == 1
+        assert "failed labels 12 of 12" in text
+        assert ("every label failed (12 of 12): the accuracy and F1 are not a measurement of "
+                "the supervisor; fix the cause and run again; reasons:") in text
+        assert f"12 × {reason}" in text
+        code = main(_openai_eval_args(ds, server.url, "--json"))
+        captured = capsys.readouterr()
+    assert code == 1
+    result = json.loads(captured.out)                  # stdout: one JSON object, nothing else
+    assert result["targets"] == 12 and len(result["failures"]) == 12
+    assert result["failure_reasons"] == {reason: 12}
+    assert captured.err.strip() == (
+        "every label failed (12 of 12): the accuracy and F1 are not a measurement of the "
+        "supervisor; fix the cause and run again (reasons in \"failure_reasons\")")
+
+
+def test_evaluate_sg_with_some_failed_labels_exits_1_and_counts_them(ds: Dataset,
+                                                                     capsys) -> None:
+    with OpenAIServer() as server:
+        server.script(Reply(status=400, error_message="busy"),
+                      Reply(status=400, error_message="busy"))
+        code = main(_openai_eval_args(ds, server.url, "--no-cache"))
+    text = " ".join(capsys.readouterr().out.split())
+    assert code == 1
+    assert "failed labels 2 of 12" in text and "2 of 12 labels failed and count as wrong" in text
+    assert "2 × request failed: OpenAI-compatible server error 400: Error code: 400 - busy" \
+        in text
+
+
+def test_evaluate_sg_refuses_a_k_given_twice(ds: Dataset, capsys) -> None:
+    assert main(["evaluate", "sg", str(ds.root), "--shots", "1,1", "--objects",
+                 "rice_ball"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip()
+    assert err == "error: --shots='1,1': k=1 is given twice (each k is one row of the table)"
+
+
+def test_label_reference_that_is_no_trial_says_so(ds: Dataset, capsys) -> None:
+    assert main(["label", str(ds.root), "--shots", "1", "--references", "nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "references='nope'" in err
+    assert "object 'paper_cup' has no such trial" in err
+    assert "trial_0, trial_1, trial_2, trial_3" in err and "graspstate dataset info" in err
+    assert "no human annotation" not in err
+    assert all(not v for v in supervisor_labels(ds).values())
+
+
+BAD_CONNECTION_OPTIONS = [
+    (["--base-url", "ftp://x"], "--base-url='ftp://x': must be an http:// or https:// URL"),
+    (["--base-url", "notaurl"], "--base-url='notaurl': must be an http:// or https:// URL"),
+    (["--base-url", "http:///v1"], "--base-url='http:///v1': names no host"),
+    (["--base-url", "http://h:99999/v1"], "has an invalid port"),
+    (["--timeout", "0"], "--timeout=0.0: must be a number of seconds > 0"),
+    (["--timeout", "-1"], "--timeout=-1.0: must be a number of seconds > 0"),
+    (["--timeout", "inf"], "--timeout=inf: must be a number of seconds > 0"),
+]
+
+
+@pytest.mark.parametrize("command", [["label"], ["evaluate", "sg"]], ids=["label", "eval_sg"])
+@pytest.mark.parametrize("backend", ["openai", "gemini"])
+@pytest.mark.parametrize(("options", "message"), BAD_CONNECTION_OPTIONS,
+                         ids=["ftp", "notaurl", "nohost", "badport", "timeout0", "timeout-1",
+                              "timeout_inf"])
+def test_bad_base_url_or_timeout_is_refused_before_any_request(
+        ds: Dataset, capsys, command: list[str], backend: str, options: list[str],
+        message: str) -> None:
+    with OpenAIServer() as server:
+        url = ["--base-url", server.url + "/v1"] if "--base-url" not in options else []
+        code = main([*command, str(ds.root), "--shots", "1", "--backend", backend,
+                     "--api-key", "k", "--objects", "rice_ball", "--attempts", "1", *url,
+                     *options])
+        assert not server.state.requests
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == ""
+    err = captured.err.strip()
+    assert err.startswith("error: ") and "\n" not in err and message in err
+    assert all(not v for v in supervisor_labels(ds).values())
+
+
+def test_openai_backend_checks_its_url_and_timeout_too(ds: Dataset, capsys,
+                                                       monkeypatch) -> None:
+    from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend
+
+    with pytest.raises(ValueError, match="base_url 'ftp://x' must be an http"):
+        OpenAIChatBackend(base_url="ftp://x")
+    with pytest.raises(ValueError, match="timeout must be a number of seconds > 0, not 0"):
+        OpenAIChatBackend(base_url="http://127.0.0.1:9/v1", timeout_s=0)
+    monkeypatch.setenv("OPENAI_BASE_URL", "localhost:8000/v1")   # no scheme
+    assert main(["label", str(ds.root), "--backend", "openai", "--objects", "rice_ball"]) == 2
+    err = capsys.readouterr().err
+    assert "OPENAI_BASE_URL 'localhost:8000/v1' must be an http:// or https:// URL" in err

@@ -8,6 +8,7 @@ from graspstate.data.store import Dataset
 from graspstate.errors import InputError
 from graspstate.evaluation.sg import PAPER_TABLE, evaluate_sg, fold_plan
 from graspstate.features import labels_from_times, step_times, trial_states
+from graspstate.supervisor.backends.base import BackendError
 from graspstate.supervisor.backends.heuristic import HeuristicBackend
 from graspstate.supervisor.cache import ResponseCache, cache_key
 from graspstate.supervisor.prompt import LabelRequest, Reference
@@ -91,6 +92,26 @@ def test_a_negative_number_of_references_is_an_error() -> None:
         fold_plan(IDS, -1)
     with pytest.raises(InputError, match=">= 1"):
         fold_plan(IDS, 0, n_folds=0)
+
+
+def test_a_number_of_references_given_twice_is_an_error(ds: Dataset) -> None:
+    with pytest.raises(InputError, match="given twice") as err:
+        evaluate_sg(ds, HeuristicBackend(), shots=(0, 1, 1), objects=["rice_ball"])
+    assert err.value.field == "shots" and err.value.value == 1
+
+
+def test_failures_are_counted_by_reason(ds: Dataset) -> None:
+    class Broken(HeuristicBackend):
+        def generate(self, request):
+            raise BackendError("server down" if request.target.trial_id != "trial_3"
+                               else "other")
+
+    result = evaluate_sg(ds, Broken(), shots=(1,), objects=["rice_ball"], use_cache=False)
+    assert result["targets"] == 12 and len(result["failures"]) == 12
+    assert result["failure_reasons"] == {"request failed: server down": 9,
+                                         "request failed: other": 3}
+    assert list(result["failure_reasons"]) == ["request failed: server down",
+                                               "request failed: other"]
 
 
 def test_a_human_annotated_closed_loop_run_stays_out_of_the_folds(ds: Dataset) -> None:

@@ -123,6 +123,20 @@ def test_references_are_human_annotated_trials(ds: Dataset) -> None:
         pick_references(trials, 5)
 
 
+def test_a_reference_that_is_no_trial_names_the_object_and_the_candidates(
+        ds: Dataset) -> None:
+    trials = list(ds.trials("paper_cup"))
+    with pytest.raises(InputError) as err:
+        pick_references(trials, 1, ["nope"])
+    assert err.value.field == "references" and err.value.value == "nope"
+    assert err.value.reason == ("object 'paper_cup' has no such trial (its human-annotated "
+                                "trials: trial_0, trial_1, trial_2, trial_3; 'graspstate "
+                                "dataset info' lists every trial)")
+    with pytest.raises(InputError, match=r"no human annotation \(its human-annotated trials: "
+                                         r"trial_0, trial_1, trial_2, trial_3\)"):
+        pick_references(trials, 1, ["new_4"])
+
+
 def test_objects_filter_and_unknown_object(ds: Dataset) -> None:
     summary = label_dataset(ds, HeuristicBackend(), shots=0, objects=["paper_cup"])
     assert summary.labelled == 1 and list(summary.per_object) == ["paper_cup"]

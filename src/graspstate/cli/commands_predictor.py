@@ -10,10 +10,19 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, add_objects_option, fmt, parse_objects
+from graspstate.cli.app import (
+    App,
+    Output,
+    add_objects_option,
+    check_output_file,
+    check_output_folder,
+    fmt,
+    parse_objects,
+)
 from graspstate.errors import InputError
 
 DTYPE_CHOICES = ("float32", "float64")
+DEFAULT_FIGURE = "gsp_adaptability.png"
 
 
 def register(app: App) -> None:
@@ -85,6 +94,7 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
     from graspstate.predictor.gsp import GraspStatePredictor, next_step_pairs
     from graspstate.predictor.params import load_params
 
+    check_output_folder(args.out, "--out", "model folder")  # before any training
     params = load_params(args.params)
     by_object = _load_trials(args, out, require_all=False)
     gsp = GraspStatePredictor.from_params(params, dtype=np.dtype(args.dtype).type)
@@ -135,7 +145,7 @@ def _configure_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figure", type=Path, default=None,
                    help="adaptability: PNG of GT vs prediction, 1 vs 3 training trials "
                         "(1 vs n - 1 for an object with fewer than 4 trials; default "
-                        "gsp_adaptability.png in the current folder)")
+                        f"{DEFAULT_FIGURE} in the current folder)")
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines")
 
 
@@ -157,6 +167,9 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
     if args.figure is not None and args.protocol != "adaptability":
         raise InputError("only with --protocol adaptability", field="--figure",
                          value=str(args.figure))
+    figure = args.figure or Path(DEFAULT_FIGURE)
+    if args.protocol == "adaptability":  # before the evaluation, not at its last write
+        check_output_file(figure, "--figure", "PNG file")
     params = load_params(args.params)
     by_object = _load_trials(args, out, require_all=True)
     dtype = np.dtype(args.dtype).type
@@ -183,11 +196,14 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
             raise InputError("adaptability needs at least 2 trials", file=args.dataset / obj,
                              field="trials", value=len(trials))
     result = ev.adaptability(by_object, params, dtype=dtype, baselines=baselines)
-    figure = args.figure or Path("gsp_adaptability.png")
     ev.plot_adaptability(ev.adaptability_curves(by_object, params, dtype=dtype), figure)
     result["figure"] = str(figure)
     out.emit(result, lambda console: _render_adaptability(console, result))
     return 0
+
+
+#: what the GSP never announced when a transition's predicted step is None
+NEVER = {"grasp": "appropriate or excessive", "deform": "excessive"}
 
 
 def _render_predictability(console: Any, result: dict[str, Any]) -> None:
@@ -219,8 +235,10 @@ def _render_predictability(console: Any, result: dict[str, Any]) -> None:
                         continue
                     where = ("" if b[f"{name}_step_in_training"]
                              else f" (no training trial has it at step {truth})")
-                    console.print(f"{obj} {b['trial_id']}: {name} transition predicted at "
-                                  f"step {pred}, labelled at step {truth}{where}")
+                    said = (f"predicted at step {pred}" if pred is not None
+                            else f"never predicted (no step announced {NEVER[name]})")
+                    console.print(f"{obj} {b['trial_id']}: {name} transition {said}, "
+                                  f"labelled at step {truth}{where}")
 
 
 def _render_adaptability(console: Any, result: dict[str, Any]) -> None:

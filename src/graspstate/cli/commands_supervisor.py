@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,7 @@ from graspstate.cli.app import App, Output, add_objects_option, fmt, parse_objec
 from graspstate.data.store import Dataset
 from graspstate.errors import InputError
 from graspstate.supervisor.backends import BACKENDS, make_backend
-from graspstate.supervisor.backends.base import Backend, BackendError
+from graspstate.supervisor.backends.base import Backend, BackendError, base_url_problem
 
 
 def register(app: App) -> None:
@@ -30,6 +31,17 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=BACKENDS, default="heuristic",
                    help="heuristic (offline, from the video's pixels), gemini, or openai "
                         "(any OpenAI-compatible server)")
+    add_backend_options(p)
+    add_objects_option(p, "only these objects (default: all)", several_tokens=True)
+    p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
+    p.add_argument("--attempts", type=int, default=3,
+                   help="answers tried per trial, each retry told why the last was rejected")
+    p.add_argument("--no-cache", action="store_true", help="ignore the response cache")
+
+
+def add_backend_options(p: argparse.ArgumentParser) -> None:
+    """The options that configure a supervisor backend (``--model`` and
+    :data:`BACKEND_ONLY`), shared by ``label``, ``evaluate sg`` and ``demo``."""
     p.add_argument("--model", help="model id (gemini: gemini-3.1-pro-preview; openai: gpt-4o)")
     p.add_argument("--base-url", help="API endpoint, e.g. http://127.0.0.1:8000/v1")
     p.add_argument("--api-key", help="API key (default: GEMINI_API_KEY / OPENAI_API_KEY)")
@@ -44,11 +56,6 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--temperature", type=float,
                    help="sampling temperature, 0..2 (default: 0, except the models that want "
                         "their own default: Gemini 3, OpenAI's o-series and gpt-5)")
-    add_objects_option(p, "only these objects (default: all)", several_tokens=True)
-    p.add_argument("--concurrency", type=int, default=1, help="requests in flight")
-    p.add_argument("--attempts", type=int, default=3,
-                   help="answers tried per trial, each retry told why the last was rejected")
-    p.add_argument("--no-cache", action="store_true", help="ignore the response cache")
 
 
 #: Options that only some backends use; given to another backend they are an error.
@@ -59,6 +66,18 @@ BACKEND_ONLY = {"--api-key": ("gemini", "openai"), "--base-url": ("gemini", "ope
                 "--max-frames": ("openai",), "--video-url": ("openai",)}
 
 
+def check_connection_options(args: argparse.Namespace) -> None:
+    """``--base-url`` (http(s) with a host) and ``--timeout`` (finite, > 0), before any
+    request: the SDKs would otherwise retry each trial and report a bare connection error."""
+    if args.base_url is not None:
+        problem = base_url_problem(args.base_url)
+        if problem is not None:
+            raise InputError(problem, field="--base-url", value=args.base_url)
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise InputError("must be a number of seconds > 0", field="--timeout",
+                         value=args.timeout)
+
+
 def make_cli_backend(args: argparse.Namespace) -> Backend:
     for option, backends in BACKEND_ONLY.items():
         value = getattr(args, option[2:].replace("-", "_"))
@@ -66,6 +85,7 @@ def make_cli_backend(args: argparse.Namespace) -> Backend:
             raise InputError(f"only for --backend {' or '.join(backends)} (this is "
                              f"--backend {args.backend})", field=option,
                              value=None if option == "--api-key" else value)
+    check_connection_options(args)
     opts: dict[str, Any] = {"model": args.model}
     if args.backend in ("gemini", "openai"):
         opts.update(api_key=args.api_key, base_url=args.base_url, timeout_s=args.timeout,
@@ -140,7 +160,7 @@ def _run_label(args: argparse.Namespace, out: Output) -> int:
 # ---------------------------------------------------------------- evaluate sg
 def _configure_eval(p: argparse.ArgumentParser) -> None:
     _backend_args(p)
-    p.add_argument("--shots", default="0,1,2", help="comma-separated k values")
+    p.add_argument("--shots", default="0,1,2", help="comma-separated k values, each once")
     p.add_argument("--folds", type=int, default=4, help="cross-validation folds per object")
 
 
@@ -152,6 +172,10 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
     except ValueError:
         raise InputError("must be comma-separated integers", field="--shots",
                          value=args.shots) from None
+    for i, k in enumerate(shots):
+        if k in shots[:i]:
+            raise InputError(f"k={k} is given twice (each k is one row of the table)",
+                             field="--shots", value=args.shots)
     ds = Dataset(args.dataset)
     known = ds.objects()
     objects = parse_objects(args.objects, known=known, default=known, where=ds.root)
@@ -162,22 +186,57 @@ def _run_eval(args: argparse.Namespace, out: Output) -> int:
                              use_cache=not args.no_cache, max_attempts=args.attempts,
                              advance=advance)
 
+    failed, asked = len(result["failures"]), result["targets"]
+    reasons: dict[str, int] = result["failure_reasons"]
+
     def render(console: Console) -> None:
         table = Table(title=f"SG per-step accuracy and macro F1, supervisor:{result['backend']}:"
                             f"{result['model']}; paper: Gemini 3 Pro, Table I")
-        for col in ("object", "k", "accuracy", "F1", "paper acc", "paper F1", "targets/fold"):
+        cols = ["object", "k", "accuracy", "F1", "paper acc", "paper F1", "targets/fold"]
+        for col in cols + (["failed"] if failed else []):
             table.add_column(col, no_wrap=True)
         rows = [*result["per_object"].items(), ("mean", result["mean"])]
         for obj, per_k in rows:
             for k in shots:
                 r = per_k[str(k)]
                 paper = PAPER_TABLE.get(obj, {}).get(str(k), {})
-                table.add_row(obj if k == shots[0] else "", str(k), fmt(r["accuracy"]),
-                              fmt(r["f1"]), fmt(paper.get("accuracy")), fmt(paper.get("f1")),
-                              str(r.get("targets_per_fold", "")))
+                cells = [obj if k == shots[0] else "", str(k), fmt(r["accuracy"]),
+                         fmt(r["f1"]), fmt(paper.get("accuracy")), fmt(paper.get("f1")),
+                         str(r.get("targets_per_fold", ""))]
+                if failed:
+                    cells.append(str(r["failed"]) if "failed" in r else "")
+                table.add_row(*cells)
         console.print(table)
         console.print(f"requests {result['requests']}, cache hits {result['cache_hits']}, "
-                      f"failed labels {len(result['failures'])}")
+                      f"failed labels {failed} of {asked}")
+        if failed:
+            console.print(_failure_text(failed, asked) + "; reasons:", markup=False)
+            for line in _reason_lines(reasons):
+                console.print(line, markup=False)
 
     out.emit(result, render)
-    return 0
+    if failed and out.json_mode:  # stdout holds only the JSON object
+        out.info(_failure_text(failed, asked) + " (reasons in \"failure_reasons\")")
+    return 1 if failed else 0
+
+
+MAX_REASONS_SHOWN = 5
+
+
+def _failure_text(failed: int, asked: int) -> str:
+    if failed == asked:
+        return (f"every label failed ({failed} of {asked}): the accuracy and F1 are not a "
+                "measurement of the supervisor; fix the cause and run again")
+    return (f"{failed} of {asked} labels failed and count as wrong on every step, so the "
+            "accuracy and F1 understate the supervisor")
+
+
+def _reason_lines(reasons: dict[str, int]) -> list[str]:
+    """``  12 × reason`` per distinct reason (most frequent first, at most a few)."""
+    items = list(reasons.items())
+    lines = [f"  {n} × {reason}" for reason, n in items[:MAX_REASONS_SHOWN]]
+    rest = items[MAX_REASONS_SHOWN:]
+    if rest:
+        lines.append(f"  {sum(n for _, n in rest)} × {len(rest)} other reason(s) (see --json "
+                     "\"failures\")")
+    return lines

@@ -99,7 +99,8 @@ def boundary_check(test: LabelledTrial, predicted_next: np.ndarray,
     """Where a held-out trial's two transitions are and where the GSP put them.
 
     Steps are numbered as in :func:`label_transitions` (0 = the first force step); the
-    prediction ``predicted_next[t]`` is the state announced for step ``t + 1``.
+    prediction ``predicted_next[t]`` is the state announced for step ``t + 1``;
+    ``predicted_*_step`` is None when no step was announced that state (never predicted).
     ``*_in_training`` says whether some training trial has its transition at the same step:
     a transition at a step no training trial shows must be inferred from u_t alone, and
     that is where one-step misses concentrate.

@@ -11,11 +11,15 @@ over three objects of four trials). Every target's predicted times become per-st
 Accuracy and macro F1 are computed over all steps of all targets of all folds of the object
 pooled. A target whose labelling failed counts as wrong on every step (and is listed): for
 accuracy it matches nothing, for F1 each of its steps is given the class ``(truth + 1) mod 3``.
+The result's ``targets`` counts the labels asked for (one per target per fold and k),
+``failures`` lists the failed ones and ``failure_reasons`` counts them by reason, most
+frequent first. A k given twice in ``shots`` is an :class:`InputError`.
 The human annotation of a target is never shown to the supervisor.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -89,6 +93,11 @@ def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0
                 max_attempts: int = DEFAULT_MAX_ATTEMPTS,
                 advance: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run the protocol; returns ``{"per_object": {obj: {"k": {"accuracy", "f1", ...}}}, ...}``."""
+    shots = [int(k) for k in shots]
+    for i, k in enumerate(shots):
+        if k in shots[:i]:
+            raise InputError("a number of references is given twice (each k is one row of "
+                             "the table)", field="shots", value=k)
     objects = list(objects) if objects else dataset.objects()
     if not objects:
         raise InputError("no trials to evaluate (the dataset holds no object)",
@@ -177,7 +186,9 @@ def _score(jobs: list[_Job], outcomes: dict[str, Outcome], backend: Backend,
                 "steps": int(t.size), "failed": n_failed}
     mean = {str(k): {m: metrics.mean(per_object[o][str(k)][m] for o in objects)
                      for m in ("accuracy", "f1")} for k in shots}
+    reasons = Counter(str(f["reason"] or "unknown") for f in failures)
     return {"backend": backend.name, "model": backend.model,
             "prompt_version": prompt_versions(job.request for job in jobs),
             "shots": list(shots), "per_object": per_object, "mean": mean,
-            "paper": PAPER_TABLE, "failures": failures, **totals}
+            "paper": PAPER_TABLE, "targets": len(jobs), "failures": failures,
+            "failure_reasons": dict(reasons.most_common()), **totals}

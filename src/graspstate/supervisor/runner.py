@@ -202,7 +202,9 @@ def pick_references(trials: Sequence[Trial], shots: int,
                     chosen: Sequence[str] | None = None) -> list[Trial]:
     """``shots`` human-annotated trials: the named ones (exactly ``shots`` of them, no
     repeats), else the first in id order that are not closed-loop runs (which the SG
-    evaluation and training leave out too)."""
+    evaluation and training leave out too). A named id that is no trial of the object, or
+    one without a human annotation, is an :class:`InputError` listing the object's
+    human-annotated trials."""
     annotated = [t for t in trials if t.human_annotation is not None]
     humans = [t for t in annotated if not is_closed_loop(t)]
     obj = trials[0].object if trials else "?"
@@ -214,10 +216,16 @@ def pick_references(trials: Sequence[Trial], shots: int,
                              f"give {shots} distinct reference trial ids", field="shots",
                              value=shots)
         by_id = {t.trial_id: t for t in annotated}  # a named run is the user's choice
-        missing = [c for c in chosen if c not in by_id]
-        if missing:
-            raise InputError(f"object {obj!r}: reference trial has no human annotation",
-                             field="references", value=missing[0])
+        all_ids = {t.trial_id for t in trials}
+        for c in chosen:
+            if c not in all_ids:
+                raise InputError(f"object {obj!r} has no such trial (its human-annotated "
+                                 f"trials: {_some_ids(by_id)}; 'graspstate dataset info' "
+                                 "lists every trial)", field="references", value=c)
+            if c not in by_id:
+                raise InputError(f"object {obj!r}: reference trial has no human annotation "
+                                 f"(its human-annotated trials: {_some_ids(by_id)})",
+                                 field="references", value=c)
         return [by_id[c] for c in chosen]
     if len(humans) < shots:
         runs = len(annotated) - len(humans)
@@ -225,6 +233,15 @@ def pick_references(trials: Sequence[Trial], shots: int,
         raise InputError(f"object {obj!r} has {len(humans)} human-annotated trials{also}, "
                          "fewer than the references asked for", field="shots", value=shots)
     return humans[:shots]
+
+
+def _some_ids(ids: Sequence[str], limit: int = 10) -> str:
+    """``a, b, c`` (the first ``limit``, then ``... (n in all)``), or ``none``."""
+    ids = list(ids)
+    if not ids:
+        return "none"
+    more = f", ... ({len(ids)} in all)" if len(ids) > limit else ""
+    return ", ".join(ids[:limit]) + more
 
 
 def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,

@@ -11,12 +11,30 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any
+from urllib.parse import urlsplit
 
 from graspstate.supervisor.prompt import LabelRequest
 from graspstate.supervisor.schema import LabelError, ParsedLabel, parse_label
 
 TRUNCATED_REASONS = {"MAX_TOKENS", "length"}
 NORMAL_STOPS = {"", "STOP", "stop"}
+
+
+def base_url_problem(url: str) -> str | None:
+    """Why ``url`` cannot be a server's base URL (it must be ``http://`` or ``https://``
+    with a host, and a port in 1..65535 if it names one), or None when it can."""
+    parts = urlsplit(url.strip())
+    if parts.scheme.lower() not in ("http", "https"):
+        return "must be an http:// or https:// URL, e.g. http://127.0.0.1:8000/v1"
+    if not parts.hostname:
+        return "names no host; give e.g. http://127.0.0.1:8000/v1"
+    try:
+        port = parts.port
+    except ValueError:
+        return "has an invalid port (a number in 1..65535)"
+    if port == 0:
+        return "has an invalid port (a number in 1..65535)"
+    return None
 
 
 class BackendError(RuntimeError):

@@ -24,7 +24,9 @@ cached answers or labels. What the normalisation drops (a ``user:password@`` or 
 ``?api_key=...`` some gateways take) never reaches a label or the cache. A query string in
 ``base_url`` (or ``OPENAI_BASE_URL``), e.g. a gateway key or Azure's ``?api-version=...``, is
 sent with every request as the SDK's ``default_query`` (the SDK would otherwise append the
-route after it, ``/v1?k=v/chat/completions``).
+route after it, ``/v1?k=v/chat/completions``). A base URL that is not ``http(s)://`` with a
+host (:func:`base_url_problem`), or a ``timeout_s`` that is not a finite number > 0, is a
+``ValueError`` at construction, not a connection error on every request.
 """
 
 from __future__ import annotations
@@ -43,7 +45,12 @@ import openai
 from PIL import Image
 
 from graspstate.data.camera import read_frame_times
-from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
+from graspstate.supervisor.backends.base import (
+    Backend,
+    BackendError,
+    BackendReply,
+    base_url_problem,
+)
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import format_mmss, read_frames_at
@@ -122,6 +129,9 @@ class OpenAIChatBackend(Backend):
             raise ValueError("frame_fps must be > 0 and max_frames >= 1")
         if frame_cache_videos < 1:
             raise ValueError(f"frame_cache_videos must be >= 1, not {frame_cache_videos!r}")
+        if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s)
+                and timeout_s > 0):
+            raise ValueError(f"timeout must be a number of seconds > 0, not {timeout_s!r}")
         self.model = model
         #: what is sent (None: nothing, the model's default)
         self.temperature = default_temperature(model) if temperature is None \
@@ -135,6 +145,10 @@ class OpenAIChatBackend(Backend):
         url = base_url if base_url is not None else os.environ.get("OPENAI_BASE_URL")
         query: dict[str, str] = {}
         if url:
+            problem = base_url_problem(url)
+            if problem is not None:
+                name = "base_url" if base_url is not None else "OPENAI_BASE_URL"
+                raise ValueError(f"{name} {url!r} {problem}")
             url, query = split_query(url)
         self.client = openai.OpenAI(api_key=key or "not-needed",  # local servers need none
                                     base_url=url or None, timeout=timeout_s,
@@ -166,7 +180,7 @@ class OpenAIChatBackend(Backend):
             uri = "data:video/mp4;base64," + base64.b64encode(video.path.read_bytes()).decode()
             parts: list[dict[str, Any]] = [{"type": "video_url", "video_url": {"url": uri}}]
         else:
-            times = read_frame_times(video.path)
+            times = read_frame_times(video.path, decode_check=False)  # decoded just below
             idx = [int(i) for i in sample_times(times, self.frame_fps, self.max_frames)]
             parts = []
             for i, (_, frame) in zip(idx, read_frames_at(video.path, idx), strict=True):
