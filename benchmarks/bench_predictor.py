@@ -10,8 +10,8 @@ rate); the ratio targets of issue 4 with PASS/FAIL; which readout encoding predi
 simulated default dataset; and whether float32 gives the same predicted classes as float64
 on every evaluation split (which decides the default precision).
 
-Needs the ``bench`` extra (``pip install .[bench]``); BLAS is pinned to one thread below,
-before NumPy loads.
+Needs the ``bench`` extra (``.venv/bin/pip install -e ".[bench]"``); BLAS is pinned to one
+thread below, before NumPy loads.
 """
 
 from __future__ import annotations
@@ -29,6 +29,10 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+NO_RESERVOIRPY = ("error: this benchmark compares against ReservoirPy, which is not installed: "
+                  "install the bench extra with .venv/bin/pip install -e \".[bench]\" "
+                  "(in the repository's root)")
 
 
 def best_s(fn: Callable[[], object], reps: int, warmup: int = 3,
@@ -74,8 +78,11 @@ def main() -> int:
     args = parser.parse_args()
     q = 0.25 if args.quick else 1.0
 
-    import reservoirpy
-    from reservoirpy.nodes import Reservoir, Ridge
+    try:
+        import reservoirpy
+        from reservoirpy.nodes import Reservoir, Ridge
+    except ImportError:
+        raise SystemExit(NO_RESERVOIRPY) from None
 
     from graspstate.evaluation import gsp as ev
     from graspstate.predictor import esn as esn_mod

@@ -62,6 +62,10 @@ from graspstate.tuning.study import (  # noqa: E402
     summarize,
 )
 
+NO_RESERVOIRPY = ("error: this benchmark compares against ReservoirPy, which is not installed: "
+                  "install the bench extra with .venv/bin/pip install -e \".[bench]\" "
+                  "(in the repository's root)")
+
 
 class ReservoirPyObjective:
     """The predictability protocol of :class:`PredictabilityObjective`, on ReservoirPy."""
@@ -193,6 +197,10 @@ def main() -> int:
     p.add_argument("--sets", type=int, default=24)
     p.add_argument("--repeats", type=int, default=5)
     args = p.parse_args()
+    try:  # before any work: the ReservoirPy side runs only after graspstate's studies
+        import reservoirpy  # noqa: F401
+    except ImportError:
+        raise SystemExit(NO_RESERVOIRPY) from None
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with tempfile.TemporaryDirectory(prefix="bench_tune.") as tmp:

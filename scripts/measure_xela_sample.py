@@ -4,7 +4,9 @@ Usage::
 
     .venv/bin/python scripts/measure_xela_sample.py [SAMPLE_DIR] [--simulated] [--json]
 
-SAMPLE_DIR defaults to $GRASPSTATE_SHARED/data/xela_real_sample (else ../shared/...). Every
+SAMPLE_DIR is the sample's folder; it defaults to $GRASPSTATE_SHARED/data/xela_real_sample,
+else ``shared/data/xela_real_sample`` in the repository's parent folder (the development
+layout; in another checkout, give SAMPLE_DIR or set GRASPSTATE_SHARED). Every
 episode folder's ``xela_sensor1.csv`` and ``xela_sensor2.csv`` is read with
 ``graspstate.data.xela.read_xela_sensor_csv`` and measured with
 ``graspstate.sim.calibration.sensor_statistics``. ``--simulated`` also measures the same
@@ -24,11 +26,23 @@ from graspstate.data.xela import read_xela_sensor_csv
 from graspstate.sim import PAPER_OBJECTS, simulate_trial, trial_seed
 from graspstate.sim.calibration import sensor_statistics, summarize
 
+REPO = Path(__file__).resolve().parents[1]
+
 
 def default_sample() -> Path:
     shared = os.environ.get("GRASPSTATE_SHARED")
-    base = Path(shared) if shared else Path(__file__).resolve().parents[1] / ".." / "shared"
+    base = Path(shared) if shared else REPO.parent / "shared"
     return base / "data" / "xela_real_sample"
+
+
+def missing_sample(sample: Path, given: bool) -> str:
+    """The one-line error for a sample folder that is not there."""
+    if given:
+        return f"error: SAMPLE_DIR={sample}: no such folder"
+    return (f"error: no real XELA sample at {sample} (the default: "
+            "$GRASPSTATE_SHARED/data/xela_real_sample, else ../shared/data/xela_real_sample "
+            "from the repository's root); pass the sample's folder: "
+            "scripts/measure_xela_sample.py SAMPLE_DIR [--simulated]")
 
 
 def real_statistics(sample: Path) -> dict:
@@ -58,13 +72,17 @@ def _fmt(v: float) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sample", nargs="?", type=Path, default=None)
+    ap.add_argument("sample", nargs="?", type=Path, default=None, metavar="SAMPLE_DIR",
+                    help="the real sample's folder, one subfolder per episode holding "
+                         "xela_sensor1.csv and xela_sensor2.csv (default: "
+                         "$GRASPSTATE_SHARED/data/xela_real_sample, else "
+                         "../shared/data/xela_real_sample beside the repository)")
     ap.add_argument("--simulated", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     sample = args.sample or default_sample()
     if not sample.is_dir():
-        print(f"error: {sample}: no such folder", file=sys.stderr)
+        print(missing_sample(sample, args.sample is not None), file=sys.stderr)
         return 2
     result = {"real": real_statistics(sample)}
     if args.simulated:

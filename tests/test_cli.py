@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -167,26 +168,161 @@ def test_demo_checks_its_options_before_creating_anything(tmp_path, capsys):
 
 
 
-def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path):
-    from graspstate.cli.commands_demo import DEMO_OUTPUTS, _prepare_out
+def test_demo_takes_the_backend_options_of_label(tmp_path, capsys, monkeypatch):
+    # "demo --backend gemini" said "set GEMINI_API_KEY or pass --api-key", and then
+    # "demo --backend gemini --api-key X" was "unrecognized arguments: --api-key X"; there was
+    # no --base-url either, so "--backend openai" could not reach a local server
+    from graspstate.cli import commands_demo
 
+    monkeypatch.delenv("GEMINI_API_KEY", raising=False)
+    monkeypatch.delenv("GOOGLE_API_KEY", raising=False)
+    out = tmp_path / "D"
+    assert main(["demo", "--out", str(out), "-q", "--backend", "gemini"]) == 2
+    assert "--api-key" in _one_error_line(capsys)
+    for argv, words in ((["--backend", "heuristic", "--api-key", "k"],
+                         ("--api-key", "only for --backend gemini or openai")),
+                        (["--base-url", "http://127.0.0.1:9/v1"],
+                         ("--base-url", "only for --backend gemini or openai")),
+                        (["--backend", "openai", "--api-key", "k", "--temperature", "5"],
+                         ("--backend='openai'", "temperature")),
+                        (["--backend", "gemini", "--api-key", "k", "--max-frames", "8"],
+                         ("--max-frames", "only for --backend openai"))):
+        assert main(["demo", "--out", str(out), "-q", *argv]) == 2, argv
+        err = _one_error_line(capsys)
+        assert all(w in err for w in words), (argv, err)
+        assert not out.exists(), argv
+    # the options reach the backend the demo runs with (the run itself is replaced here)
+    seen = {}
+
+    def fake_run_demo(out, **kw):
+        seen.update(kw)
+        return {"out": str(out)}
+
+    monkeypatch.setattr(commands_demo, "run_demo", fake_run_demo)
+    assert main(["demo", "--out", str(out), "--json", "--backend", "openai", "--api-key", "k",
+                 "--base-url", "http://127.0.0.1:9/v1", "--model", "local-vlm",
+                 "--max-frames", "8", "--timeout", "5"]) == 0
+    backend = seen["backend"]
+    assert (backend.name, backend.model, backend.max_frames) == ("openai", "local-vlm", 8)
+    assert str(backend.client.base_url).rstrip("/") == "http://127.0.0.1:9/v1"
+    assert backend.client.api_key == "k"
+    capsys.readouterr()
+    # the same definitions as label's, so the two cannot drift apart
+    from graspstate.cli import build_parser
+
+    def options(command):
+        sub = next(a for a in build_parser()._actions if a.dest == "command").choices[command]
+        return {o: a for a in sub._actions for o in a.option_strings}
+
+    def definition(action):
+        return {k: v for k, v in vars(action).items() if k != "container"}
+
+    demo, label = options("demo"), options("label")
+    for option in commands_demo.BACKEND_OPTIONS:
+        assert definition(demo[option]) == definition(label[option]), option
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None
+            for p in sorted(root.rglob("*"))}
+
+
+def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path, make_trial, monkeypatch):
+    from graspstate.cli.commands_demo import DEMO_OUTPUTS, run_demo
+
+    _stub_demo_stages(monkeypatch, make_trial, fail_after=2)
     out = tmp_path / "D"
     out.mkdir()
     (out / "demo.json").write_text("{}")
     (out / "runs").mkdir()
     (out / "runs" / "old").write_text("x")
-    (out / "stability.png").write_bytes(b"png")
+    (out / "stability.png").write_bytes(b"old png")
     (out / "my_notes.txt").write_text("keep me")
     (out / ".git").mkdir()
-    _prepare_out(out)
-    assert sorted(p.name for p in out.iterdir()) == [".git", "my_notes.txt"]
-    assert not any((out / name).exists() for name in DEMO_OUTPUTS)
+    report = run_demo(out, n_trials=4)
+    assert sorted(p.name for p in out.iterdir()) == sorted([".git", "my_notes.txt",
+                                                            *DEMO_OUTPUTS])
+    assert not (out / "runs" / "old").exists()
+    assert (out / "stability.png").read_bytes() == b"png"
+    assert json.loads((out / "demo.json").read_text())["seed"] == 0
+    assert (out / "my_notes.txt").read_text() == "keep me"
+    # the report names where the outputs are, not where they were built
+    assert report["dataset"] == str(out / "dataset")
+    assert report["stability_figure"] == str(out / "stability.png")
     other = tmp_path / "E"
     other.mkdir()
     (other / "thesis.tex").write_text("x")
     with pytest.raises(InputError, match="not an earlier demo output"):
-        _prepare_out(other)
-    assert (other / "thesis.tex").exists()
+        run_demo(other, n_trials=4)
+    assert sorted(p.name for p in other.iterdir()) == ["thesis.tex"]
+
+
+def test_an_interrupted_demo_keeps_the_earlier_outputs_and_its_leftovers_are_replaced(
+        tmp_path, make_trial, monkeypatch):
+    # a rerun deleted the earlier outputs first: interrupted, only dataset/ and field/ were
+    # left, and the next run refused the folder ("not an earlier demo output")
+    import graspstate.cli.commands_demo as demo
+    import graspstate.evaluation.stability as st
+
+    _stub_demo_stages(monkeypatch, make_trial, fail_after=2)
+    finished = st.run_stability
+    out = tmp_path / "D"
+    demo.run_demo(out, seed=1, n_trials=4)
+    before = _tree(out)
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(st, "run_stability", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        demo.run_demo(out, seed=2, n_trials=4)
+    assert _tree(out) == before                       # nothing lost, nothing left over
+    with pytest.raises(KeyboardInterrupt):
+        demo.run_demo(tmp_path / "new" / "F", n_trials=4)
+    assert not (tmp_path / "new" / "F").exists()     # a folder it made goes with it
+
+    # a run killed outright (no cleanup) leaves its staging folder: recognised and replaced
+    monkeypatch.setattr(st, "run_stability", finished)
+    for folder in (tmp_path / "G", out):  # alone, and beside an earlier demo's outputs
+        (folder / demo.STAGING / "dataset").mkdir(parents=True)
+        (folder / demo.STAGING / "dataset" / "half").write_text("x")
+        demo.run_demo(folder, seed=3, n_trials=4)
+        assert not (folder / demo.STAGING).exists()
+        assert json.loads((folder / "demo.json").read_text())["seed"] == 3
+        assert sorted(p.name for p in folder.iterdir()) == sorted(demo.DEMO_OUTPUTS)
+
+    # stopped while moving its complete outputs in: the next run finishes that move first, so
+    # the outputs are a complete demo's whenever that next run is interrupted in turn
+    real_replace = demo.os.replace
+    moves = []
+
+    def replace_then_stop(src, dst):  # stopped at the 4th move: the earlier field/ set aside
+        if Path(dst).parent in (out, out / demo.REPLACED):
+            moves.append(src)
+            if len(moves) == 4:
+                raise KeyboardInterrupt
+        real_replace(src, dst)
+
+    monkeypatch.setattr(demo.os, "replace", replace_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        demo.run_demo(out, seed=4, n_trials=4)
+    monkeypatch.setattr(demo.os, "replace", real_replace)
+    assert (out / demo.STAGING / "demo.json").is_file() and not (out / "field").exists()
+    monkeypatch.setattr(st, "run_stability", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        demo.run_demo(out, seed=5, n_trials=4)
+    assert json.loads((out / "demo.json").read_text())["seed"] == 4
+    assert sorted(p.name for p in out.iterdir()) == sorted(demo.DEMO_OUTPUTS)
+
+
+def test_a_folder_an_older_demo_left_half_written_gets_a_hint(tmp_path, capsys):
+    out = tmp_path / "D"
+    (out / "dataset").mkdir(parents=True)
+    (out / "field").mkdir()
+    assert main(["demo", "--out", str(out), "-q"]) == 2
+    err = _one_error_line(capsys)
+    assert "not an earlier demo output" in err and "no demo.json" in err
+    assert sorted(p.name for p in out.iterdir()) == ["dataset", "field"]
 
 
 def test_a_negative_or_non_integer_seed_is_refused_before_anything_runs(tmp_path, capsys):
@@ -504,6 +640,8 @@ def _stub_demo_stages(monkeypatch, make_trial, fail_after: int):
             path.mkdir()
 
     def run_stability(model, objects, **kw):
+        if kw.get("figure") is not None:
+            kw["figure"].write_bytes(b"png")
         entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
                     "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
                     "transport_success": True, "chosen_force_N": 0.5} for o in objects]

@@ -12,17 +12,30 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.table import Table
 
-from graspstate.cli.app import App, Output, fmt, held_and_carried_line, seed_value
+from graspstate.cli.app import (
+    App,
+    Output,
+    check_output_folder,
+    fmt,
+    held_and_carried_line,
+    seed_value,
+)
+from graspstate.cli.commands_supervisor import BACKEND_ONLY, add_backend_options, make_cli_backend
 from graspstate.errors import InputError
+
+if TYPE_CHECKING:
+    from graspstate.supervisor.backends.base import Backend
 
 ANCHORS_PER_OBJECT = 2
 CV_FOLDS = 4
@@ -38,68 +51,156 @@ def register(app: App) -> None:
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"),
-                   help="output folder (default: demo_out; replaced if it holds a demo)")
+                   help="output folder (default: demo_out; an earlier demo's outputs in it are "
+                        "replaced once the new ones are complete)")
     p.add_argument("--seed", type=seed_value, default=0)
     p.add_argument("--trials", type=int, default=4,
                    help=f"simulated trials per object (at least {MIN_TRIALS})")
     p.add_argument("--control-trials", type=int, default=3,
                    help="closed-loop trials per object")
     p.add_argument("--backend", default="heuristic",
-                   help="supervisor backend (default: heuristic, offline)")
+                   help="supervisor backend: heuristic (default, offline), gemini, or openai "
+                        "(any OpenAI-compatible server)")
     p.add_argument("--params", type=Path, help="GSP hyperparameter file (default: the paper's)")
+    add_backend_options(p)
+
+
+#: ``graspstate label``'s options that configure the supervisor backend, which the demo takes
+#: as label does (its dataset, --objects, --concurrency... are label's own).
+BACKEND_OPTIONS = ("--model", *BACKEND_ONLY)
 
 
 #: What a demo writes into --out; a rerun replaces these and leaves anything else alone.
+#: demo.json is last: it is written last and moved in last.
 DEMO_OUTPUTS = ("dataset", "field", "runs", "gsp_model", "stability.png", "demo.json")
+#: Inside --out while a demo runs: its new outputs, moved into --out only once all are
+#: written (a staging folder that holds demo.json is complete) ...
+STAGING = ".demo-staging"
+#: ... and, while they are swapped, the earlier demo's outputs, deleted once the new are in.
+REPLACED = ".demo-replaced"
 
 
-def _prepare_out(out: Path) -> None:
-    if out.exists():
+def _is_demo_output(out: Path) -> bool:
+    """An empty folder, a finished demo's output (demo.json), or one a demo was writing when
+    it was stopped (its staging or replaced folder)."""
+    names = {p.name for p in out.iterdir()}
+    return not names or bool(names & {"demo.json", STAGING, REPLACED})
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def _prepare_out(out: Path) -> tuple[Path, bool]:
+    """Check ``--out`` (a folder that is not an earlier demo's output is refused), finish or
+    discard what a stopped demo left in it, and make the staging folder the new outputs are
+    written to. Returns the staging folder and whether ``--out`` was created here. The
+    earlier outputs stay untouched until :func:`_commit`."""
+    created = not (out.exists() or out.is_symlink())
+    if not created:
         if not out.is_dir():
             raise InputError("exists and is not a folder; choose another --out", file=out)
-        if not (out / "demo.json").exists() and any(out.iterdir()):
-            raise InputError("exists and is not an earlier demo output; choose another --out",
-                             file=out)
-        for name in DEMO_OUTPUTS:  # an earlier demo's outputs, nothing a user put beside them
-            path = out / name
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path)
-            elif path.exists() or path.is_symlink():
-                path.unlink()
+        if not _is_demo_output(out):
+            hint = ""
+            if {p.name for p in out.iterdir()} <= set(DEMO_OUTPUTS):
+                hint = (" (it holds no demo.json: if an interrupted demo of an older graspstate "
+                        "left it, delete it)")
+            raise InputError("exists and is not an earlier demo output; choose another --out"
+                             + hint, file=out)
+    check_output_folder(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
+    staging = out / STAGING
+    if (staging / "demo.json").is_file() and not staging.is_symlink():
+        _commit(out, staging)  # a demo stopped while moving its complete outputs in
+    _remove(staging)           # a demo stopped before its outputs were complete
+    _remove(out / REPLACED)
+    staging.mkdir()
+    return staging, created
+
+
+def _commit(out: Path, staging: Path) -> None:
+    """Move the complete outputs in ``staging`` into ``out``, each replacing its earlier
+    namesake (one rename each: a stop half-way leaves the staging folder holding demo.json,
+    which the next run moves in first)."""
+    replaced = out / REPLACED
+    replaced.mkdir(exist_ok=True)
+    for name in DEMO_OUTPUTS:
+        new, old = staging / name, out / name
+        if not (new.exists() or new.is_symlink()):
+            continue  # moved in already by a commit that was stopped
+        if old.exists() or old.is_symlink():
+            _remove(replaced / name)
+            os.replace(old, replaced / name)
+        os.replace(new, old)
+    _remove(staging)
+    _remove(replaced)
+
+
+def _discard(out: Path, staging: Path, created: bool) -> None:
+    """After a failed or interrupted run: its partial outputs go, the earlier ones stay."""
+    shutil.rmtree(staging, ignore_errors=True)
+    if created:
+        with contextlib.suppress(OSError):
+            out.rmdir()  # only if nothing else was put in it meanwhile
 
 
 def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int = 3,
              backend_name: str = "heuristic", params_path: Path | None = None,
-             output: Output | None = None) -> dict[str, Any]:
-    from graspstate.data.atomic import atomic_write_json
-    from graspstate.data.store import Dataset
-    from graspstate.evaluation.gsp import predictability, prepare
-    from graspstate.evaluation.sg import evaluate_sg
-    from graspstate.evaluation.stability import fit_predictor, run_stability, used_seeds
+             output: Output | None = None, backend: Backend | None = None) -> dict[str, Any]:
+    """Run the demo into ``out``; ``backend`` (built, e.g. by ``make_cli_backend``) is used
+    instead of ``make_backend(backend_name)``. The new outputs are written beside the earlier
+    ones and replace them only once complete; an error or an interrupt leaves the earlier
+    outputs as they were."""
     from graspstate.predictor.params import load_params
-    from graspstate.sim import PAPER_OBJECTS, simulate_dataset
     from graspstate.supervisor.backends import make_backend
     from graspstate.supervisor.backends.base import BackendError
-    from graspstate.supervisor.runner import label_dataset
 
-    info = output.info if output is not None else (lambda m: None)
     if n_trials < MIN_TRIALS:
         raise InputError(f"the demo needs at least {MIN_TRIALS} trials per object "
                          f"({ANCHORS_PER_OBJECT} human anchors plus supervisor-labelled ones; "
                          f"{CV_FOLDS}-fold CV)", field="--trials", value=n_trials)
     if control_trials < 1:
         raise InputError("must be at least 1", field="--control-trials", value=control_trials)
-    try:
-        backend = make_backend(backend_name)
-    except (BackendError, ValueError) as exc:
-        raise InputError(str(exc), field="--backend", value=backend_name) from None
+    if backend is None:
+        try:
+            backend = make_backend(backend_name)
+        except (BackendError, ValueError) as exc:
+            raise InputError(str(exc), field="--backend", value=backend_name) from None
     params = load_params(params_path)
-    _prepare_out(out)
+    staging, created = _prepare_out(out)
+    try:
+        report = _run_stages(staging, out, seed=seed, n_trials=n_trials,
+                             control_trials=control_trials, backend=backend, params=params,
+                             output=output)
+    except BaseException:
+        _discard(out, staging, created)
+        raise
+    _commit(out, staging)
+    return report
+
+
+def _run_stages(staging: Path, out: Path, *, seed: int, n_trials: int, control_trials: int,
+                backend: Backend, params: dict[str, Any],
+                output: Output | None) -> dict[str, Any]:
+    """The six stages, writing into ``staging``; the report names the outputs' final paths in
+    ``out`` and is written last, as ``staging/demo.json``."""
+    from graspstate.data.atomic import atomic_write_json
+    from graspstate.data.store import Dataset
+    from graspstate.evaluation.gsp import predictability, prepare
+    from graspstate.evaluation.sg import evaluate_sg
+    from graspstate.evaluation.stability import fit_predictor, run_stability, used_seeds
+    from graspstate.sim import PAPER_OBJECTS, simulate_dataset
+    from graspstate.supervisor.runner import label_dataset
+
+    info = output.info if output is not None else (lambda m: None)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     info(f"1/6 simulating {len(PAPER_OBJECTS)} objects x {n_trials} trials ...")
-    ds = simulate_dataset(out / "dataset", objects=PAPER_OBJECTS, n_trials=n_trials, seed=seed)
+    ds = simulate_dataset(staging / "dataset", objects=PAPER_OBJECTS, n_trials=n_trials,
+                          seed=seed)
     timings["simulate_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -110,7 +211,7 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     # 3. Field workflow: two human anchors per object, the supervisor labels the rest.
     t0 = time.perf_counter()
     info("3/6 supervisor labels the unannotated trials (2 references each) ...")
-    field = Dataset.create(out / "field")
+    field = Dataset.create(staging / "field")
     staged = []
     for obj in ds.objects():
         for i, trial in enumerate(ds.trials(obj)):
@@ -130,22 +231,22 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
     t0 = time.perf_counter()
     info(f"5/6 training the GSP on {_training_labels(field)} ...")
     model = fit_predictor(field, field.objects(), params)
-    model_path = out / "gsp_model"
-    model.save(model_path)
+    model.save(staging / "gsp_model")
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     info(f"6/6 closed-loop grasping on {control_trials} fresh trials per object ...")
-    runs = Dataset.create(out / "runs")
+    runs = Dataset.create(staging / "runs")
     stability = run_stability(model, field.objects(), n_trials=control_trials, seed=seed,
                               runs=runs, exclude_seeds=used_seeds(ds),
-                              figure=out / "stability.png")
+                              figure=staging / "stability.png")
     timings["control_s"] = time.perf_counter() - t0
 
     report = {
         "out": str(out), "seed": seed, "backend": backend.name, "model": backend.model,
-        "dataset": str(ds.root), "field_dataset": str(field.root), "runs": str(runs.root),
-        "gsp_model": str(model_path), "stability_figure": str(out / "stability.png"),
+        "dataset": str(out / "dataset"), "field_dataset": str(out / "field"),
+        "runs": str(out / "runs"), "gsp_model": str(out / "gsp_model"),
+        "stability_figure": str(out / "stability.png"),
         "sg_evaluation": {"per_object": sg["per_object"], "mean": sg["mean"],
                           "paper": sg["paper"]},
         "field_labels": {"summary": summary.to_json(), "vs_ground_truth": label_scores},
@@ -156,7 +257,7 @@ def run_demo(out: Path, *, seed: int = 0, n_trials: int = 4, control_trials: int
                       "overall": stability["overall"]},
         "timings_s": timings,
     }
-    atomic_write_json(out / "demo.json", report)
+    atomic_write_json(staging / "demo.json", report)
     return report
 
 
@@ -212,7 +313,7 @@ def _training_labels(field: Any) -> str:
 def _run(args: argparse.Namespace, out: Output) -> int:
     report = run_demo(args.out, seed=args.seed, n_trials=args.trials,
                       control_trials=args.control_trials, backend_name=args.backend,
-                      params_path=args.params, output=out)
+                      params_path=args.params, output=out, backend=make_cli_backend(args))
     out.emit(report, lambda c: _render(c, report))
     return 0
 

@@ -1,0 +1,90 @@
+"""``graspstate demo --backend openai`` against the local OpenAI-protocol server.
+
+The demo's supervisor stages (the SG evaluation and the field labels) run for real and talk
+to the server; the simulator, the GSP and the closed loop are replaced by fast stand-ins
+(hand-made trials with video, canned results), which have tests of their own.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspstate.cli import main
+
+from .servers import OpenAIServer
+from .synthetic import make_trial
+
+
+@pytest.fixture
+def fast_demo_stages(monkeypatch: pytest.MonkeyPatch) -> None:
+    import graspstate.evaluation.gsp as gsp
+    import graspstate.evaluation.stability as st
+    import graspstate.sim as sim
+    from graspstate.data.store import Dataset
+
+    def simulate_dataset(out: Path, objects, n_trials: int, seed: int) -> Dataset:
+        videos = out.parent / "videos"
+        videos.mkdir(parents=True, exist_ok=True)
+        trials = []
+        for j, obj in enumerate(objects):
+            for i in range(n_trials):
+                t = make_trial(videos, obj, f"trial_{i + 1:02d}", contact_step=2 + i % 2,
+                               deform_step=8 + i % 3, seed=10 * j + i)
+                a = t.annotations[0]
+                t.extra = {"ground_truth": {"t_grasp_s": a.t_grasp_s,
+                                            "t_deform_s": a.t_deform_s, "seed": 1000 + i}}
+                trials.append(t)
+        ds = Dataset.create(out)
+        ds.add_trials(trials)
+        return ds
+
+    class Model:
+        def save(self, path: Path) -> None:
+            path.mkdir()
+
+    def run_stability(model, objects, **kw):
+        kw["figure"].write_bytes(b"png")
+        entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
+                    "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
+                    "transport_success": True, "chosen_force_N": 0.5} for o in objects]
+        return {"trials": [{k: v for k, v in e.items() if k[0] != "_"} for e in entries],
+                **st.summarize(entries)}
+
+    monkeypatch.setattr(sim, "simulate_dataset", simulate_dataset)
+    monkeypatch.setattr(gsp, "prepare", lambda data: data)
+    monkeypatch.setattr(gsp, "predictability", lambda data, params, n_folds: {
+        "per_object": {o: {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0}
+                       for o in data}})
+    monkeypatch.setattr(st, "fit_predictor", lambda ds, objects, params: Model())
+    monkeypatch.setattr(st, "run_stability", run_stability)
+
+
+def test_the_demo_labels_with_a_local_openai_server(tmp_path: Path, capsys,
+                                                    fast_demo_stages: None) -> None:
+    out = tmp_path / "demo_out"
+    with OpenAIServer() as server:
+        code = main(["demo", "--out", str(out), "--json", "--backend", "openai",
+                     "--base-url", server.url + "/v1", "--api-key", "k", "--model", "local-vlm",
+                     "--max-frames", "8"])
+        captured = capsys.readouterr()
+        assert code == 0, captured.err
+        calls = server.calls("/chat/completions")
+    report = json.loads(captured.out)
+    assert (report["backend"], report["model"]) == ("openai", "local-vlm")
+    # 3 objects x 4 trials: 2 anchors each, the supervisor labels the other 2 (one request
+    # each, the server's answers being valid), and the SG evaluation's requests before them
+    summary = report["field_labels"]["summary"]
+    assert summary["labelled"] == 6 and not summary["failures"]
+    assert summary["requests"] == 6 and len(calls) > 6
+    for call in calls:
+        body = call.json()
+        assert call.headers["authorization"] == "Bearer k"
+        assert body["model"] == "local-vlm"
+        images = [part for m in body["messages"] if isinstance(m["content"], list)
+                  for part in m["content"] if part.get("type") == "image_url"]
+        assert 0 < len(images) <= 3 * 8  # at most 8 frames of each video (2 references)
+    assert (out / "demo.json").is_file() and not (out / ".demo-staging").exists()
