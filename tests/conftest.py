@@ -92,3 +92,32 @@ def synthetic_trial(object_name: str = "rice_ball", trial_id: str = "trial_01", 
 @pytest.fixture
 def make_trial() -> Callable[..., Trial]:
     return synthetic_trial
+
+
+@pytest.fixture
+def stub_demo_training(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo's predictor stages replaced by fast stand-ins with canned results (they have
+    tests of their own): predictability 1.0 everywhere, a model that saves an empty folder,
+    and a stability run whose every trial holds and carries."""
+    import graspstate.evaluation.gsp as gsp
+    import graspstate.evaluation.stability as st
+
+    class Model:
+        def save(self, path: Path) -> None:
+            path.mkdir()
+
+    def run_stability(model, objects, **kw):
+        if kw.get("figure") is not None:
+            kw["figure"].write_bytes(b"png")
+        entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
+                    "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
+                    "transport_success": True, "chosen_force_N": 0.5} for o in objects]
+        return {"trials": [{k: v for k, v in e.items() if k[0] != "_"} for e in entries],
+                **st.summarize(entries)}
+
+    monkeypatch.setattr(gsp, "prepare", lambda data: data)
+    monkeypatch.setattr(gsp, "predictability", lambda data, params, n_folds: {
+        "per_object": {o: {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0}
+                       for o in data}})
+    monkeypatch.setattr(st, "fit_predictor", lambda ds, objects, params: Model())
+    monkeypatch.setattr(st, "run_stability", run_stability)

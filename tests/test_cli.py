@@ -227,7 +227,8 @@ def _tree(root):
             for p in sorted(root.rglob("*"))}
 
 
-def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path, make_trial, monkeypatch):
+def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path, make_trial, monkeypatch,
+                                                          stub_demo_training):
     from graspstate.cli.commands_demo import DEMO_OUTPUTS, run_demo
 
     _stub_demo_stages(monkeypatch, make_trial, fail_after=2)
@@ -258,7 +259,7 @@ def test_a_demo_rerun_replaces_only_the_demos_own_outputs(tmp_path, make_trial, 
 
 
 def test_an_interrupted_demo_keeps_the_earlier_outputs_and_its_leftovers_are_replaced(
-        tmp_path, make_trial, monkeypatch):
+        tmp_path, make_trial, monkeypatch, stub_demo_training):
     # a rerun deleted the earlier outputs first: interrupted, only dataset/ and field/ were
     # left, and the next run refused the folder ("not an earlier demo output")
     import graspstate.cli.commands_demo as demo
@@ -591,12 +592,9 @@ def test_stability_table_compares_all_objects_with_the_paper_only_for_its_three_
 def _stub_demo_stages(monkeypatch, make_trial, fail_after: int):
     """run_demo's stages replaced by fast stand-ins: a synthetic "simulated" dataset, a
     supervisor that labels ``fail_after`` trials per object exactly and fails the rest, and
-    canned SG / predictability / stability results (the stages have tests of their own)."""
-    import numpy as np
-
-    import graspstate.evaluation.gsp as gsp
+    canned SG results; the predictor stages are the ``stub_demo_training`` fixture's (the
+    stages have tests of their own)."""
     import graspstate.evaluation.sg as sg
-    import graspstate.evaluation.stability as st
     import graspstate.sim as sim
     import graspstate.supervisor.runner as runner
     from graspstate.data.store import Dataset
@@ -635,34 +633,16 @@ def _stub_demo_stages(monkeypatch, make_trial, fail_after: int):
 
     cell = {"accuracy": 0.5, "f1": 0.5, "failed": 1 if fail_after < 2 else 0}
 
-    class Model:
-        def save(self, path):
-            path.mkdir()
-
-    def run_stability(model, objects, **kw):
-        if kw.get("figure") is not None:
-            kw["figure"].write_bytes(b"png")
-        entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
-                    "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
-                    "transport_success": True, "chosen_force_N": 0.5} for o in objects]
-        return {"trials": [{k: v for k, v in e.items() if k[0] != "_"} for e in entries],
-                **st.summarize(entries)}
-
     monkeypatch.setattr(sim, "simulate_dataset", simulate_dataset)
     monkeypatch.setattr(sg, "evaluate_sg", lambda ds, backend, shots: {
         "per_object": {o: {str(k): cell for k in shots} for o in ds.objects()},
         "mean": {}, "paper": sg.PAPER_TABLE})
     monkeypatch.setattr(runner, "label_dataset", label_dataset)
-    monkeypatch.setattr(gsp, "prepare", lambda data: data)
-    monkeypatch.setattr(gsp, "predictability", lambda data, params, n_folds: {
-        "per_object": {o: {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0}
-                       for o in data}})
-    monkeypatch.setattr(st, "fit_predictor", lambda ds, objects, params: Model())
-    monkeypatch.setattr(st, "run_stability", run_stability)
+
 
 
 def test_the_demo_counts_a_failed_supervisor_label_and_says_what_it_trained_on(
-        tmp_path, make_trial, monkeypatch):
+        tmp_path, make_trial, monkeypatch, stub_demo_training):
     # a label the supervisor could not give (a VLM's invalid reply) crashed the demo after
     # the whole SG evaluation: the -1 "no label" states reached macro F1's confusion matrix
     import io

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from graspstate.cli import main
@@ -20,9 +19,7 @@ from .synthetic import make_trial
 
 
 @pytest.fixture
-def fast_demo_stages(monkeypatch: pytest.MonkeyPatch) -> None:
-    import graspstate.evaluation.gsp as gsp
-    import graspstate.evaluation.stability as st
+def fast_demo_stages(monkeypatch: pytest.MonkeyPatch, stub_demo_training: None) -> None:
     import graspstate.sim as sim
     from graspstate.data.store import Dataset
 
@@ -42,25 +39,7 @@ def fast_demo_stages(monkeypatch: pytest.MonkeyPatch) -> None:
         ds.add_trials(trials)
         return ds
 
-    class Model:
-        def save(self, path: Path) -> None:
-            path.mkdir()
-
-    def run_stability(model, objects, **kw):
-        kw["figure"].write_bytes(b"png")
-        entries = [{"object": o, "trial_id": "cl-1", "_truth": np.array([0, 1, 2]),
-                    "_pred": np.array([0, 1, 2]), "in_appropriate_interval": True,
-                    "transport_success": True, "chosen_force_N": 0.5} for o in objects]
-        return {"trials": [{k: v for k, v in e.items() if k[0] != "_"} for e in entries],
-                **st.summarize(entries)}
-
     monkeypatch.setattr(sim, "simulate_dataset", simulate_dataset)
-    monkeypatch.setattr(gsp, "prepare", lambda data: data)
-    monkeypatch.setattr(gsp, "predictability", lambda data, params, n_folds: {
-        "per_object": {o: {"accuracy": 1.0, "f1": 1.0, "iou_appropriate": 1.0}
-                       for o in data}})
-    monkeypatch.setattr(st, "fit_predictor", lambda ds, objects, params: Model())
-    monkeypatch.setattr(st, "run_stability", run_stability)
 
 
 def test_the_demo_labels_with_a_local_openai_server(tmp_path: Path, capsys,
