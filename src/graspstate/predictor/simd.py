@@ -69,11 +69,15 @@ def _matvec_ir(name: str, n_vectors: int) -> str:
           "  %qe = load i64, ptr %tp1, align 8", "  %empty = icmp sge i64 %q0, %qe",
           "  br i1 %empty, label %block_end, label %slot",
           "slot:", "  %q = phi i64 [%q0, %block], [%q1, %slot]"]
-    for j in v:  # the newest sum enters slot 0, the others move down one
-        L.append(f"  %{acc[j]}0 = phi <16 x float> [%b{acc[j]}0, %block], [%new{j}, %slot]")
-        for r in range(1, 4):
-            L.append(f"  %{acc[j]}{r} = phi <16 x float> [%b{acc[j]}{r}, %block], "
-                     f"[%{acc[j]}{r - 1}, %slot]")
+
+    def rotated(into: str, j: int) -> list[str]:
+        """Vector j's accumulators after a slot: the newest sum enters 0, the others move
+        down one (named ``into`` + accumulator); from the block's entry values if no slot."""
+        return [f"  %{into}{acc[j]}{r} = phi <16 x float> [%b{acc[j]}{r}, %block], "
+                f"[{f'%new{j}' if r == 0 else f'%{acc[j]}{r - 1}'}, %slot]" for r in range(4)]
+
+    for j in v:
+        L += rotated("", j)
     L += ["  %vo = mul i64 %q, 16", "  %vp = getelementptr float, ptr %vals, i64 %vo",
           "  %v = load <16 x float>, ptr %vp, align 4",
           "  %ip = getelementptr i8, ptr %idx, i64 %vo",
@@ -86,10 +90,7 @@ def _matvec_ir(name: str, n_vectors: int) -> str:
     L += ["  %q1 = add i64 %q, 1", "  %more = icmp slt i64 %q1, %qe",
           "  br i1 %more, label %slot, label %block_end", "block_end:"]
     for j in v:
-        L.append(f"  %e{acc[j]}0 = phi <16 x float> [%b{acc[j]}0, %block], [%new{j}, %slot]")
-        for r in range(1, 4):
-            L.append(f"  %e{acc[j]}{r} = phi <16 x float> [%b{acc[j]}{r}, %block], "
-                     f"[%{acc[j]}{r - 1}, %slot]")
+        L += rotated("e", j)
     L += ["  %b1 = add i64 %b, 1", "  %bmore = icmp slt i64 %b1, %nblocks",
           "  br i1 %bmore, label %block, label %slice_end",
           "slice_end:", "  %oo = mul i64 %s, 16"]
