@@ -45,8 +45,8 @@ def register(app: App) -> None:
                 _configure_export_csv, _run_export_csv, group="export")
     app.command("info", "objects, trials, steps and label sources of a dataset",
                 _configure_info, _run_info, group="dataset")
-    app.command("features", "per-step features u_t (raw and scaled to [0, 1]) and states",
-                _configure_features, _run_features)
+    app.command("features", "per-step features u_t scaled to [0, 1] and states (--json: "
+                "the raw values too)", _configure_features, _run_features)
     app.command("annotate", "add a human annotation (t_grasp, t_deform) to a trial; the "
                 "newest human annotation is the trial's label",
                 _configure_annotate, _run_annotate)
