@@ -527,6 +527,27 @@ def test_a_mistyped_option_gets_the_subcommands_usage_and_a_suggestion(tmp_path,
     assert not (tmp_path / "DS").exists()
 
 
+def test_a_list_option_that_swallowed_the_dataset_says_how_to_write_it(capsys):
+    """``evaluate gsp --objects rice_ball DS`` took DS for an object name and said only
+    'the following arguments are required: dataset'."""
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "gsp", "--objects", "rice_ball", "DS"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "required: dataset" in err
+    assert ("--objects takes every word after it: put the positional arguments first, or end "
+            "the list with --") in err
+    # an option after "--" is not a typo of itself
+    with pytest.raises(SystemExit):
+        main(["evaluate", "gsp", "--objects", "rice_ball", "--", "DS", "--no-baselines"])
+    err = capsys.readouterr().err
+    assert "--no-baselines comes after --, which ends the options" in err
+    assert "did you mean --no-baselines" not in err
+    # a command without such an option keeps argparse's message as it is
+    with pytest.raises(SystemExit):
+        main(["features"])
+    assert capsys.readouterr().err.rstrip().endswith("required: dataset")
+
+
 def test_export_csv_says_which_supervisor_labels_it_leaves_out(tmp_path, make_trial, capsys):
     from graspstate.data.store import Dataset
     from graspstate.data.trial import Annotation

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from graspstate import __version__
-from graspstate.cli.app import App, Output, reject_unknown
+from graspstate.cli.app import App, Output, Parser, reject_unknown
 from graspstate.errors import FormatVersionError, InputError
 
 # Each module registers its commands; the order is the order of ``graspstate --help``.
@@ -30,7 +30,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="graspstate",
         description="Human-centric grasp state assessment: label grasp trials with a few human "
                     "annotations and a supervisor, learn the grasp state predictor, and grip "

@@ -16,7 +16,7 @@ import re
 import sys
 from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -33,6 +33,19 @@ GROUP_HELP = {
     "evaluate": "run the paper's evaluation protocols",
     "survey": "the human survey: participants rate trial videos",
 }
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with a hint when a list option has swallowed a positional argument."""
+
+    def error(self, message: str) -> NoReturn:
+        if message.startswith("the following arguments are required"):
+            greedy = [a.option_strings[0] for a in self._actions
+                      if a.option_strings and a.nargs == "+"]
+            if greedy:
+                message += (f" ({', '.join(greedy)} takes every word after it: put the "
+                            "positional arguments first, or end the list with --)")
+        super().error(message)
 
 
 class App:
@@ -74,9 +87,13 @@ def reject_unknown(parser: argparse.ArgumentParser, extras: Sequence[str]) -> No
     hints = []
     for arg in extras:
         if arg.startswith("--"):
-            close = difflib.get_close_matches(arg.split("=", 1)[0], known, n=1, cutoff=0.7)
+            name = arg.split("=", 1)[0]
+            if name in known:  # a known option after "--", which ends the options
+                hints.append(f"{name} comes after --, which ends the options: put it before")
+                continue
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.7)
             if close:
-                hints.append(f"{arg.split('=', 1)[0]}: did you mean {close[0]}?")
+                hints.append(f"{name}: did you mean {close[0]}?")
     message = "unrecognized arguments: " + " ".join(extras)
     if hints:
         message += " (" + "; ".join(hints) + ")"
