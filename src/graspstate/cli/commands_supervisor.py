@@ -165,17 +165,17 @@ def _configure_eval(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace, out: Output) -> int:
-    from graspstate.evaluation.sg import PAPER_TABLE, evaluate_sg
+    from graspstate.evaluation.sg import PAPER_TABLE, evaluate_sg, repeated_k
 
     try:
         shots = [int(s) for s in args.shots.split(",")]
     except ValueError:
         raise InputError("must be comma-separated integers", field="--shots",
                          value=args.shots) from None
-    for i, k in enumerate(shots):
-        if k in shots[:i]:
-            raise InputError(f"k={k} is given twice (each k is one row of the table)",
-                             field="--shots", value=args.shots)
+    twice = repeated_k(shots)
+    if twice is not None:
+        raise InputError(f"k={twice} is given twice (each k is one row of the table)",
+                         field="--shots", value=args.shots)
     ds = Dataset(args.dataset)
     known = ds.objects()
     objects = parse_objects(args.objects, known=known, default=known, where=ds.root)

@@ -55,11 +55,9 @@ def fsync_file(path: str | Path) -> None:
 
 
 def durable_replace(src: str | Path, dst: str | Path) -> None:
-    """``os.replace(src, dst)``, then fsync of ``dst``'s folder (and of ``src``'s, if another)."""
+    """``os.replace(src, dst)`` of a temp file in ``dst``'s folder, then fsync of that folder."""
     os.replace(src, dst)
     fsync_dir(Path(dst).parent)
-    if Path(src).parent.resolve() != Path(dst).parent.resolve():
-        fsync_dir(Path(src).parent)
 
 
 def atomic_write(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:

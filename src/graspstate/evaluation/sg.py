@@ -87,6 +87,14 @@ class _Job:
     request: LabelRequest
 
 
+def repeated_k(shots: Sequence[int]) -> int | None:
+    """The first number of references given twice in ``shots``, or None."""
+    for i, k in enumerate(shots):
+        if k in shots[:i]:
+            return k
+    return None
+
+
 def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0, 1, 2),
                 objects: Sequence[str] | None = None, n_folds: int = DEFAULT_FOLDS,
                 concurrency: int = 1, use_cache: bool = True,
@@ -94,10 +102,10 @@ def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0
                 advance: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run the protocol; returns ``{"per_object": {obj: {"k": {"accuracy", "f1", ...}}}, ...}``."""
     shots = [int(k) for k in shots]
-    for i, k in enumerate(shots):
-        if k in shots[:i]:
-            raise InputError("a number of references is given twice (each k is one row of "
-                             "the table)", field="shots", value=k)
+    twice = repeated_k(shots)
+    if twice is not None:
+        raise InputError("a number of references is given twice (each k is one row of "
+                         "the table)", field="shots", value=twice)
     objects = list(objects) if objects else dataset.objects()
     if not objects:
         raise InputError("no trials to evaluate (the dataset holds no object)",

@@ -272,8 +272,9 @@ def _upgrade(engine: Engine) -> None:
         with engine.begin() as conn:
             conn.execute(text(f"ALTER TABLE participant ADD COLUMN name_key {column_type}"))
     with engine.begin() as conn:
-        stale = [{"b_id": pid, "b_key": name_key(name)} for pid, name, key in conn.execute(
-            select(table.c.id, table.c.name, table.c.name_key)).all() if key != name_key(name)]
+        rows = conn.execute(select(table.c.id, table.c.name, table.c.name_key)).all()
+        wanted = [(pid, name_key(name), key) for pid, name, key in rows]
+        stale = [{"b_id": pid, "b_key": new} for pid, new, key in wanted if key != new]
         if stale:
             # recomputed keys may coincide (two submissions that the older rule told apart),
             # even midway through the updates: without the index while they are rewritten,
