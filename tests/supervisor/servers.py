@@ -22,6 +22,7 @@ reason, delay); when the script is empty, ``default`` answers. Every request is 
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 import uuid
@@ -34,6 +35,15 @@ from urllib.parse import urlparse
 
 VALID_ANSWER = json.dumps({"reasoning": "fingers touch at 1.3 s; dents at 3.3 s",
                            "t_grasp": "00:01.3", "t_deform": "00:03.3"})
+
+
+def closed_port_url() -> str:
+    """``http://127.0.0.1:<port>`` with nothing listening (a port the system just handed out
+    and took back): a connection to it is refused."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    return f"http://127.0.0.1:{port}"
 
 
 @dataclass

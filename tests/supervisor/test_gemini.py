@@ -12,14 +12,14 @@ import pytest
 
 from graspstate.data.store import Dataset
 from graspstate.supervisor.backends import gemini
-from graspstate.supervisor.backends.base import BackendError
+from graspstate.supervisor.backends.base import BackendError, UnreachableError
 from graspstate.supervisor.backends.gemini import DEFAULT_MODEL, GeminiBackend
 from graspstate.supervisor.prompt import LabelRequest, Reference
 from graspstate.supervisor.runner import label_dataset, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites
 
-from .servers import GeminiServer, Reply, gemini_error
+from .servers import GeminiServer, Reply, closed_port_url, gemini_error
 
 
 @pytest.fixture
@@ -138,8 +138,18 @@ def test_persistent_503_is_a_backend_error(ds: Dataset, server: GeminiServer) ->
 
 def test_timeout_is_a_backend_error(ds: Dataset, server: GeminiServer) -> None:
     server.script(Reply(delay_s=3.0))
-    with pytest.raises(BackendError, match=r"(?i)timeout|timed out"):
+    with pytest.raises(BackendError, match=r"(?i)timeout|timed out") as err:
         backend(server, timeout_s=0.5, attempts=1).label(request(ds))
+    assert not isinstance(err.value, UnreachableError)  # it did connect
+
+
+@pytest.mark.parametrize("upload", ["inline", "files"])
+def test_a_refused_connection_is_unreachable_and_names_the_server_and_the_cause(
+        ds: Dataset, upload: str) -> None:
+    url = closed_port_url()
+    b = GeminiBackend(api_key="test-key", base_url=url, attempts=1, upload=upload)
+    with pytest.raises(UnreachableError, match=re.escape(url) + ".*(?i:connection refused)"):
+        b.label(request(ds))
 
 
 def test_runner_feeds_invalid_answers_back_then_records_failure(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -17,7 +18,7 @@ from PIL import Image
 
 from graspstate.data.camera import read_frame_times, read_mp4, write_mp4
 from graspstate.data.store import Dataset
-from graspstate.supervisor.backends.base import BackendError
+from graspstate.supervisor.backends.base import BackendError, UnreachableError
 from graspstate.supervisor.backends.openai_chat import OpenAIChatBackend, sample_times
 from graspstate.supervisor.cache import cache_key
 from graspstate.supervisor.prompt import LabelRequest, Reference
@@ -25,7 +26,7 @@ from graspstate.supervisor.runner import label_dataset, source_of, video_ref
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
 from graspstate.video import ensure_composites, format_mmss
 
-from .servers import OpenAIServer, Reply
+from .servers import OpenAIServer, Reply, closed_port_url
 from .synthetic import make_trial
 
 
@@ -113,8 +114,32 @@ def test_persistent_503_and_timeout_are_backend_errors(ds: Dataset,
     with pytest.raises(BackendError, match="503"):
         backend(server, max_retries=2).label(request(ds))
     server.script(Reply(delay_s=3.0))
-    with pytest.raises(BackendError, match=r"(?i)timed out|timeout"):
+    with pytest.raises(BackendError, match=r"(?i)timed out|timeout") as err:
         backend(server, max_retries=0, timeout_s=0.5).label(request(ds))
+    assert not isinstance(err.value, UnreachableError)  # it did connect
+
+
+def test_a_refused_connection_is_unreachable_and_names_the_server_and_the_cause(
+        ds: Dataset) -> None:
+    url = closed_port_url() + "/v1"
+    b = OpenAIChatBackend(api_key="sk-test", base_url=url, model="m", max_retries=0)
+    with pytest.raises(UnreachableError, match=re.escape(url) + ".*(?i:connection refused)"):
+        b.label(request(ds))
+
+
+def test_evaluate_sg_with_no_server_sends_one_request_and_says_why_it_stopped(
+        ds: Dataset) -> None:
+    from graspstate.evaluation.sg import evaluate_sg
+
+    b = OpenAIChatBackend(api_key="sk-test", base_url=closed_port_url() + "/v1", model="m",
+                          max_retries=0)
+    result = evaluate_sg(ds, b, shots=(0, 1, 2), objects=["paper_cup"], use_cache=False)
+    assert result["requests"] == 1 and len(result["failures"]) == result["targets"] == 36
+    # the one request sent is k=0's, the same for its 4 targets; the others were not sent
+    (stopped, n_stopped), (first, n_first) = result["failure_reasons"].items()
+    assert n_first == 4 and first.startswith("request failed: cannot reach")
+    assert n_stopped == 32 and stopped.startswith("not sent: sending stopped after the "
+                                                  "server could not be reached (cannot reach")
 
 
 def test_length_cut_and_bad_times_are_retried_with_the_reason(ds: Dataset,

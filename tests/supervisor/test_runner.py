@@ -8,9 +8,12 @@ import pytest
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Annotation
 from graspstate.errors import InputError
+from graspstate.evaluation.sg import evaluate_sg
+from graspstate.supervisor.backends.base import UnreachableError
 from graspstate.supervisor.backends.heuristic import HeuristicBackend
 from graspstate.supervisor.prompt import PROMPT_VERSION
 from graspstate.supervisor.runner import (
+    UNREACHABLE_IN_A_ROW,
     already_labelled,
     label_dataset,
     label_meta,
@@ -227,3 +230,43 @@ def test_an_annotated_closed_loop_run_is_not_a_default_reference(ds: Dataset) ->
     n = sum(t.human_annotation is not None for t in trials)
     with pytest.raises(InputError, match=r"and 1 annotated closed-loop run\(s\), not used"):
         pick_references(both, n + 1)
+
+
+class _Flaky(HeuristicBackend):
+    """Unreachable on the calls numbered in ``down`` (1-based), the heuristic otherwise."""
+
+    def __init__(self, down: set[int]) -> None:
+        super().__init__()
+        self.down = down
+        self.calls = 0
+
+    def generate(self, request):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        if self.calls in self.down:
+            raise UnreachableError(f"connection refused (call {self.calls})")
+        return super().generate(request)
+
+
+def test_a_server_never_reached_stops_the_sending_at_the_first_failure(ds: Dataset) -> None:
+    backend = _Flaky(down=set(range(1, 100)))
+    summary = label_dataset(ds, backend, shots=1, use_cache=False)
+    assert backend.calls == 1 and summary.requests == 1
+    reasons = sorted(f["reason"] for f in summary.failures)
+    assert len(reasons) == 3 and reasons[-1] == "request failed: connection refused (call 1)"
+    assert reasons[:2] == ["not sent: sending stopped after the server could not be reached "
+                           "(connection refused (call 1))"] * 2
+    assert not any(_machine(ds).values())
+
+
+def test_a_server_that_answered_is_given_several_failures_in_a_row(ds: Dataset) -> None:
+    # answered on calls 1, 3, 6; one failure (2) and two in a row (4, 5) keep it sending;
+    # the third in a row (7, 8, 9) stops it, and the last 3 of the 12 targets are not sent
+    assert UNREACHABLE_IN_A_ROW == 3
+    backend = _Flaky(down={2, 4, 5, 7, 8, 9, 10, 11, 12})
+    result = evaluate_sg(ds, backend, shots=(1,), objects=["rice_ball"], use_cache=False)
+    assert result["targets"] == 12 and backend.calls == 9 and result["requests"] == 9
+    stopped = ("not sent: sending stopped after the server could not be reached "
+               "(connection refused (call 9))")
+    assert result["failure_reasons"] == {
+        **{f"request failed: connection refused (call {n})": 1 for n in (2, 4, 5, 7, 8, 9)},
+        stopped: 3}

@@ -15,13 +15,15 @@ at a time per dataset (a lock file).
 
 Retries: an answer that fails validation is sent back with the reason
 (:meth:`LabelRequest.with_feedback`) up to ``max_attempts`` requests in all; after that the
-trial is recorded as failed with the last reason and nothing is written.
+trial is recorded as failed with the last reason and nothing is written. A server that
+cannot be reached stops the sending (see :class:`Labeller`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -31,7 +33,14 @@ from typing import Any
 from graspstate.data.store import Dataset
 from graspstate.data.trial import Annotation, Trial, creation_order, is_closed_loop
 from graspstate.errors import InputError
-from graspstate.supervisor.backends.base import Backend, BackendError, LabelResult, check_reply
+from graspstate.supervisor.backends.base import (
+    Backend,
+    BackendError,
+    BackendReply,
+    LabelResult,
+    UnreachableError,
+    check_reply,
+)
 from graspstate.supervisor.cache import ResponseCache, cache_key, request_identity
 from graspstate.supervisor.prompt import (
     PROMPT_VERSION,
@@ -108,8 +117,20 @@ class Outcome:
     model: str = ""
 
 
+#: unreachable-server failures in a row, with no reply between, that stop the sending
+UNREACHABLE_IN_A_ROW = 3
+
+
 class Labeller:
-    """Labels one request at a time (thread-safe): cache first, then the backend."""
+    """Labels one request at a time (thread-safe): cache first, then the backend.
+
+    A server that cannot be reached (:class:`UnreachableError`, after the SDK's own retries)
+    stops the sending: at once when it has not answered once in this labeller's life (a
+    wrong ``--base-url``, a server not started), else after ``UNREACHABLE_IN_A_ROW`` such
+    failures in a row (it went away). Each request not sent after that fails at once, naming
+    the failure that stopped it, instead of spending the SDK's retries on it; cached replies
+    are still used. ``stopped`` holds that reason (None while sending).
+    """
 
     def __init__(self, backend: Backend, cache: ResponseCache | None,
                  max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> None:
@@ -118,6 +139,26 @@ class Labeller:
         self.backend = backend
         self.cache = cache
         self.max_attempts = max_attempts
+        self.stopped: str | None = None
+        self._answered = False
+        self._unreachable_in_a_row = 0
+        self._lock = threading.Lock()
+
+    def _send(self, request: LabelRequest) -> BackendReply:
+        try:
+            reply = self.backend.generate(request)
+        except UnreachableError as exc:
+            with self._lock:
+                self._unreachable_in_a_row += 1
+                if self.stopped is None and (not self._answered or self._unreachable_in_a_row
+                                             >= UNREACHABLE_IN_A_ROW):
+                    self.stopped = f"sending stopped after the server could not be reached " \
+                                   f"({exc})"
+            raise
+        with self._lock:
+            self._answered = True
+            self._unreachable_in_a_row = 0
+        return reply
 
     def label(self, request: LabelRequest) -> Outcome:
         out = Outcome(None, None)
@@ -128,9 +169,12 @@ class Labeller:
             if reply is not None:
                 out.cache_hits += 1
             else:
+                if self.stopped is not None:
+                    out.error = f"not sent: {self.stopped}"
+                    return out
                 out.requests += 1
                 try:
-                    reply = self.backend.generate(request)
+                    reply = self._send(request)
                 except BackendError as exc:
                     out.error = f"request failed: {exc}"
                     return out

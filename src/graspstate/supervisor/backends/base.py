@@ -3,7 +3,8 @@
 A backend turns a :class:`~graspstate.supervisor.prompt.LabelRequest` into one reply (raw
 text, model id, token usage, finish reason) through :meth:`Backend.generate`; ``label``
 parses it against the schema. Retries with feedback, caching and storage are the runner's.
-Transport failures that survive the SDK's own retries raise :class:`BackendError`.
+Transport failures that survive the SDK's own retries raise :class:`BackendError`
+(:class:`UnreachableError` when no connection could be made at all).
 """
 
 from __future__ import annotations
@@ -39,6 +40,26 @@ def base_url_problem(url: str) -> str | None:
 
 class BackendError(RuntimeError):
     """The service could not be reached or refused the request after retries."""
+
+
+class UnreachableError(BackendError):
+    """No connection to the server could be made (refused, no route, unknown host), after
+    the SDK's retries; a timeout or an HTTP error status is a plain :class:`BackendError`.
+    The runner stops sending when the server has not answered once in the run."""
+
+
+def innermost_reason(exc: BaseException) -> str:
+    """The text of the deepest cause under ``exc`` (``[Errno 111] Connection refused`` under
+    the SDK's bare "Connection error."), or ``exc``'s own text when no cause says more."""
+    seen: set[int] = set()
+    text = str(exc) or type(exc).__name__
+    cause = exc.__cause__ or exc.__context__
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if str(cause):
+            text = str(cause)
+        cause = cause.__cause__ or cause.__context__
+    return text
 
 
 @dataclass(frozen=True)

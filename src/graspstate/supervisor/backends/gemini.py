@@ -45,7 +45,13 @@ from google import genai
 from google.genai import errors as genai_errors
 from google.genai import types
 
-from graspstate.supervisor.backends.base import Backend, BackendError, BackendReply
+from graspstate.supervisor.backends.base import (
+    Backend,
+    BackendError,
+    BackendReply,
+    UnreachableError,
+    innermost_reason,
+)
 from graspstate.supervisor.backends.openai_chat import normalise_base_url
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
@@ -263,6 +269,10 @@ class GeminiBackend(Backend):
         return out
 
     # ------------------------------------------------------------ request
+    def _unreachable(self, exc: BaseException) -> UnreachableError:
+        return UnreachableError(f"cannot reach the Gemini API at "
+                                f"{self.endpoint or DEFAULT_BASE_URL}: {innermost_reason(exc)}")
+
     def generate(self, request: LabelRequest) -> BackendReply:
         config = types.GenerateContentConfig(
             temperature=self.temperature, response_mime_type="application/json",
@@ -273,13 +283,16 @@ class GeminiBackend(Backend):
                 model=self.model, contents=contents, config=config))
         except genai_errors.APIError as exc:
             raise BackendError(f"Gemini API error {exc.code}: {exc.message}") from exc
+        except ConnectionError as exc:
+            raise self._unreachable(exc) from exc
         except OSError as exc:
             raise BackendError(f"cannot reach the Gemini API: {exc}") from exc
         except Exception as exc:  # httpx/httpx2 timeouts and connection errors
-            if type(exc).__module__.split(".")[0] in ("httpx", "httpx2"):
-                raise BackendError(f"Gemini request failed: {type(exc).__name__}: {exc}"
-                                   ) from exc
-            raise
+            if type(exc).__module__.split(".")[0] not in ("httpx", "httpx2"):
+                raise
+            if any(c.__name__ == "ConnectError" for c in type(exc).__mro__):
+                raise self._unreachable(exc) from exc
+            raise BackendError(f"Gemini request failed: {type(exc).__name__}: {exc}") from exc
         cand = resp.candidates[0] if resp.candidates else None
         finish = ""
         if cand is not None and cand.finish_reason is not None:

@@ -49,7 +49,9 @@ from graspstate.supervisor.backends.base import (
     Backend,
     BackendError,
     BackendReply,
+    UnreachableError,
     base_url_problem,
+    innermost_reason,
 )
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
@@ -222,8 +224,12 @@ class OpenAIChatBackend(Backend):
         except openai.APIStatusError as exc:
             raise BackendError(f"OpenAI-compatible server error {exc.status_code}: "
                                f"{exc.message}") from exc
-        except (openai.APITimeoutError, openai.APIConnectionError) as exc:
-            raise BackendError(f"cannot reach the OpenAI-compatible server: {exc}") from exc
+        except openai.APITimeoutError as exc:  # connected, but no reply in time
+            raise BackendError(f"the OpenAI-compatible server did not answer in time: "
+                               f"{exc}") from exc
+        except openai.APIConnectionError as exc:
+            raise UnreachableError(f"cannot reach the OpenAI-compatible server at "
+                                   f"{self.endpoint}: {innermost_reason(exc)}") from exc
         if not resp.choices:
             return BackendReply("", resp.model or self.model, 0, 0, "no_choices")
         choice = resp.choices[0]
