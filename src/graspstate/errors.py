@@ -42,6 +42,11 @@ class InputError(GraspstateError, ValueError):
         super().__init__(": ".join(parts))
 
 
+class RunError(GraspstateError):
+    """A run that cannot go on for a reason other than bad input (every supervisor request
+    failed, say): the CLI prints ``error: ...`` and exits with code 1."""
+
+
 class FormatVersionError(GraspstateError):
     """A saved file was written by an incompatible format version."""
 

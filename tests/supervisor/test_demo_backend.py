@@ -14,7 +14,7 @@ import pytest
 
 from graspstate.cli import main
 
-from .servers import OpenAIServer
+from .servers import OpenAIServer, closed_port_url
 from .synthetic import make_trial
 
 
@@ -67,3 +67,18 @@ def test_the_demo_labels_with_a_local_openai_server(tmp_path: Path, capsys,
                   for part in m["content"] if part.get("type") == "image_url"]
         assert 0 < len(images) <= 3 * 8  # at most 8 frames of each video (2 references)
     assert (out / "demo.json").is_file() and not (out / ".demo-staging").exists()
+
+
+def test_the_demo_stops_when_the_supervisor_server_cannot_be_reached(
+        tmp_path: Path, capsys, fast_demo_stages: None) -> None:
+    # nothing listening: every SG-evaluation label failed and the demo printed tables of
+    # 0.00 and trained on the anchors alone, with exit code 0
+    out = tmp_path / "demo_out"
+    code = main(["demo", "--out", str(out), "--backend", "openai",
+                 "--base-url", closed_port_url() + "/v1", "--api-key", "k", "--model", "m"])
+    captured = capsys.readouterr()
+    assert code == 1 and captured.out == ""
+    (line,) = [x for x in captured.err.splitlines() if x.startswith("error:")]
+    assert "every label of the supervisor evaluation failed (108 of 108)" in line
+    assert "cause: request failed: cannot reach the OpenAI-compatible server" in line
+    assert not out.exists()  # nothing left behind

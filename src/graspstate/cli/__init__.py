@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from graspstate import __version__
 from graspstate.cli.app import App, Output, Parser, reject_unknown
-from graspstate.errors import FormatVersionError, InputError
+from graspstate.errors import FormatVersionError, InputError, RunError
 
 # Each module registers its commands; the order is the order of ``graspstate --help``.
 COMMAND_MODULES = (
@@ -56,6 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (InputError, FormatVersionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except RunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -32,7 +32,7 @@ from graspstate.cli.app import (
     seed_value,
 )
 from graspstate.cli.commands_supervisor import BACKEND_ONLY, add_backend_options, make_cli_backend
-from graspstate.errors import InputError
+from graspstate.errors import InputError, RunError
 
 if TYPE_CHECKING:
     from graspstate.supervisor.backends.base import Backend
@@ -207,6 +207,7 @@ def _run_stages(staging: Path, out: Path, *, seed: int, n_trials: int, control_t
     info(f"2/6 supervisor evaluation ({backend.name}, 0/1/2 references) ...")
     sg = evaluate_sg(ds, backend, shots=(0, 1, 2))
     timings["sg_evaluation_s"] = time.perf_counter() - t0
+    check_supervisor_answered(sg, out)
 
     # 3. Field workflow: two human anchors per object, the supervisor labels the rest.
     t0 = time.perf_counter()
@@ -259,6 +260,20 @@ def _run_stages(staging: Path, out: Path, *, seed: int, n_trials: int, control_t
     }
     atomic_write_json(staging / "demo.json", report)
     return report
+
+
+def check_supervisor_answered(sg: dict[str, Any], out: Path) -> None:
+    """A :class:`RunError` when every label of the SG evaluation failed: the tables and the
+    GSP after it would measure nothing of the supervisor. Some failures are reported (as
+    wrong labels) and the demo goes on."""
+    failed, asked = len(sg["failures"]), sg["targets"]
+    if not asked or failed < asked:
+        return
+    reasons = list(sg["failure_reasons"])
+    cause = next((r for r in reasons if not r.startswith("not sent: ")), reasons[0])
+    raise RunError(f"every label of the supervisor evaluation failed ({failed} of {asked}), "
+                   f"so the demo stops; the cause: {cause}. Earlier outputs in {out}, if "
+                   "any, are as they were")
 
 
 def field_label_scores(field: Any) -> dict[str, dict[str, Any] | None]:
