@@ -655,9 +655,15 @@ def _stub_demo_stages(monkeypatch, make_trial, fail_after: int):
     cell = {"accuracy": 0.5, "f1": 0.5, "failed": 1 if fail_after < 2 else 0}
 
     monkeypatch.setattr(sim, "simulate_dataset", simulate_dataset)
-    monkeypatch.setattr(sg, "evaluate_sg", lambda ds, backend, shots: {
-        "per_object": {o: {str(k): cell for k in shots} for o in ds.objects()},
-        "mean": {}, "paper": sg.PAPER_TABLE})
+    def evaluate_sg(ds, backend, shots):
+        cells = len(ds.objects()) * len(shots)
+        failures = [{"reason": "invalid JSON"}] * (cell["failed"] * cells)
+        return {"per_object": {o: {str(k): cell for k in shots} for o in ds.objects()},
+                "mean": {}, "paper": sg.PAPER_TABLE, "targets": 3 * cells,
+                "failures": failures,
+                "failure_reasons": {"invalid JSON": len(failures)} if failures else {}}
+
+    monkeypatch.setattr(sg, "evaluate_sg", evaluate_sg)
     monkeypatch.setattr(runner, "label_dataset", label_dataset)
 
 
