@@ -420,3 +420,32 @@ def test_a_camera_video_that_cannot_be_written_keeps_the_run(trained, monkeypatc
     assert res.chosen_force_N is not None and res.steps
     assert "No space left on device" in res.trial.extra["control"]["camera_error"]
     assert res.trial.n_steps == len(res.steps)
+
+
+def test_cli_control_ramps_the_ladder_the_model_was_trained_on(trained, tmp_path: Path,
+                                                                capsys) -> None:
+    # a readout trained on 0.2 N steps (relabelled copies of the simulated trials) used to be
+    # driven up 0.1 N steps, each prediction being for a step the ramp did not take
+    from dataclasses import replace
+
+    from graspstate.predictor.gsp import GraspStatePredictor
+
+    ds, _ = trained
+    ladder = tuple(round(0.2 * k, 1) for k in range(1, 15))
+    model = GraspStatePredictor(n_units=100).fit(
+        OBJ, [replace(t, force_steps_N=ladder) for t in ds.trials(OBJ)])
+    model.save(tmp_path / "m")
+    runs = tmp_path / "runs"
+    base = ["control", "--sim", "--object", OBJ, "--trials", "1", "--model",
+            str(tmp_path / "m"), "--runs", str(runs)]
+    assert main([*base, "--max-force", "0.15"]) == 2
+    err = capsys.readouterr().err
+    assert "--max-force=0.15" in err and "'paper_cup'" in err and "no force step" in err
+    assert not runs.exists()
+    assert main([*base, "--max-force", "2.0", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["trials"]
+    (run,) = Dataset(runs).trials(OBJ)
+    assert run.force_steps_N == ladder[:10]
+    commands = run.extra["control"]["commands_N"]
+    assert commands == pytest.approx(ladder[:len(commands)])
+    assert row["max_commanded_N"] <= 2.0

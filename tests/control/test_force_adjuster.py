@@ -110,6 +110,53 @@ def test_ladder_is_cut_at_a_lower_maximum() -> None:
         force_ladder([0.1], math.nan)
 
 
+LADDER_02 = tuple(round(0.2 * k, 1) for k in range(1, 15))
+
+
+@pytest.fixture
+def gsp_on_a_02_ladder(make_trial):
+    """A real GSP whose "box" readout was trained on ramps of 0.2 N steps."""
+    from dataclasses import replace
+
+    from graspstate.predictor.gsp import GraspStatePredictor
+
+    trials = [replace(make_trial("box", f"t{i}", seed=i, grasp_step=3, deform_step=9),
+                      force_steps_N=LADDER_02) for i in range(3)]
+    return GraspStatePredictor(n_units=60).fit("box", trials)
+
+
+def test_the_ladder_is_the_one_the_readout_was_trained_on(gsp_on_a_02_ladder) -> None:
+    # the adjuster used to ramp 0.1 N steps whatever the training ramps were, so each
+    # prediction "for the next step" was for a step 0.2 N ahead
+    obj = SpringObject()
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, max_force_N=2.0)
+    assert adjuster.ladder_for(gsp_on_a_02_ladder, "box") == LADDER_02[:10]
+    res = adjuster.run(gsp_on_a_02_ladder, "box", obj, obj, clock=ManualClock())
+    steps = np.round(np.array(obj.commanded) / 0.2, 9)
+    assert len(obj.commanded) >= 1 and np.array_equal(steps, np.arange(1, len(steps) + 1))
+    assert res.trial is not None and res.trial.force_steps_N == LADDER_02[:10]
+
+
+def test_a_ladder_other_than_the_trained_one_is_refused_before_any_command(
+        gsp_on_a_02_ladder) -> None:
+    from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+    from graspstate.errors import InputError
+
+    obj = SpringObject()
+    adjuster = ForceAdjuster(force_steps_N=DEFAULT_FORCE_STEPS_N, samples_per_step=4,
+                             step_duration_s=0.4)
+    with pytest.raises(InputError, match=r"force_steps_N=.*'box'.*trained on the force steps "
+                                         r"\[0\.2, 0\.4,.*2\.8\] N.*cannot command \[0\.1, 0\.2"):
+        adjuster.run(gsp_on_a_02_ladder, "box", obj, obj, clock=ManualClock())
+    assert obj.commanded == []
+    # the trained ladder cut lower is its start, so allowed; a maximum below its first step
+    # is not
+    assert ForceAdjuster(force_steps_N=LADDER_02[:3], max_force_N=2.8).ladder_for(
+        gsp_on_a_02_ladder, "box") == LADDER_02[:3]
+    with pytest.raises(InputError, match=r"max_force_N=0\.15: no force step at or below"):
+        ForceAdjuster(max_force_N=0.15).ladder_for(gsp_on_a_02_ladder, "box")
+
+
 # ---------------------------------------------------------------- fault injection
 class DropoutSensor:
     """Works for ``ok`` reads, then raises like a disconnected sensor."""

@@ -246,3 +246,25 @@ def test_predictability_text_says_when_a_transition_was_never_predicted(tmp_path
     assert ("rice_ball trial_02: deform transition never predicted (no step announced "
             "excessive), labelled at step 13") in text
     assert "step None" not in text
+
+
+def test_train_reports_each_objects_force_ladder_and_warns_of_two(tmp_path, make_trial,
+                                                                   small_params, capsys):
+    from dataclasses import replace
+
+    from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+
+    ladder_02 = tuple(round(0.2 * k, 1) for k in range(1, 15))
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial("cup", "t1", seed=1), make_trial("cup", "t2", seed=2),
+                   make_trial("box", "t1", seed=3),
+                   replace(make_trial("box", "t2", seed=4), force_steps_N=ladder_02)])
+    code = main(["train", str(ds.root), "--out", str(tmp_path / "m"), "--params",
+                 str(small_params), "--json"])
+    captured = capsys.readouterr()
+    assert code == 0
+    objects = json.loads(captured.out)["objects"]
+    assert objects["cup"]["force_steps_N"] == list(DEFAULT_FORCE_STEPS_N)
+    assert objects["box"]["force_steps_N"] is None
+    assert ("box: the readout was trained on trials with different force ladders"
+            in captured.err and "the controller refuses such a readout" in captured.err)

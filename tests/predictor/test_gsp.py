@@ -531,3 +531,65 @@ def test_a_model_with_an_explicit_perm_layout_loads_in_float64(tmp_path, trials)
     back = load_predictor(tmp_path / "m", dtype=np.float64)
     assert back.esn_.layout_ == "csr"
     np.testing.assert_array_equal(back.predict(trials[3]), gsp.predict(trials[3]))
+
+
+LADDER_02 = tuple(round(0.2 * k, 1) for k in range(1, 15))  # a stronger gripper's steps
+
+
+def _with_ladder(trial, ladder):
+    from dataclasses import replace
+
+    return replace(trial, force_steps_N=ladder)
+
+
+def test_the_training_ladder_is_kept_merged_saved_and_loaded(tmp_path, trials, make_trial):
+    from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    assert gsp.training_ladder("cup") == DEFAULT_FORCE_STEPS_N
+    # a ramp to 1.0 N and one to 1.8 N on the same 0.2 N ladder: the start of the longest
+    def short(n, seed):
+        t = make_trial("box", f"s{n}", seed=seed, n_steps=n, grasp_step=2, deform_step=4)
+        return _with_ladder(t, LADDER_02[:n]).validate()
+
+    gsp.fit("box", [short(5, 1), _with_ladder(trials[1], LADDER_02).validate()])
+    assert gsp.training_ladder("box") == LADDER_02
+    gsp.partial_fit("box", short(9, 2))
+    assert gsp.training_ladder("box") == LADDER_02
+    gsp.save(tmp_path / "m")
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.training_ladder("box") == LADDER_02
+    assert back.training_ladder("cup") == DEFAULT_FORCE_STEPS_N
+    # two trials with different ladders: no ladder to control with
+    gsp.partial_fit("cup", _with_ladder(trials[3], LADDER_02))
+    with pytest.raises(InputError, match=r"object='cup'.*different force ladders \(\[0\.1, "
+                                         r"0\.2.*\] N and \[0\.2, 0\.4.*\] N differ\)"):
+        gsp.training_ladder("cup")
+
+
+def test_a_model_saved_before_ladders_were_kept_has_no_training_ladder(tmp_path, trials):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["objects"][0]["force_steps_N"]
+    meta_path.write_text(json.dumps(meta))
+    back = GraspStatePredictor.load(tmp_path / "m")
+    assert back.training_ladder("cup") is None
+    back.partial_fit("cup", trials[2])  # the old trials' ladders stay unknown
+    assert back.training_ladder("cup") is None
+    assert GraspStatePredictor(**SMALL).fit_features(
+        "cup", [raw_step_features(trials[0])], [trial_states(trials[0])]
+    ).training_ladder("cup") is None
+
+
+@pytest.mark.parametrize("value", [[[0.2, 0.1]], [[]], [["a"]], [0.1, 0.2], "0.1", [[-0.1]],
+                                   [[True]]])
+def test_a_bad_ladder_in_the_model_json_names_the_field(tmp_path, trials, value):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    meta["objects"][0]["force_steps_N"] = value
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=r"objects\[0\]\.force_steps_N") as exc:
+        GraspStatePredictor.load(tmp_path / "m")
+    assert exc.value.file == str(meta_path)

@@ -151,6 +151,23 @@ def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
     return fit_predictor(ds, objects, params)
 
 
+def _check_ladders(model: Any, objects: list[str], max_force_N: float) -> None:
+    """Each object's force steps (those its readout was trained on, cut at --max-force),
+    before anything runs: a trained ladder that starts above --max-force, or a readout
+    trained on two different ladders, is one error line."""
+    from graspstate.control.force_adjuster import ForceAdjuster
+
+    adjuster = ForceAdjuster(max_force_N=max_force_N)
+    for obj in objects:
+        try:
+            adjuster.ladder_for(model, obj)
+        except InputError as exc:
+            if exc.field != "max_force_N":
+                raise
+            raise InputError(f"object {obj!r}: {exc.reason}", field="--max-force",
+                             value=max_force_N) from None
+
+
 def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
                  objects: list[str]) -> int:
     """Everything is checked and the model loaded (or trained) before RUNS is created."""
@@ -170,6 +187,7 @@ def _closed_loop(args: argparse.Namespace, out: Output, train_root: Path | None,
         raise InputError("exists and is not a folder; a dataset is a folder", file=runs_root,
                          field="--runs")
     model = _predictor(args, ds, objects)
+    _check_ladders(model, objects, args.max_force)
     out.info(f"closed loop: {len(objects)} object(s) x {args.trials} fresh simulated trial(s)")
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
         report = run_stability(model, objects, args.trials, args.seed, runs=runs,
@@ -243,6 +261,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
         raise InputError("exists and is not a folder; a dataset is a folder", file=runs_root,
                          field="--runs")
     model = _predictor(args, ds, [obj])
+    _check_ladders(model, [obj], args.max_force)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
         try:

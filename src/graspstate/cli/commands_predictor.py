@@ -106,10 +106,16 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
                                 for t in trials), strict=True)
             train_scores = score(np.concatenate(truth), np.concatenate(pred))
             sources = Counter(t.active_annotation.source for t in trials)
+            try:  # what `graspstate control` will ramp for this object
+                ladder = gsp.training_ladder(obj)
+            except InputError as exc:
+                ladder = None
+                out.info(f"{obj}: {exc.reason}; the controller refuses such a readout")
             report[obj] = {"trials": [t.trial_id for t in trials],
                            "n_pairs": gsp.readout(obj).n_samples_seen_,
                            "label_sources": dict(sources),
-                           "train": {m: train_scores[m] for m in METRICS}}
+                           "train": {m: train_scores[m] for m in METRICS},
+                           "force_steps_N": None if ladder is None else list(ladder)}
             advance(1)
     gsp.save(args.out)
     payload = {"model": str(args.out), "params": params, "dtype": args.dtype,

@@ -52,7 +52,9 @@ from graspstate.control.faults import ActuatorFault, SensorFault, SensorTimeout
 from graspstate.control.interrupts import RecordedInterrupt, sigint_held
 from graspstate.data.camera import write_mp4
 from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial
+from graspstate.errors import InputError
 from graspstate.features import BASELINE_SAMPLES, FeatureScaler
+from graspstate.ladder import is_ladder_prefix, ladder_text
 from graspstate.robot import TACTILE_SHAPE, Camera, Clock, Gripper, TactileSensor, WallClock
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING, STATE_NAMES
 
@@ -180,7 +182,8 @@ class _FastScaler:
 class ForceAdjuster:
     """Closed-loop grip-force ramp driven by the grasp state predictor (see module doc).
 
-    Hyperparameters: ``force_steps_N`` (the ladder, default 0.1..1.4 N), ``max_force_N``
+    Hyperparameters: ``force_steps_N`` (the ladder; None, the default: the one the object's
+    readout was trained on, :meth:`ladder_for`, else 0.1..1.4 N), ``max_force_N``
     (hard ceiling), ``step_duration_s`` and ``samples_per_step`` (sampling within a step on the
     robot's clock), ``read_timeout_s`` (a sensor read slower than this is a fault),
     ``stuck_steps`` / ``stuck_tolerance_N`` (the measured force changing by less than the
@@ -189,12 +192,13 @@ class ForceAdjuster:
     to the trial's MP4).
     """
 
-    def __init__(self, *, force_steps_N: Sequence[float] = DEFAULT_FORCE_STEPS_N,
+    def __init__(self, *, force_steps_N: Sequence[float] | None = None,
                  max_force_N: float = 1.4, step_duration_s: float = 1.0,
                  samples_per_step: int = 10, read_timeout_s: float = 0.5,
                  stuck_steps: int = 3, stuck_tolerance_N: float = 0.01,
                  record_camera: bool = True, camera_fps: float = 15.0) -> None:
-        self.force_steps_N = tuple(float(f) for f in force_steps_N)
+        self.force_steps_N = (None if force_steps_N is None
+                              else tuple(float(f) for f in force_steps_N))
         self.max_force_N = float(max_force_N)
         self.step_duration_s = float(step_duration_s)
         self.samples_per_step = int(samples_per_step)
@@ -203,6 +207,31 @@ class ForceAdjuster:
         self.stuck_tolerance_N = float(stuck_tolerance_N)
         self.record_camera = bool(record_camera)
         self.camera_fps = float(camera_fps)
+
+    def ladder_for(self, predictor: Any, object_name: str) -> tuple[float, ...]:
+        """The force steps a run on ``object_name`` commands: ``force_steps_N`` (None: the
+        ladder the object's readout was trained on, ``predictor.training_ladder(object)``
+        when the predictor says, else 0.1..1.4 N), cut at ``max_force_N``.
+
+        Each prediction is for the next step of the ladder the readout was trained on, so a
+        ladder that is not the start of that one (another step size, another start) is an
+        :class:`InputError` naming both, as is a maximum below the first step.
+        """
+        trained_of = getattr(predictor, "training_ladder", None)
+        trained = trained_of(object_name) if trained_of is not None else None
+        steps = self.force_steps_N if self.force_steps_N is not None else (
+            trained if trained is not None else DEFAULT_FORCE_STEPS_N)
+        try:
+            ladder = force_ladder(steps, self.max_force_N)
+        except ValueError as exc:
+            raise InputError(str(exc), field="max_force_N", value=self.max_force_N) from None
+        if trained is not None and not is_ladder_prefix(ladder, trained):
+            raise InputError(
+                f"object {object_name!r}'s readout was trained on the force steps "
+                f"{ladder_text(trained)}; each prediction is for the next of those, so this "
+                f"run cannot command {ladder_text(ladder)} (leave force_steps_N unset to use "
+                "the trained ones)", field="force_steps_N", value=list(ladder))
+        return ladder
 
     # ------------------------------------------------------------------ run
     def run(self, predictor: StatePredictor, object_name: str, gripper: Gripper,
@@ -216,7 +245,7 @@ class ForceAdjuster:
                              f", got {self.samples_per_step!r}, {self.step_duration_s!r}")
         if not self.read_timeout_s > 0:  # NaN never timed out; inf turns the check off
             raise ValueError(f"read_timeout_s must be > 0, got {self.read_timeout_s!r}")
-        ladder = force_ladder(self.force_steps_N, self.max_force_N)
+        ladder = self.ladder_for(predictor, object_name)
         clock = clock if clock is not None else WallClock()
         predictor.use(object_name)
         predictor.reset()

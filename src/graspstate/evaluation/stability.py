@@ -322,7 +322,9 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     # the steps that gave a prediction: a fault during step k leaves its command in
     # commands_N without a record, and the last prediction (made at step k − 1) is for step k
     executed = result.commands_N[:len(result.steps)]
-    next_state, replay_gt = next_step_truth(get_object(object_name), seed, executed, adjuster)
+    ladder = trial.force_steps_N  # the run's own (the adjuster's, cut at its maximum)
+    next_state, replay_gt = next_step_truth(get_object(object_name), seed, executed, adjuster,
+                                            ladder)
     truth = {**gt, "t_grasp_s": t_grasp, "t_deform_s": t_deform,
              "grasp_step": _first(states, APPROPRIATE, above=True),
              "deform_step": _first(states, 2, above=False),
@@ -331,7 +333,7 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
              "next_step_state": next_state,
              "next_step": {"method": "replay of the same seed and commands, one step further",
                            "force_N": None if next_state is None else
-                           float(adjuster.force_steps_N[len(executed)]),
+                           float(ladder[len(executed)]),
                            "replay_t_grasp_s": None if replay_gt is None else
                            replay_gt["t_grasp_s"],
                            "replay_t_deform_s": None if replay_gt is None else
@@ -360,16 +362,17 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
 
 
 def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
-                    adjuster: ForceAdjuster) -> tuple[int | None, dict[str, Any] | None]:
+                    adjuster: ForceAdjuster, ladder: Sequence[float]
+                    ) -> tuple[int | None, dict[str, Any] | None]:
     """Ground truth of the step the closed loop did not take (it stopped before it).
 
     The simulator is deterministic for a seed and a sequence of commands and sleeps (sensor
     reads do not move the physics), so a fresh :class:`SimRobot` with the same seed, given
     the same commands with the same sleeps and then the next force step, shows what that
-    step would have been. Returns (state, replay ground truth), or (None, None) when the
-    ramp had reached the top of the ladder.
+    step would have been. ``ladder``: the run's force steps (cut at its maximum). Returns
+    (state, replay ground truth), or (None, None) when the ramp had reached the top of the
+    ladder.
     """
-    ladder = [f for f in adjuster.force_steps_N if f <= adjuster.max_force_N + 1e-9]
     k = len(commands_N)
     if k == 0 or k >= len(ladder):
         return None, None

@@ -48,6 +48,7 @@ from graspstate.features import (
     raw_step_features,
     trial_states,
 )
+from graspstate.ladder import merge_ladders, same_ladder
 from graspstate.predictor import kernels
 from graspstate.predictor.esn import EchoStateNetwork
 from graspstate.predictor.params import GSP_KEYS, check_params
@@ -83,13 +84,21 @@ def labelled_steps(trial: Trial) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass
 class ObjectReadout:
-    """Everything the predictor keeps for one object."""
+    """Everything the predictor keeps for one object; ``ladders``: the distinct force ladders
+    (``Trial.force_steps_N``) of its training trials, in order (empty: not known, e.g. a
+    readout fitted from features alone or saved before they were kept)."""
 
     scaler: FeatureScaler
     readout: RidgeReadout
     raw: list[np.ndarray] = field(default_factory=list)
     states: list[np.ndarray] = field(default_factory=list)
     trial_ids: list[str] = field(default_factory=list)
+    ladders: list[tuple[float, ...]] = field(default_factory=list)
+
+    def add_ladder(self, force_steps_N: Sequence[float]) -> None:
+        ladder = tuple(float(f) for f in force_steps_N)
+        if not any(same_ladder(ladder, x) for x in self.ladders):
+            self.ladders.append(ladder)
 
 
 def _check_shared_esn(esn: EchoStateNetwork, gsp: GraspStatePredictor) -> None:
@@ -202,6 +211,19 @@ class GraspStatePredictor:
     def trial_ids(self, obj: str) -> list[str]:
         return list(self._entry(obj).trial_ids)
 
+    def training_ladder(self, obj: str) -> tuple[float, ...] | None:
+        """The force ladder the object's readout was trained on: the longest of its training
+        trials' ladders (the others being that one stopped below the top), None when not
+        known. An :class:`InputError` when two training trials had different ladders: each
+        prediction is for the next step of the ladder trained on, so a controller needs one.
+        """
+        try:
+            return merge_ladders(self._entry(obj).ladders)
+        except ValueError as exc:
+            raise InputError(f"the readout was trained on trials with different force "
+                             f"ladders ({exc}); retrain it on trials of one ladder",
+                             field="object", value=obj) from None
+
     def training_first_contact(self, obj: str) -> dict[str, int]:
         """How many of the object's training trials touched ``left``, ``right`` or ``both``
         first (:func:`~graspstate.features.first_contact_finger`); with mirrored fingers each
@@ -245,12 +267,15 @@ class GraspStatePredictor:
             raise InputError("needs at least one trial", field="object", value=obj)
         pairs = [labelled_steps(t) for t in trials]
         return self.fit_features(obj, [r for r, _ in pairs], [s for _, s in pairs],
-                                 [t.trial_id for t in trials], scaler=scaler)
+                                 [t.trial_id for t in trials], scaler=scaler,
+                                 ladders=[t.force_steps_N for t in trials])
 
     def fit_features(self, obj: str, raws: Sequence[np.ndarray], states: Sequence[np.ndarray],
                      trial_ids: Sequence[str] | None = None,
-                     scaler: FeatureScaler | None = None) -> GraspStatePredictor:
-        """:meth:`fit` from precomputed raw step features (K, 3) and states (K,) per trial."""
+                     scaler: FeatureScaler | None = None,
+                     ladders: Sequence[Sequence[float]] = ()) -> GraspStatePredictor:
+        """:meth:`fit` from precomputed raw step features (K, 3) and states (K,) per trial;
+        ``ladders``: the trials' force ladders, if known (:meth:`training_ladder`)."""
         if len(raws) == 0 or len(raws) != len(states):
             raise ValueError("needs as many state sequences as feature sequences, at least 1")
         for r, s in zip(raws, states, strict=True):
@@ -262,6 +287,8 @@ class GraspStatePredictor:
                               RidgeReadout(self.ridge, self.encoding),
                               [np.asarray(r, dtype=np.float64) for r in raws],
                               [np.asarray(s, dtype=np.int64) for s in states], ids)
+        for ladder in ladders:
+            entry.add_ladder(ladder)
         self._refit(entry, refit_scaler=scaler is None)
         self._install(obj, entry)
         return self
@@ -286,6 +313,8 @@ class GraspStatePredictor:
             entry = ObjectReadout(FeatureScaler().fit(self._with_mirrors([raw])),
                                   RidgeReadout(self.ridge, self.encoding))
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
+        if entry.ladders or not entry.trial_ids:  # unknown ladders stay unknown
+            entry.add_ladder(trial.force_steps_N)
         entry.raw.append(raw)
         entry.states.append(states)
         entry.trial_ids.append(trial.trial_id)

@@ -7,12 +7,15 @@
                   "package_version", "params": {hyperparameters}, "esn": {dtype, layout,
                   bias_scaling, input_connectivity}, "active_object",
                   "objects": [{"name", "scaler": {low, high, names}, "trial_ids",
-                               "n_samples_seen"}], "npz_sha256"}
+                               "n_samples_seen", "force_steps_N": [[ladder], ...]}],
+                  "npz_sha256"}
       gsp.npz    W_data, W_indices, W_indptr (CSR, float64), W_in, bias, and per object i:
                  obj<i>_coef, obj<i>_intercept, obj<i>_raw (ΣK × 3 raw step features),
                  obj<i>_lengths (K per trial), obj<i>_states (ΣK)
 
-The matrices are stored, not re-drawn from the seed, so a model loads identically on any
+``force_steps_N`` holds the distinct force ladders of the object's training trials (the
+controller ramps that ladder; absent in a model saved before it was kept: not known). The
+matrices are stored, not re-drawn from the seed, so a model loads identically on any
 NumPy. The training features and labels are kept so that ``partial_fit`` can continue after
 loading. ``gsp.npz`` is written first and ``gsp.json`` last (both atomically), and
 ``gsp.json`` holds the SHA-256 of the ``gsp.npz`` it was saved with (``npz_sha256``): a re-save
@@ -27,7 +30,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +78,8 @@ def save_predictor(model: GraspStatePredictor, path: str | Path) -> None:
                                     else np.zeros(0, dtype=np.int64))
         objects.append({"name": name, "scaler": entry.scaler.to_json(),
                         "trial_ids": list(entry.trial_ids),
-                        "n_samples_seen": int(ro.n_samples_seen_)})
+                        "n_samples_seen": int(ro.n_samples_seen_),
+                        "force_steps_N": [list(x) for x in entry.ladders]})
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     npz_bytes = buf.getvalue()
@@ -177,7 +183,8 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
             readout = RidgeReadout(params["ridge"], params["encoding"]).set_solution(
                 arrays[f"obj{i}_coef"], arrays[f"obj{i}_intercept"], obj["n_samples_seen"])
             entry = ObjectReadout(FeatureScaler.from_json(obj["scaler"]), readout,
-                                  list(raw), list(states), list(obj["trial_ids"]))
+                                  list(raw), list(states), list(obj["trial_ids"]),
+                                  [tuple(map(float, x)) for x in obj.get("force_steps_N", [])])
         except InputError:
             raise
         except KeyError as exc:
@@ -278,6 +285,18 @@ def _check_object_meta(path: Path, obj: dict[str, Any], i: int) -> None:
     if not isinstance(scaler, dict) or "low" not in scaler or "high" not in scaler:
         raise InputError("must be an object with \"low\" and \"high\"", file=path,
                          field=f"objects[{i}].scaler")
+    ladders = obj.get("force_steps_N", [])  # absent: saved before the ladders were kept
+    if not isinstance(ladders, list):
+        raise InputError("must be an array of force ladders", file=path,
+                         field=f"objects[{i}].force_steps_N")
+    for j, ladder in enumerate(ladders):
+        if not (isinstance(ladder, list) and ladder
+                and all(isinstance(f, int | float) and not isinstance(f, bool)
+                        and math.isfinite(f) and f > 0 for f in ladder)
+                and all(b > a for a, b in itertools.pairwise(ladder))):
+            raise InputError("must be a non-empty array of positive, strictly increasing "
+                             "forces (N)", file=path, field=f"objects[{i}].force_steps_N[{j}]",
+                             value=ladder, has_value=True)
 
 
 def _check_object_arrays(path: Path, arrays: dict[str, np.ndarray], i: int, n_units: int,
