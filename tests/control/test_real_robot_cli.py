@@ -205,3 +205,31 @@ def test_ctrl_c_while_the_run_is_recorded_keeps_the_record(fake_robot, make_tria
     trial = Dataset(runs).load("rice_ball", "hsr-1")
     assert trial.extra["control"]["commands_N"] == pytest.approx([c[0] for c in hsr.calls])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_real_robot_steps_last_as_long_as_the_training_ones(fake_robot, make_trial,
+                                                             tmp_path: Path, capsys) -> None:
+    # --step-duration defaulted to 1 s whatever the training ramps held, and a step's
+    # settled reading depends on how long it is held
+    _, url = fake_robot
+    trials = [make_trial(seed=s, trial_id=f"t{s}", dt=0.012) for s in range(3)]  # 0.06 s
+    model = GraspStatePredictor(n_units=60).fit("rice_ball", trials)
+    assert model.training_step_duration("rice_ball") == pytest.approx(0.06)
+    model.save(tmp_path / "model")
+    base = ["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+            str(tmp_path / "model"), "--runs", str(tmp_path / "runs"), "--xela-url", url,
+            "--samples-per-step", "3", "--max-force", "0.6", "--json"]
+    assert main([*base, "--trial-id", "a"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["step_duration_s"] == 0.06 and out["training_step_duration_s"] == \
+        pytest.approx(0.06) and out["step_duration_note"] is None
+    run = Dataset(tmp_path / "runs").load("rice_ball", "a")
+    held = np.diff(run.time_s[np.r_[np.flatnonzero(np.diff(run.step)), run.step.size - 1]])
+    assert np.median(held) == pytest.approx(0.06, abs=0.02)
+    assert main([*base, "--trial-id", "b", "--step-duration", "0.03"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["step_duration_s"] == 0.03
+    assert "each step is held 0.03 s, but rice_ball's training steps lasted 0.06 s" in \
+        out["step_duration_note"]
+    assert main([*base[:-1], "--trial-id", "c", "--step-duration", "0.03"]) == 0
+    assert "note: each step is held 0.03 s" in capsys.readouterr().out

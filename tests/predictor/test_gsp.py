@@ -593,3 +593,24 @@ def test_a_bad_ladder_in_the_model_json_names_the_field(tmp_path, trials, value)
     with pytest.raises(InputError, match=r"objects\[0\]\.force_steps_N") as exc:
         GraspStatePredictor.load(tmp_path / "m")
     assert exc.value.file == str(meta_path)
+
+
+def test_the_training_step_duration_is_kept_saved_and_loaded(tmp_path, make_trial):
+    slow = [make_trial("cup", f"t{i}", seed=i, dt=0.4) for i in range(2)]  # 5 x 0.4 s steps
+    gsp = GraspStatePredictor(**SMALL).fit("cup", slow)
+    assert gsp.training_step_duration("cup") == pytest.approx(2.0)
+    gsp.partial_fit("cup", make_trial("cup", "t9", seed=9, dt=0.2))  # 1 s steps
+    assert gsp.training_step_duration("cup") == pytest.approx(2.0)  # the median of 2, 2, 1
+    gsp.save(tmp_path / "m")
+    assert GraspStatePredictor.load(tmp_path / "m").training_step_duration("cup") == \
+        pytest.approx(2.0)
+    meta_path = tmp_path / "m" / "gsp.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["objects"][0]["step_duration_s"]  # a model saved before they were kept
+    meta_path.write_text(json.dumps(meta))
+    assert GraspStatePredictor.load(tmp_path / "m").training_step_duration("cup") is None
+    for bad in ([0.0], ["1"], 1.0, [float("nan")]):
+        meta["objects"][0]["step_duration_s"] = bad
+        meta_path.write_text(json.dumps(meta))
+        with pytest.raises(InputError, match=r"objects\[0\]\.step_duration_s"):
+            GraspStatePredictor.load(tmp_path / "m")

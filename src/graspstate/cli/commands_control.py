@@ -60,8 +60,12 @@ def _common_closed_loop(p: argparse.ArgumentParser, seed_default: int | None = 0
 
 #: ``control`` options of one mode only, with their defaults in that mode.
 ROBOT_DEFAULTS: dict[str, Any] = {"xela_url": "ws://127.0.0.1:5000", "xela_sensors": "1,2",
-                                  "xela_wait": 5.0, "step_duration": 1.0,
+                                  "xela_wait": 5.0, "step_duration": None,
                                   "samples_per_step": 10, "trial_id": None}
+#: --step-duration when neither given nor known from the model's training trials
+DEFAULT_STEP_DURATION_S = 1.0
+#: a held step this much shorter or longer than the training ones gets a note
+STEP_DURATION_TOLERANCE = 0.25
 SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None, "seed": 0}
 
 
@@ -83,8 +87,9 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
                         "gripper is commanded at all "
                         f"(default {ROBOT_DEFAULTS['xela_wait']:g})")
     p.add_argument("--step-duration", type=float,
-                   help="--robot: seconds each force step is held "
-                        f"(default {ROBOT_DEFAULTS['step_duration']})")
+                   help="--robot: seconds each force step is held (default: as long as the "
+                        "steps of the object's training trials, else "
+                        f"{DEFAULT_STEP_DURATION_S:g})")
     p.add_argument("--samples-per-step", type=int,
                    help="--robot: sensor samples per step (the last one is the step's value; "
                         f"default {ROBOT_DEFAULTS['samples_per_step']})")
@@ -149,6 +154,20 @@ def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
 
         params = load_params(args.params)
     return fit_predictor(ds, objects, params)
+
+
+def robot_step_duration(given: float | None, trained: float | None, obj: str
+                        ) -> tuple[float, str | None]:
+    """The seconds each force step is held on the robot, and a note when they differ from
+    the training trials' by more than ``STEP_DURATION_TOLERANCE``: ``given`` (--step-duration)
+    if given, else the training trials' (to 0.01 s), else ``DEFAULT_STEP_DURATION_S``."""
+    if given is None:
+        return (round(trained, 2) if trained is not None else DEFAULT_STEP_DURATION_S), None
+    if trained is not None and abs(given - trained) > STEP_DURATION_TOLERANCE * trained:
+        return given, (f"each step is held {given:g} s, but {obj}'s training steps lasted "
+                       f"{trained:.2f} s: a step's settled reading depends on how long it is "
+                       "held (creep), so the readout sees readings unlike its training ones")
+    return given, None
 
 
 def _check_ladders(model: Any, objects: list[str], max_force_N: float) -> None:
@@ -243,7 +262,8 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
         raise InputError("must be two sensor numbers, e.g. 1,2", field="--xela-sensors",
                          value=args.xela_sensors) from None
     _check_max_force(args.max_force)
-    if not (math.isfinite(args.step_duration) and args.step_duration > 0):
+    if args.step_duration is not None and not (math.isfinite(args.step_duration)
+                                               and args.step_duration > 0):
         raise InputError("must be a finite number of seconds > 0", field="--step-duration",
                          value=args.step_duration)
     if args.samples_per_step < 1:
@@ -262,6 +282,8 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                          field="--runs")
     model = _predictor(args, ds, [obj])
     _check_ladders(model, [obj], args.max_force)
+    trained_s = model.training_step_duration(obj)
+    step_s, step_note = robot_step_duration(args.step_duration, trained_s, obj)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
         try:
@@ -271,14 +293,12 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                 raise
             raise InputError("needs the HSR's hsrb_interface (run on the robot's ROS "
                              "environment)", field="--robot", value=args.robot) from None
-        adjuster = ForceAdjuster(max_force_N=args.max_force,
-                                 step_duration_s=args.step_duration,
+        adjuster = ForceAdjuster(max_force_N=args.max_force, step_duration_s=step_s,
                                  samples_per_step=args.samples_per_step,
-                                 read_timeout_s=max(0.5, args.step_duration / 2),
-                                 record_camera=False)
+                                 read_timeout_s=max(0.5, step_s / 2), record_camera=False)
         # a step's settled (last) sample is a sweep received after the step's command
         with XelaWebsocketSensor(args.xela_url, sensor_ids=(left, right),
-                                 max_age_s=max_age_for_step(args.step_duration),
+                                 max_age_s=max_age_for_step(step_s),
                                  timeout_s=adjuster.read_timeout_s) as tactile:
             try:  # a tactile stream first: without one the gripper is never commanded
                 tactile.wait_for_stream(args.xela_wait)
@@ -301,11 +321,15 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
         interrupted = interrupted or bool(held)
     payload = {"object": obj, "trial_id": trial_id, "runs": str(runs.root),
                "recorded": result.trial is not None, **result.control_record(),
-               **_first_contact(result.trial, model, obj)}
+               **_first_contact(result.trial, model, obj),
+               "step_duration_s": step_s, "training_step_duration_s": trained_s,
+               "step_duration_note": step_note}
 
     def render(c: Console) -> None:
         c.print(f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
                 f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}")
+        if step_note is not None:
+            c.print(f"note: {step_note}", markup=False)
         if payload["first_contact_in_training"] is False:
             c.print(f"note: {first_touch(payload['first_contact_finger'])}, which no "
                     f"training trial of {obj} did: the prediction extrapolated")

@@ -46,6 +46,7 @@ from graspstate.features import (
     FeatureScaler,
     first_contact_finger,
     raw_step_features,
+    step_times,
     trial_states,
 )
 from graspstate.ladder import merge_ladders, same_ladder
@@ -82,11 +83,19 @@ def labelled_steps(trial: Trial) -> tuple[np.ndarray, np.ndarray]:
     return raw, states
 
 
+def step_duration_s(trial: Trial) -> float | None:
+    """How long the trial's force steps lasted: the median time between the steps' last
+    samples (None for a trial of one step)."""
+    ends = step_times(trial)
+    return float(np.median(np.diff(ends))) if ends.size >= 2 else None
+
+
 @dataclass
 class ObjectReadout:
     """Everything the predictor keeps for one object; ``ladders``: the distinct force ladders
-    (``Trial.force_steps_N``) of its training trials, in order (empty: not known, e.g. a
-    readout fitted from features alone or saved before they were kept)."""
+    (``Trial.force_steps_N``) of its training trials, in order, and ``step_durations``: how
+    long their force steps lasted (:func:`step_duration_s`; empty: not known, e.g. a readout
+    fitted from features alone or saved before they were kept)."""
 
     scaler: FeatureScaler
     readout: RidgeReadout
@@ -94,6 +103,7 @@ class ObjectReadout:
     states: list[np.ndarray] = field(default_factory=list)
     trial_ids: list[str] = field(default_factory=list)
     ladders: list[tuple[float, ...]] = field(default_factory=list)
+    step_durations: list[float] = field(default_factory=list)
 
     def add_ladder(self, force_steps_N: Sequence[float]) -> None:
         ladder = tuple(float(f) for f in force_steps_N)
@@ -224,6 +234,13 @@ class GraspStatePredictor:
                              f"ladders ({exc}); retrain it on trials of one ladder",
                              field="object", value=obj) from None
 
+    def training_step_duration(self, obj: str) -> float | None:
+        """The median duration of the force steps of the object's training trials (s),
+        None when not known: the settled reading of a step depends on how long it is held
+        (creep), so the controller should hold its steps about as long."""
+        durations = self._entry(obj).step_durations
+        return float(np.median(durations)) if durations else None
+
     def training_first_contact(self, obj: str) -> dict[str, int]:
         """How many of the object's training trials touched ``left``, ``right`` or ``both``
         first (:func:`~graspstate.features.first_contact_finger`); with mirrored fingers each
@@ -266,16 +283,19 @@ class GraspStatePredictor:
         if len(trials) == 0:
             raise InputError("needs at least one trial", field="object", value=obj)
         pairs = [labelled_steps(t) for t in trials]
-        return self.fit_features(obj, [r for r, _ in pairs], [s for _, s in pairs],
-                                 [t.trial_id for t in trials], scaler=scaler,
-                                 ladders=[t.force_steps_N for t in trials])
+        return self.fit_features(
+            obj, [r for r, _ in pairs], [s for _, s in pairs], [t.trial_id for t in trials],
+            scaler=scaler, ladders=[t.force_steps_N for t in trials],
+            step_durations=[d for d in map(step_duration_s, trials) if d is not None])
 
     def fit_features(self, obj: str, raws: Sequence[np.ndarray], states: Sequence[np.ndarray],
                      trial_ids: Sequence[str] | None = None,
                      scaler: FeatureScaler | None = None,
-                     ladders: Sequence[Sequence[float]] = ()) -> GraspStatePredictor:
+                     ladders: Sequence[Sequence[float]] = (),
+                     step_durations: Sequence[float] = ()) -> GraspStatePredictor:
         """:meth:`fit` from precomputed raw step features (K, 3) and states (K,) per trial;
-        ``ladders``: the trials' force ladders, if known (:meth:`training_ladder`)."""
+        ``ladders`` and ``step_durations``: the trials' force ladders and step durations, if
+        known (:meth:`training_ladder`, :meth:`training_step_duration`)."""
         if len(raws) == 0 or len(raws) != len(states):
             raise ValueError("needs as many state sequences as feature sequences, at least 1")
         for r, s in zip(raws, states, strict=True):
@@ -289,6 +309,7 @@ class GraspStatePredictor:
                               [np.asarray(s, dtype=np.int64) for s in states], ids)
         for ladder in ladders:
             entry.add_ladder(ladder)
+        entry.step_durations = [float(d) for d in step_durations]
         self._refit(entry, refit_scaler=scaler is None)
         self._install(obj, entry)
         return self
@@ -315,6 +336,9 @@ class GraspStatePredictor:
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
         if entry.ladders or not entry.trial_ids:  # unknown ladders stay unknown
             entry.add_ladder(trial.force_steps_N)
+        duration = step_duration_s(trial)
+        if duration is not None and (entry.step_durations or not entry.trial_ids):
+            entry.step_durations.append(duration)
         entry.raw.append(raw)
         entry.states.append(states)
         entry.trial_ids.append(trial.trial_id)

@@ -7,14 +7,17 @@
                   "package_version", "params": {hyperparameters}, "esn": {dtype, layout,
                   bias_scaling, input_connectivity}, "active_object",
                   "objects": [{"name", "scaler": {low, high, names}, "trial_ids",
-                               "n_samples_seen", "force_steps_N": [[ladder], ...]}],
+                               "n_samples_seen", "force_steps_N": [[ladder], ...],
+                               "step_duration_s": [per trial]}],
                   "npz_sha256"}
       gsp.npz    W_data, W_indices, W_indptr (CSR, float64), W_in, bias, and per object i:
                  obj<i>_coef, obj<i>_intercept, obj<i>_raw (ΣK × 3 raw step features),
                  obj<i>_lengths (K per trial), obj<i>_states (ΣK)
 
 ``force_steps_N`` holds the distinct force ladders of the object's training trials (the
-controller ramps that ladder; absent in a model saved before it was kept: not known). The
+controller ramps that ladder) and ``step_duration_s`` how long each one's force steps lasted
+(the robot controller holds its steps as long); both are absent in a model saved before they
+were kept (not known). The
 matrices are stored, not re-drawn from the seed, so a model loads identically on any
 NumPy. The training features and labels are kept so that ``partial_fit`` can continue after
 loading. ``gsp.npz`` is written first and ``gsp.json`` last (both atomically), and
@@ -79,7 +82,8 @@ def save_predictor(model: GraspStatePredictor, path: str | Path) -> None:
         objects.append({"name": name, "scaler": entry.scaler.to_json(),
                         "trial_ids": list(entry.trial_ids),
                         "n_samples_seen": int(ro.n_samples_seen_),
-                        "force_steps_N": [list(x) for x in entry.ladders]})
+                        "force_steps_N": [list(x) for x in entry.ladders],
+                        "step_duration_s": list(entry.step_durations)})
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     npz_bytes = buf.getvalue()
@@ -184,7 +188,8 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
                 arrays[f"obj{i}_coef"], arrays[f"obj{i}_intercept"], obj["n_samples_seen"])
             entry = ObjectReadout(FeatureScaler.from_json(obj["scaler"]), readout,
                                   list(raw), list(states), list(obj["trial_ids"]),
-                                  [tuple(map(float, x)) for x in obj.get("force_steps_N", [])])
+                                  [tuple(map(float, x)) for x in obj.get("force_steps_N", [])],
+                                  [float(d) for d in obj.get("step_duration_s", [])])
         except InputError:
             raise
         except KeyError as exc:
@@ -297,6 +302,13 @@ def _check_object_meta(path: Path, obj: dict[str, Any], i: int) -> None:
             raise InputError("must be a non-empty array of positive, strictly increasing "
                              "forces (N)", file=path, field=f"objects[{i}].force_steps_N[{j}]",
                              value=ladder, has_value=True)
+    durations = obj.get("step_duration_s", [])  # absent: saved before they were kept
+    if not (isinstance(durations, list)
+            and all(isinstance(d, int | float) and not isinstance(d, bool)
+                    and math.isfinite(d) and d > 0 for d in durations)):
+        raise InputError("must be an array of step durations (s, > 0)", file=path,
+                         field=f"objects[{i}].step_duration_s", value=durations,
+                         has_value=True)
 
 
 def _check_object_arrays(path: Path, arrays: dict[str, np.ndarray], i: int, n_units: int,
