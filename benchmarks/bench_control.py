@@ -8,8 +8,10 @@ every call into them, and reports the controller's own time per force step:
 
 The peer, in the same run, is the obvious way to build u_k: recompute the features of the
 whole trial so far with :func:`graspstate.features.raw_step_features` at every step (what an
-offline pipeline does), timed on the same samples. Also reports one ESN step of the real GSP
-when ``graspstate.predictor`` is available, to put the overhead in proportion.
+offline pipeline does), timed on the same samples against the adjuster's own u_k path (the
+settled sample minus the baseline, scaled), so the ratio compares like with like. Also
+reports one ESN step of the real GSP when ``graspstate.predictor`` is available, to put the
+overhead in proportion.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_control.py [--runs 300]
 """
@@ -26,9 +28,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
-from graspstate.control.force_adjuster import ForceAdjuster
+from graspstate.control.force_adjuster import ForceAdjuster, _FastScaler, settled_features
 from graspstate.data.trial import Trial
-from graspstate.features import FeatureScaler, raw_step_features
+from graspstate.features import BASELINE_SAMPLES, FeatureScaler, raw_step_features
 from graspstate.states import APPROPRIATE
 
 SAMPLES_PER_STEP = 10  # --samples-per-step; the simulator's trials have 40 (40 Hz, 1 s steps)
@@ -164,6 +166,25 @@ def peer_recompute(trial: Trial, runs: int) -> list[float]:
     return out
 
 
+def ours_u_k(trial: Trial, runs: int) -> list[float]:
+    """u_k as the adjuster builds it, per step: the settled sample minus the step-0
+    baseline (:func:`settled_features`), then the object's scaler, on the same samples as
+    :func:`peer_recompute` (the baseline once, at step 0, as in the ramp)."""
+    scaler = _FastScaler(FeatureScaler(np.zeros(3), np.array([3000.0, 3000.0, 1.4])))
+    last = np.flatnonzero(np.r_[trial.step[1:] != trial.step[:-1], True])
+    raw = np.empty(3)
+    out = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        baseline = np.median(trial.tactile[np.flatnonzero(trial.step == 0)[:BASELINE_SAMPLES]],
+                             axis=0)
+        for i in last:
+            settled_features(trial.tactile[i], baseline, trial.force_N[i], raw)
+            scaler(raw)
+        out.append((time.perf_counter() - t) / len(last))
+    return out
+
+
 def esn_step_time(runs: int) -> float | None:
     """Median time of one reservoir update of the paper-sized GSP (628 units, float32 as the
     GSP runs it), for scale."""
@@ -195,14 +216,17 @@ def main() -> int:
     controller_overhead(20, args.seed, n)  # warm up
     ours, trial = controller_overhead(args.runs, args.seed, n)
     peer = peer_recompute(trial, args.runs)
+    u_ours = ours_u_k(trial, args.runs)
     med, p90 = statistics.median(ours), float(np.percentile(ours, 90))
-    peer_med = statistics.median(peer)
+    peer_med, u_med = statistics.median(peer), statistics.median(u_ours)
     print(f"ForceAdjuster own overhead per force step ({n} samples/step, "
-          f"{args.runs} ramps of 14 steps):")
+          f"{args.runs} ramps of 14 steps; recording every sample, u_k, decision, record):")
     print(f"  median {med * 1e6:8.1f} us   p90 {p90 * 1e6:8.1f} us   (target: median <= 100 us)")
-    print(f"peer: recompute features of the trial so far each step: median "
+    print("u_k per step, same samples:")
+    print(f"  ours (settled sample - baseline, scaled):           median {u_med * 1e6:8.1f} us")
+    print(f"  peer (recompute features of the trial so far):      median "
           f"{peer_med * 1e6:8.1f} us")
-    print(f"ratio peer / ours: {peer_med / med:6.2f}x")
+    print(f"  ratio peer / ours: {peer_med / u_med:6.2f}x")
     esn = esn_step_time(args.runs)
     if esn is not None:
         print(f"for scale: one reservoir step of the GSP (628 units): median "
