@@ -451,3 +451,27 @@ def test_a_process_killed_mid_write_leaves_the_old_annotations(tmp_path, make_tr
     assert len(leftovers) == 1 and leftovers[0].startswith(".annotations.json.")
     ds.add_annotation("rice_ball", "trial_01", Annotation(1.0, 2.0, "supervisor:x:y", "m"))
     assert len(Dataset(ds.root).annotations("rice_ball", "trial_01")) == 2
+
+
+@pytest.mark.parametrize("source", ["robot-person", "Human", "supervisor:gemini", 3])
+def test_an_annotation_that_could_not_be_read_back_is_never_written(tmp_path, make_trial,
+                                                                     source):
+    # it was written, and every later load of the trial (and of its object) then failed
+    from dataclasses import replace
+
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    path = ds.trial_dir("rice_ball", "trial_01") / "annotations.json"
+    before = path.read_bytes()
+    with pytest.raises(InputError, match=r"annotation\.source.*must be 'human' or"):
+        ds.add_annotation("rice_ball", "trial_01", Annotation(1.0, 2.0, source, "me"))
+    assert path.read_bytes() == before
+    bad = make_trial(trial_id="trial_02")
+    bad = replace(bad, annotations=[replace(bad.annotations[0], source=source)])
+    with pytest.raises(InputError, match=r"trial_02.*annotation\.source"):
+        ds.add_trials([bad])
+    assert ds.trial_ids("rice_ball") == ["trial_01"]
+    with pytest.raises(InputError, match=r"annotation\.meta"):
+        ds.add_annotation("rice_ball", "trial_01",
+                          Annotation(1.0, 2.0, "human", "me", meta=[1]))  # type: ignore[arg-type]
+    assert len(list(ds.trials("rice_ball"))) == 1

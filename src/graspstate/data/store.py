@@ -43,6 +43,7 @@ from graspstate.data.trial import (
     NAME_PATTERN,
     Annotation,
     Trial,
+    check_annotation_fields,
     check_annotation_times,
     created_at_time,
 )
@@ -254,6 +255,7 @@ class Dataset:
         folder = self.trial_dir(obj, trial_id)
         if not (folder / "trial.json").is_file():
             raise InputError("no such trial", file=folder)
+        check_annotation_fields(annotation, folder / "annotations.json")
         if created_at_time(annotation.created_at) is None:  # annotations are ordered by it
             raise InputError("must be an ISO 8601 time with a UTC offset, e.g. "
                              "2026-01-31T09:30:00+09:00", file=folder / "annotations.json",

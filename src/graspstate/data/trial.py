@@ -107,22 +107,28 @@ class Annotation:
                 raise InputError("missing field", file=file, field=f"annotation.{key}")
         t_grasp = _finite_float(obj["t_grasp_s"], file, "annotation.t_grasp_s")
         t_deform = _finite_float(obj["t_deform_s"], file, "annotation.t_deform_s")
-        source = obj["source"]
-        if not isinstance(source, str) or not (
-            source == HUMAN or re.fullmatch(r"supervisor:[^:]+:.+", source)
-        ):
-            raise InputError("source must be 'human' or 'supervisor:<backend>:<model>'",
-                             file=file, field="annotation.source", value=source)
-        reasoning = obj.get("reasoning")
-        if reasoning is not None and not isinstance(reasoning, str):
-            raise InputError("must be a string", file=file, field="annotation.reasoning",
-                             value=reasoning)
-        meta = obj.get("meta")
-        if meta is not None and not isinstance(meta, dict):
-            raise InputError("must be a JSON object", file=file, field="annotation.meta",
-                             value=meta)
-        return cls(t_grasp, t_deform, source, str(obj["author"]), str(obj["created_at"]),
-                   reasoning, meta)
+        ann = cls(t_grasp, t_deform, obj["source"], str(obj["author"]),
+                  str(obj["created_at"]), obj.get("reasoning"), obj.get("meta"))
+        return check_annotation_fields(ann, file)
+
+
+def check_annotation_fields(ann: Annotation, file: str | Path | None = None) -> Annotation:
+    """``source`` is ``human`` or ``supervisor:<backend>:<model>``, ``reasoning`` a string or
+    None, ``meta`` a dict or None: what :meth:`Annotation.from_json` reads back, checked
+    before an annotation is written too (one that fails it would make its trial unreadable)."""
+    source = ann.source
+    if not isinstance(source, str) or not (
+        source == HUMAN or re.fullmatch(r"supervisor:[^:]+:.+", source)
+    ):
+        raise InputError("source must be 'human' or 'supervisor:<backend>:<model>'",
+                         file=file, field="annotation.source", value=source)
+    if ann.reasoning is not None and not isinstance(ann.reasoning, str):
+        raise InputError("must be a string", file=file, field="annotation.reasoning",
+                         value=ann.reasoning)
+    if ann.meta is not None and not isinstance(ann.meta, dict):
+        raise InputError("must be a JSON object", file=file, field="annotation.meta",
+                         value=ann.meta)
+    return ann
 
 
 def _finite_float(value: Any, file: str | Path | None, name: str) -> float:
@@ -266,6 +272,7 @@ class Trial:
             raise InputError(f"more steps than force_steps_N ({len(self.force_steps_N)})",
                              file=where, field="step", value=int(self.step[-1]))
         for ann in self.annotations:
+            check_annotation_fields(ann, where)
             check_annotation_times(ann.t_grasp_s, ann.t_deform_s, self.duration_s, where)
         return self
 
