@@ -614,3 +614,55 @@ def test_the_training_step_duration_is_kept_saved_and_loaded(tmp_path, make_tria
         meta_path.write_text(json.dumps(meta))
         with pytest.raises(InputError, match=r"objects\[0\]\.step_duration_s"):
             GraspStatePredictor.load(tmp_path / "m")
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_a_non_finite_feature_is_refused_and_leaves_the_predictor_as_it_was(trials, dtype):
+    # one NaN taxel made the scaler bounds NaN, which zeroed both tactile columns of every
+    # trial (a force-only model, saved but then refused on loading); partial_fit in float32
+    # raised ZeroDivisionError with the trial already half added
+    bad = trials[3]
+    bad.tactile[bad.step == 5, 0, 3, 2] = np.nan
+    with pytest.raises(InputError, match=r"cup/t3: tactile_left=nan: feature is not finite "
+                                         r"at step 5"):
+        GraspStatePredictor(**SMALL, dtype=dtype).fit("cup", [trials[0], bad])
+    gsp = GraspStatePredictor(**SMALL, dtype=dtype).fit("cup", trials[:2])
+    coef = gsp.readout("cup").coef_.copy()
+    with pytest.raises(InputError, match="tactile_left=nan"):
+        gsp.partial_fit("cup", bad)
+    assert gsp.trial_ids("cup") == ["t0", "t1"]
+    np.testing.assert_array_equal(gsp.readout("cup").coef_, coef)
+    with pytest.raises(InputError, match="tactile_left=nan"):
+        gsp.partial_fit("new", bad)
+    assert gsp.objects() == ["cup"]
+
+
+def test_a_trial_counts_once_in_a_readout(trials):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    with pytest.raises(InputError, match=r"trial_id='t1': this trial is already in the "
+                                         r"readout of 'cup'"):
+        gsp.partial_fit("cup", trials[1])  # a notebook cell run twice
+    assert gsp.trial_ids("cup") == ["t0", "t1"]
+    assert gsp.readout("cup").n_samples_seen_ == 2 * 2 * 13
+    with pytest.raises(InputError, match="trial_id='t0'"):
+        GraspStatePredictor(**SMALL).fit("cup", [trials[0], trials[1], trials[0]])
+    # another trial that only shares the id (from another dataset) is another trial
+    from dataclasses import replace
+
+    gsp.partial_fit("cup", replace(trials[2], trial_id="t1"))
+    assert gsp.trial_ids("cup") == ["t0", "t1", "t1"]
+
+
+def test_states_must_be_the_three_classes(trials):
+    raw = raw_step_features(trials[0])
+    states = trial_states(trials[0]).astype(float)
+    states[4] = 1.7
+    with pytest.raises(InputError, match=r"states=.*1\.7.*0 \(sliding\), 1 \(appropriate\)"):
+        GraspStatePredictor(**SMALL).fit_features("cup", [raw], [states])
+
+
+def test_the_ladder_of_an_unknown_object_says_so(trials):
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    with pytest.raises(InputError, match=r"object='banana': no readout for this object") as e:
+        gsp.training_ladder("banana")
+    assert "ladders" not in str(e.value)

@@ -42,6 +42,7 @@ import numpy as np
 from graspstate.data.trial import Trial, check_name
 from graspstate.errors import InputError
 from graspstate.features import (
+    FEATURE_NAMES,
     N_FEATURES,
     FeatureScaler,
     first_contact_finger,
@@ -80,7 +81,30 @@ def labelled_steps(trial: Trial) -> tuple[np.ndarray, np.ndarray]:
         raise InputError("needs at least 2 force steps for one-step-ahead training",
                          file=f"{trial.object}/{trial.trial_id}", field="step",
                          value=raw.shape[0])
+    check_finite_features(raw, f"{trial.object}/{trial.trial_id}")
     return raw, states
+
+
+def check_finite_features(raw: np.ndarray, where: str) -> None:
+    """An :class:`InputError` naming the first step and feature that is not finite: one NaN
+    taxel made the scaler's bounds NaN, which zeroed that column for every trial."""
+    bad = np.argwhere(~np.isfinite(raw))
+    if bad.size:
+        k, j = (int(v) for v in bad[0])
+        raise InputError(f"feature is not finite at step {k}", file=where,
+                         field=FEATURE_NAMES[j], value=float(raw[k, j]))
+
+
+def _check_no_repeat(ids: Sequence[str], raws: Sequence[np.ndarray], obj: str) -> None:
+    """The same trial (same id and the same step features) given twice, e.g. a notebook
+    cell run again, is an :class:`InputError`; two trials that only share an id (from two
+    datasets) are two trials."""
+    seen: dict[str, list[np.ndarray]] = {}
+    for tid, raw in zip(ids, raws, strict=True):
+        if any(np.array_equal(raw, r) for r in seen.get(tid, ())):
+            raise InputError(f"this trial is already in the readout of {obj!r} (each trial "
+                             "counts once)", field="trial_id", value=tid)
+        seen.setdefault(tid, []).append(raw)
 
 
 def step_duration_s(trial: Trial) -> float | None:
@@ -227,8 +251,9 @@ class GraspStatePredictor:
         known. An :class:`InputError` when two training trials had different ladders: each
         prediction is for the next step of the ladder trained on, so a controller needs one.
         """
+        ladders = self._entry(obj).ladders  # an unknown object is its own error
         try:
-            return merge_ladders(self._entry(obj).ladders)
+            return merge_ladders(ladders)
         except ValueError as exc:
             raise InputError(f"the readout was trained on trials with different force "
                              f"ladders ({exc}); retrain it on trials of one ladder",
@@ -302,7 +327,14 @@ class GraspStatePredictor:
             if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] != s.shape[0] or r.shape[0] < 2:
                 raise ValueError(f"features (K, 3) with K >= 2 and K states, got {r.shape} "
                                  f"and {s.shape}")
+        for i, (r, s_) in enumerate(zip(raws, states, strict=True)):
+            check_finite_features(np.asarray(r, dtype=np.float64), f"{obj} trial #{i}")
+            if not np.isin(np.asarray(s_), (0, 1, 2)).all():
+                raise InputError("states must be 0 (sliding), 1 (appropriate) or 2 "
+                                 "(excessive)", file=f"{obj} trial #{i}", field="states",
+                                 value=np.asarray(s_).tolist())
         ids = list(trial_ids) if trial_ids is not None else [f"#{i}" for i in range(len(raws))]
+        _check_no_repeat(ids, raws, obj)
         entry = ObjectReadout(scaler if scaler is not None else FeatureScaler(),
                               RidgeReadout(self.ridge, self.encoding),
                               [np.asarray(r, dtype=np.float64) for r in raws],
@@ -333,7 +365,10 @@ class GraspStatePredictor:
         if entry is None:
             entry = ObjectReadout(FeatureScaler().fit(self._with_mirrors([raw])),
                                   RidgeReadout(self.ridge, self.encoding))
+        _check_no_repeat([*entry.trial_ids, trial.trial_id], [*entry.raw, raw], obj)
+        old_scaler = entry.scaler
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
+        lengths = (len(entry.ladders), len(entry.step_durations), len(entry.raw))
         if entry.ladders or not entry.trial_ids:  # unknown ladders stay unknown
             entry.add_ladder(trial.force_steps_N)
         duration = step_duration_s(trial)
@@ -342,16 +377,22 @@ class GraspStatePredictor:
         entry.raw.append(raw)
         entry.states.append(states)
         entry.trial_ids.append(trial.trial_id)
-        if refit_scaler:
-            entry.scaler = FeatureScaler().fit(self._with_mirrors(entry.raw))
-        same_bounds = (old_low is not None and np.array_equal(old_low, entry.scaler.low_)
-                       and np.array_equal(old_high, entry.scaler.high_))
-        if same_bounds and getattr(entry.readout, "solver_", None) in ("dual", "primal"):
-            xs = self._states_many(entry.scaler, self._with_mirrors([raw]))
-            entry.readout.partial_fit(np.vstack([x[:-1] for x in xs]),
-                                      np.concatenate([states[1:]] * len(xs)))
-        else:
-            self._refit(entry, refit_scaler=refit_scaler)
+        try:
+            if refit_scaler:
+                entry.scaler = FeatureScaler().fit(self._with_mirrors(entry.raw))
+            same_bounds = (old_low is not None and np.array_equal(old_low, entry.scaler.low_)
+                           and np.array_equal(old_high, entry.scaler.high_))
+            if same_bounds and getattr(entry.readout, "solver_", None) in ("dual", "primal"):
+                xs = self._states_many(entry.scaler, self._with_mirrors([raw]))
+                entry.readout.partial_fit(np.vstack([x[:-1] for x in xs]),
+                                          np.concatenate([states[1:]] * len(xs)))
+            else:
+                self._refit(entry, refit_scaler=refit_scaler)
+        except BaseException:  # the readout keeps the trials it was solved on
+            del entry.ladders[lengths[0]:], entry.step_durations[lengths[1]:]
+            del entry.raw[lengths[2]:], entry.states[lengths[2]:], entry.trial_ids[lengths[2]:]
+            entry.scaler = old_scaler
+            raise
         self._install(obj, entry)
         return self
 
