@@ -446,3 +446,43 @@ def test_non_finite_timing_is_refused_before_anything_is_commanded(kw: dict) -> 
         adjuster.run(pred, "sponge", obj, obj, clock=ManualClock())
     assert obj.commanded == []
 
+
+
+def test_a_robot_part_missing_a_method_is_refused_before_any_command() -> None:
+    # a gripper without read_force had been sent 0.1 N before the run ended in sensor_fault
+    class NoReadForce:
+        def __init__(self) -> None:
+            self.commanded: list[float] = []
+
+        def apply_force(self, newtons: float) -> None:
+            self.commanded.append(newtons)
+
+    obj, gripper = SpringObject(), NoReadForce()
+    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.85), force_scaler())
+    with pytest.raises(TypeError, match=r"gripper NoReadForce is not a graspstate\.robot\."
+                                        r"Gripper: it has no read_force"):
+        _run(obj, pred, gripper=gripper)
+    assert gripper.commanded == []
+    with pytest.raises(TypeError, match=r"tactile object is not a .*TactileSensor.*read"):
+        _run(obj, pred, sensor=object())
+    with pytest.raises(ValueError, match="camera_fps must be finite and > 0, got 0"):
+        ForceAdjuster(camera_fps=0).run(pred, "sponge", obj, obj, camera=obj,
+                                        clock=ManualClock())
+    assert obj.commanded == []
+
+
+def test_a_clock_whose_sleep_passes_no_time_is_a_fault() -> None:
+    # the ramp ran to the maximum in no time and was reported as a normal stop
+    from graspstate.control.force_adjuster import CLOCK_FAULT
+
+    class FrozenClock(ManualClock):
+        def sleep(self, seconds: float) -> None:
+            return None
+
+    obj = SpringObject()
+    pred = ThresholdPredictor(5.0, 6.0, force_scaler())  # would ramp to the top
+    res = ForceAdjuster(samples_per_step=4, step_duration_s=0.4).run(
+        pred, "sponge", obj, obj, clock=FrozenClock())
+    assert res.stop_reason == CLOCK_FAULT and res.faulted and not res.holds_object
+    assert obj.commanded == [pytest.approx(0.1)]
+    assert "step 0 lasted 0.0 s on the robot's clock after sleeping 0.4 s" in res.detail

@@ -72,8 +72,11 @@ FORCE_STUCK = "force_stuck"
 PREDICTOR_FAULT = "predictor_fault"
 ACTUATOR_FAULT = "actuator_fault"
 INTERRUPTED = "interrupted"
+CLOCK_FAULT = "clock_fault"
 FAULT_REASONS = (SENSOR_FAULT, SENSOR_TIMEOUT, FORCE_STUCK, PREDICTOR_FAULT, ACTUATOR_FAULT,
-                 INTERRUPTED)
+                 INTERRUPTED, CLOCK_FAULT)
+#: a step held for less than this share of ``step_duration_s`` on the clock is a clock fault
+MIN_HELD_SHARE = 0.5
 
 
 class StatePredictor(Protocol):
@@ -179,6 +182,26 @@ class _FastScaler:
         return u
 
 
+def check_robot_parts(predictor: Any, gripper: Any, tactile: Any, camera: Any,
+                      clock: Any) -> None:
+    """A TypeError naming the part and the methods it lacks, before anything is commanded
+    (a gripper without ``read_force`` had been sent its first force before the run failed)."""
+    parts = [("gripper", gripper, Gripper, ("apply_force", "read_force")),
+             ("tactile", tactile, TactileSensor, ("read",)),
+             ("predictor", predictor, None, ("use", "reset", "step", "scaler"))]
+    if camera is not None:
+        parts.append(("camera", camera, Camera, ("read",)))
+    if clock is not None:
+        parts.append(("clock", clock, Clock, ("now", "sleep")))
+    for what, part, protocol, methods in parts:
+        missing = [m for m in methods if not callable(getattr(part, m, None))]
+        if missing:
+            kind = (f"graspstate.robot.{protocol.__name__}" if protocol is not None
+                    else "StatePredictor")
+            raise TypeError(f"{what} {type(part).__name__} is not a {kind}: it has no "
+                            f"{', '.join(missing)}")
+
+
 class ForceAdjuster:
     """Closed-loop grip-force ramp driven by the grasp state predictor (see module doc).
 
@@ -245,6 +268,10 @@ class ForceAdjuster:
                              f", got {self.samples_per_step!r}, {self.step_duration_s!r}")
         if not self.read_timeout_s > 0:  # NaN never timed out; inf turns the check off
             raise ValueError(f"read_timeout_s must be > 0, got {self.read_timeout_s!r}")
+        if self.record_camera and camera is not None and not (
+                math.isfinite(self.camera_fps) and self.camera_fps > 0):
+            raise ValueError(f"camera_fps must be finite and > 0, got {self.camera_fps!r}")
+        check_robot_parts(predictor, gripper, tactile, camera, clock)
         ladder = self.ladder_for(predictor, object_name)
         clock = clock if clock is not None else WallClock()
         predictor.use(object_name)
@@ -429,6 +456,7 @@ class _Run:
             except Exception as exc:  # the robot SDK failed: stop where we are
                 return ACTUATOR_FAULT, f"{type(exc).__name__}: {exc}"
             first = self.n
+            commanded_at = self.clock.now()
             try:
                 try:
                     self.sample_step(k, dt)
@@ -442,6 +470,11 @@ class _Run:
                 return SENSOR_FAULT, str(exc)
             except Exception as exc:  # any other failure of a sensor read
                 return SENSOR_FAULT, f"{type(exc).__name__}: {exc}"
+            held = self.clock.now() - commanded_at
+            if not held >= MIN_HELD_SHARE * cfg.step_duration_s:  # NaN too
+                return CLOCK_FAULT, (f"step {k} lasted {held!r} s on the robot's clock after "
+                                     f"sleeping {cfg.step_duration_s:g} s: a clock whose "
+                                     "sleep does not pass time would run the ramp at once")
             if k == 0:
                 first = np.flatnonzero(self.step[: self.n] == 0)[:BASELINE_SAMPLES]
                 self.baseline = np.median(self.tac[first], axis=0)
@@ -547,7 +580,8 @@ def control_record(result: ControlResult) -> dict[str, Any]:
     }
 
 
-__all__ = ["ACTUATOR_FAULT", "EXCESSIVE_BEFORE_APPROPRIATE", "EXCESSIVE_NEXT", "FAULT_REASONS",
-           "FORCE_STUCK", "INTERRUPTED", "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT",
-           "SENSOR_TIMEOUT", "SLIDING_AT_MAXIMUM", "ControlResult", "ForceAdjuster",
-           "StatePredictor", "StepRecord", "control_record", "force_ladder", "settled_features"]
+__all__ = ["ACTUATOR_FAULT", "CLOCK_FAULT", "EXCESSIVE_BEFORE_APPROPRIATE", "EXCESSIVE_NEXT",
+           "FAULT_REASONS", "FORCE_STUCK", "INTERRUPTED", "PREDICTOR_FAULT", "REACHED_MAXIMUM",
+           "SENSOR_FAULT", "SENSOR_TIMEOUT", "SLIDING_AT_MAXIMUM", "ControlResult",
+           "ForceAdjuster", "StatePredictor", "StepRecord", "check_robot_parts",
+           "control_record", "force_ladder", "settled_features"]
