@@ -233,3 +233,42 @@ def test_real_robot_steps_last_as_long_as_the_training_ones(fake_robot, make_tri
         out["step_duration_note"]
     assert main([*base[:-1], "--trial-id", "c", "--step-duration", "0.03"]) == 0
     assert "note: each step is held 0.03 s" in capsys.readouterr().out
+
+
+def test_a_trial_id_that_cannot_be_recorded_is_refused_before_the_ramp(
+        fake_robot, make_trial, tmp_path: Path, capsys, monkeypatch) -> None:
+    # the ramp ran (gripper left holding) and the run was then lost at add_trials
+    hsr, url = fake_robot
+    GraspStatePredictor(n_units=40).fit("rice_ball", [make_trial(), make_trial(seed=2)]).save(
+        tmp_path / "model")
+    runs = tmp_path / "runs"
+    base = ["control", "--robot", "hsr", "--object", "rice_ball", "--model",
+            str(tmp_path / "model"), "--runs", str(runs), "--xela-url", url,
+            "--step-duration", "0.03", "--samples-per-step", "2", "--max-force", "0.5"]
+    assert main([*base, "--trial-id", "run 3"]) == 2
+    assert "--trial-id='run 3': must be 1-128 characters" in capsys.readouterr().err
+    assert hsr.calls == [] and not runs.exists()
+    assert main([*base, "--trial-id", "hsr1", "--json"]) == 0
+    capsys.readouterr()
+    n_calls = len(hsr.calls)
+    assert main([*base, "--trial-id", "hsr1"]) == 2
+    err = capsys.readouterr().err
+    assert "--trial-id='hsr1': a trial of this id is already in --runs; nothing was " \
+           "commanded" in err
+    assert len(hsr.calls) == n_calls
+    # the default id (the second it started) gets a suffix instead of colliding
+    import datetime as dt
+
+    class SameSecond(dt.datetime):
+        @classmethod
+        def now(cls, tz=None):  # type: ignore[override]
+            return dt.datetime(2026, 12, 15, 6, 0, 0, tzinfo=tz)
+
+    monkeypatch.setattr(dt, "datetime", SameSecond)
+    ids = []
+    for _ in range(3):
+        assert main([*base, "--json"]) == 0
+        ids.append(json.loads(capsys.readouterr().out)["trial_id"])
+    assert ids == ["cl-hsr-20261215T060000", "cl-hsr-20261215T060000-2",
+                   "cl-hsr-20261215T060000-3"]
+    assert len(Dataset(runs).trial_ids("rice_ball")) == 4

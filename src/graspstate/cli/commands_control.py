@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import shutil
 import sys
@@ -23,6 +24,7 @@ from graspstate.cli.app import (
     parse_objects,
     seed_value,
 )
+from graspstate.data.trial import check_name
 from graspstate.errors import InputError
 
 
@@ -285,7 +287,15 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     trained_s = model.training_step_duration(obj)
     step_s, step_note = robot_step_duration(args.step_duration, trained_s, obj)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+    check_name(trial_id, None, "--trial-id")  # before the ramp: after it the run is lost
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
+        if runs.has_trial(obj, trial_id):
+            if args.trial_id is not None:
+                raise InputError("a trial of this id is already in --runs; nothing was "
+                                 "commanded", file=runs.trial_dir(obj, trial_id),
+                                 field="--trial-id", value=trial_id)
+            trial_id = next(f"{trial_id}-{i}" for i in itertools.count(2)
+                            if not runs.has_trial(obj, f"{trial_id}-{i}"))
         try:
             gripper = HsrGripper(max_force_N=args.max_force)
         except ModuleNotFoundError as exc:
