@@ -452,6 +452,21 @@ def test_a_step_level_force_log_with_long_steps_is_read(tmp_path):
                        force_steps_N=(0.1, 0.2, 0.3, 0.4))
     assert trial.n_steps == 4
     assert np.flatnonzero(np.diff(trial.step)).tolist() == [99, 199, 299]  # at 2.5, 5, 7.5 s
+    # each step's row holds through the step: interpolated, a step's settled (last) sample
+    # had nearly the next step's force, so u_t's force was one step ahead
+    np.testing.assert_array_equal(trial.force_N, np.asarray([0.1, 0.2, 0.3, 0.4])[trial.step])
+
+
+def test_a_sampled_force_log_with_a_step_column_is_still_interpolated(tmp_path):
+    left = _write_log(tmp_path / "l.csv", n=400)
+    right = _write_log(tmp_path / "r.csv", n=400, seed=1)
+    t = np.arange(0, 10.5, 0.05)  # 20 Hz, many rows per step
+    step = np.minimum((t // 2.5).astype(int), 3)
+    measured = 0.1 * (step + 1) + 0.01 * np.sin(t)
+    force = _write_force(tmp_path / "force.csv", t, measured, step=step)
+    trial = xela_trial(left, right, object="cup", trial_id="t", rate_hz=40, force_log=force,
+                       force_steps_N=(0.1, 0.2, 0.3, 0.4))
+    np.testing.assert_allclose(trial.force_N, np.interp(trial.time_s, t, measured), atol=1e-6)
 
 
 @pytest.mark.parametrize("steps", ["0.2,0.1", "0,0.1", "nan", "0.1,inf"])

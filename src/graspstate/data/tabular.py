@@ -168,6 +168,13 @@ MAX_STEP_ROW_INTERVAL_S = 60.0
 MAX_STEP_LEVEL_ROWS = 2
 
 
+def is_step_level(steps: np.ndarray) -> bool:
+    """A log with at most :data:`MAX_STEP_LEVEL_ROWS` rows per step (in the median): one
+    value per force step, not a sampled signal."""
+    _, per_step = np.unique(np.asarray(steps), return_counts=True)
+    return bool(per_step.size) and float(np.median(per_step)) <= MAX_STEP_LEVEL_ROWS
+
+
 def check_seconds(path: str | Path, column: str, times: np.ndarray,
                   steps: np.ndarray | None = None) -> None:
     """Refuse a time column whose median sample interval is not a plausible number of
@@ -181,10 +188,8 @@ def check_seconds(path: str | Path, column: str, times: np.ndarray,
         return
     dt = float(np.median(np.diff(times)))
     low, high = PLAUSIBLE_INTERVAL_S
-    if steps is not None and high < dt <= MAX_STEP_ROW_INTERVAL_S:
-        _, per_step = np.unique(np.asarray(steps), return_counts=True)
-        if float(np.median(per_step)) <= MAX_STEP_LEVEL_ROWS:
-            high = MAX_STEP_ROW_INTERVAL_S
+    if steps is not None and high < dt <= MAX_STEP_ROW_INTERVAL_S and is_step_level(steps):
+        high = MAX_STEP_ROW_INTERVAL_S
     if not low <= dt <= high:
         raise InputError(f"median sample interval {dt:.6g}, expected seconds between {low:g} "
                          f"and {high:g} (a time in milliseconds or nanoseconds? convert it to "

@@ -46,6 +46,7 @@ import numpy as np
 from graspstate.data.tabular import (
     check_seconds,
     check_separator,
+    is_step_level,
     read_csv_header,
     read_numeric_csv,
     read_text,
@@ -288,7 +289,9 @@ def _check_rows_pair(left: XelaLog, right: XelaLog) -> None:
 
 def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, ...],
                     t0_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Force (interpolated) and step of each tactile sample from a force log.
+    """Force and step of each tactile sample from a force log: the force interpolated
+    between rows, or, in a step-level log (a ``step`` column with at most
+    ``MAX_STEP_LEVEL_ROWS`` rows per step), the row in effect at the sample.
 
     The force log is on the tactile logger's clock: ``t0_s`` (the left log's first timestamp)
     is subtracted from its ``time_s`` just as it was from the tactile times.
@@ -309,9 +312,14 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
             f"{time_s[0]:.6g}..{time_s[-1]:.6g} s (both relative to the left log's first "
             f"timestamp {t0_s:.6f}); the force log must cover the whole recording on the "
             "same clock as the tactile logs", file=path, field="time_s", value=end)
-    force = np.interp(time_s, t, cols["force_N"])
     # The force row in effect at each sample: the newest at or before it.
     idx = np.clip(np.searchsorted(t, time_s + tol, side="right") - 1, 0, t.size - 1)
+    if "step" in cols and is_step_level(cols["step"]):
+        # a row per step holds for the step (interpolating put each step's last samples
+        # near the next step's force, one step ahead)
+        force = cols["force_N"][idx]
+    else:
+        force = np.interp(time_s, t, cols["force_N"])
     lo, hi = int(idx[0]), int(idx[-1]) + 1  # rows that set a step of this recording
     _check_force_sign(path, cols["force_N"], force_steps_N, lo, hi)
     if "step" in cols:
@@ -331,9 +339,11 @@ def _force_from_log(path: Path, time_s: np.ndarray, force_steps_N: tuple[float, 
     skipped = np.flatnonzero(np.diff(step) > 1)
     if skipped.size:
         j = int(skipped[0]) + 1
+        hint = ("" if "step" in cols else "; a force that jumps past a step, e.g. from 0 N "
+                "before contact, needs a step column with each row's commanded step")
         raise InputError(f"step {int(step[j - 1]) + 1} is shorter than one tactile sample "
                          f"(sample {j} at {time_s[j]:.6g} s jumps to step {int(step[j])}; "
-                         f"row {int(idx[j]) + 2})", file=path, field=field,
+                         f"row {int(idx[j]) + 2}){hint}", file=path, field=field,
                          value=float(shown[idx[j]]))
     return force, step
 
