@@ -246,3 +246,13 @@ def test_bad_topics_and_missing_topic_name_the_problem(tmp_path: Path) -> None:
     not_bag.write_bytes(b"not a bag")
     with pytest.raises(InputError, match="cannot open"):
         read_rosbag(not_bag, TopicMap.load(_topics(tmp_path)))
+
+
+def test_a_force_scaled_away_from_newtons_is_refused(tmp_path: Path) -> None:
+    # "scale": 1000 (a wrong unit conversion) imported forces up to 1392 "N" without a word
+    bag = tmp_path / "ramp.bag"
+    write_bag(bag, kind="ros1")
+    topics = TopicMap.load(_topics(tmp_path, force={"topic": "/grip_force", "scale": 1000}))
+    with pytest.raises(InputError, match=r"ramp\.bag#ramp: force_N=.*is 996 times their "
+                                         r"commanded force_steps_N.*in mN\? divide by 1000"):
+        read_rosbag(bag, topics)

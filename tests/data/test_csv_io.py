@@ -482,3 +482,23 @@ def test_export_onto_a_file_is_refused_before_writing(tmp_path, make_trial, caps
         csv_io.export_csv(ds.root, out)  # the library call too
     assert (exc.value.file, exc.value.field) == (str(afile), "out")
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize(("scale", "ladder", "hint"), [
+    (1000.0, None, "in mN? divide by 1000"),
+    (1.0, [round(0.05 * k, 2) for k in range(1, 15)], "another ladder than force_steps_N"),
+    (-1.0, None, ""),
+])
+def test_a_force_not_in_newtons_on_its_ladder_is_refused(tmp_path, make_trial, capsys, scale,
+                                                         ladder, hint):
+    # mN imported, trained and evaluated as if right (min-max scaling hides the unit); the
+    # controller then read a force of 0 at every step and held an excessive grip
+    trial = make_trial(trial_id="trial_01")
+    trial.force_N = trial.force_N * scale
+    if ladder is not None:
+        trial.force_steps_N = tuple(ladder)
+    out = tmp_path / "src"
+    export_trial(trial, out)
+    err = _import_error(out, tmp_path, capsys)
+    assert "signals.csv: force_N=" in err and "times their commanded force_steps_N" in err
+    assert hint in err and "force_N must be in newtons, on this ramp's ladder" in err

@@ -39,6 +39,7 @@ from graspstate.data.trial import (
     TACTILE_UNITS,
     Annotation,
     Trial,
+    check_force_scale,
     check_name,
     utc_now_iso,
 )
@@ -90,6 +91,7 @@ def read_trial_folder(folder: str | Path) -> Trial:
     try:
         trial.validate(signals_path, first_row=2)
         check_seconds(signals_path, "time_s", trial.time_s, steps=trial.step)
+        check_force_scale(trial, signals_path)
         if trial.time_s[0] > MAX_START_S:
             raise InputError(f"the first row is {trial.time_s[0]:.6g} s after the trial's "
                              "start, but time_s counts seconds from the trial's start, on the "

@@ -95,7 +95,7 @@ import numpy as np
 
 from graspstate.data.camera import write_mp4
 from graspstate.data.tabular import read_text
-from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial, check_name
+from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, Trial, check_force_scale, check_name
 from graspstate.errors import InputError
 
 TOPICS_FORMAT_VERSION = 1
@@ -814,7 +814,9 @@ def _segment_trial(seg: _Segment, obj: str, tid: str, topics: TopicMap,
                                                "force": topics.force_topic,
                                                "steps": topics.steps_topic,
                                                "camera": topics.camera_topic}}})
-    return trial.validate(f"{bag}#{tid}")
+    trial.validate(f"{bag}#{tid}")
+    check_force_scale(trial, f"{bag}#{tid}")
+    return trial
 
 
 def _camera_times(reader: Any, conns: list[Any], topics: TopicMap, where: str

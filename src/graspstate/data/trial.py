@@ -277,6 +277,40 @@ class Trial:
         return self
 
 
+#: the settled force over the commanded one (median over the upper half of a ramp's steps)
+#: outside these is not a force in newtons on this ladder
+FORCE_RATIO_LIMITS = (0.55, 1.8)
+
+
+def check_force_scale(trial: Trial, file: str | Path | None) -> None:
+    """An :class:`InputError` naming ``force_N`` when the measured force cannot be the
+    commanded ladder's in newtons: over the upper half of the trial's steps (the object held),
+    the median of each step's settled (last) force over its commanded step lies outside
+    :data:`FORCE_RATIO_LIMITS`. A force in mN reads 1000 times the ladder, a ramp of 0.2 N
+    steps stored with the default 0.1 N ladder twice; both trained and evaluated as if
+    right, and only the controller then went wrong."""
+    step = np.asarray(trial.step)
+    ends = np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
+    k = step[ends]
+    if k.size < 2:
+        return
+    upper = k >= (int(k.max()) + 1) // 2
+    commanded = np.asarray(trial.force_steps_N, dtype=np.float64)[k[upper]]
+    measured = np.asarray(trial.force_N, dtype=np.float64)[ends[upper]]
+    ratio = float(np.median(measured / commanded))
+    low, high = FORCE_RATIO_LIMITS
+    if low <= ratio <= high:
+        return
+    hint = ("; in mN? divide by 1000" if 300 <= ratio <= 3000 else
+            "; in kN? multiply by 1000" if 1 / 3000 <= ratio <= 1 / 300 else
+            "; another ladder than force_steps_N?" if 0 < ratio < 10 else "")
+    raise InputError(f"the settled force of steps {int(k[upper][0])}..{int(k[-1])} is "
+                     f"{ratio:.3g} times their commanded force_steps_N (median; "
+                     f"{low:.2g}..{high:g} expected){hint}: force_N must be in newtons, on "
+                     "this ramp's ladder", file=file, field="force_N",
+                     value=float(np.median(measured)))
+
+
 def check_name(name: Any, file: str | Path | None, field_name: str) -> None:
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
         raise InputError("must be 1-128 characters of letters, digits, '.', '_', '-' "

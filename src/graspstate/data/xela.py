@@ -51,7 +51,7 @@ from graspstate.data.tabular import (
     read_numeric_csv,
     read_text,
 )
-from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial
+from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, N_TAXELS, Trial, check_force_scale
 from graspstate.errors import InputError
 
 XELA_COLUMNS: list[str] = [f"txl{t}_{a}" for t in range(1, N_TAXELS + 1) for a in "xyz"]
@@ -238,7 +238,10 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
     trial = Trial(object=object, trial_id=trial_id, time_s=time_s, force_N=force, step=step,
                   tactile=tactile, tactile_units="raw_counts", force_steps_N=force_steps_N,
                   sensor_model="xela_uskin_4x4", notes=" ".join(said))
-    return trial.validate(lg.path)
+    trial.validate(lg.path)
+    if force_log is not None:
+        check_force_scale(trial, force_log)
+    return trial
 
 
 def partial_ramp_note(step: np.ndarray, force: np.ndarray,
