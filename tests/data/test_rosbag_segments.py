@@ -285,6 +285,19 @@ def test_commanded_force_between_rungs_is_an_error(tmp_path: Path) -> None:
         read_rosbag(bag, _topics(force_steps_N=[0.1, 0.2, 0.5]))
 
 
+def test_a_commanded_force_halfway_between_rungs_is_an_error(tmp_path: Path) -> None:
+    # 0.1 N markers read against a 0.2 N ladder: 0.3, 0.5, ... lie exactly halfway and
+    # float rounding chose the rung, merging two commanded levels into one step
+    bag = tmp_path / "half.bag"
+    w = BagWriter(bag, marker="std_msgs/msg/Float64")
+    t = w.ramp(T0, n_steps=3, float_markers=True)  # 0.1, 0.2, 0.3 N
+    w.idle(t, 5)
+    w.close()
+    with pytest.raises(InputError, match=r"half\.bag: steps\.data=0\.(1|3).*not within a "
+                                         r"quarter step of any.*another ladder"):
+        read_rosbag(bag, _topics(force_steps_N=[0.2, 0.4, 0.6]))
+
+
 # ------------------------------------------------------------ header clocks
 def _camera_bag(path: Path, camera_offset_ns: int, *, force_offset_ns: int = 0) -> Path:
     w = BagWriter(path, force="geometry_msgs/msg/WrenchStamped", camera=True)

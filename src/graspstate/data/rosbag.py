@@ -29,12 +29,13 @@ A topic recorded from several publishers (ROS 1 stores one connection each) is r
   ``"wrench.force.x"``/``y``/``z``); ``"scale"`` multiplies, ``"abs": true`` takes |f|.
 - ``steps``: force-step markers. An integer message (``std_msgs/Int8..Int64``,
   ``UInt8..UInt64``) is the step index; a ``Float32``/``Float64`` is the commanded force,
-  mapped to the nearest force step (within half a step). A marker off the ladder -- a
-  negative index, or a commanded force more than half a step below the first force step or
-  above the last (e.g. the 0 N release command after a ramp) -- means "no step": it ends
-  the current ramp, and tactile samples until the next marker on the ladder are dropped. A
-  commanded force between two rungs but near neither is an error, and so is an integer index
-  past the last force step (indices count from 0). A marker lower than the previous one
+  mapped to the nearest force step (it must lie within a quarter step of it). A marker off
+  the ladder -- a negative index, or a commanded force more than half a step below the
+  first force step or above the last (e.g. the 0 N release command after a ramp) -- means
+  "no step": it ends the current ramp, and tactile samples until the next marker on the
+  ladder are dropped. A commanded force between two rungs, a quarter step or more from both
+  (halfway included: another ladder), is an error, and so is an integer index past the last
+  force step (indices count from 0). A marker lower than the previous one
   starts a new trial, so one bag may hold several ramps; one higher by more than one step
   (a step without a tactile sample: a lost marker, or a step shorter than the tactile
   period) is an error naming the step. ``steps`` may name the ``force`` topic: a gripper
@@ -402,11 +403,13 @@ def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where:
         if value < steps.min() - half - 1e-9 or value > steps.max() + half + 1e-9:
             return None  # below the first step or above the last: a release / other command
         k = int(np.argmin(np.abs(steps - value)))
-        if abs(steps[k] - value) > half + 1e-9:
-            raise InputError(f"commanded force on {topic} is between force steps but not "
-                             f"within half a step of any (force_steps_N "
-                             f"{[float(f) for f in steps]})", file=where, field="steps.data",
-                             value=value)
+        # a commanded force is a rung (float32 rounding aside); one a quarter step or more
+        # off, halfway between two included, belongs to another ladder
+        if abs(steps[k] - value) >= half / 2:
+            raise InputError(f"commanded force on {topic} is between force steps, not "
+                             f"within a quarter step of any (force_steps_N "
+                             f"{[float(f) for f in steps]}: another ladder?)", file=where,
+                             field="steps.data", value=value)
         return k
     raise InputError("step markers must be std_msgs integers or Float32/Float64", file=where,
                      field="steps.msgtype", value=msgtype)
