@@ -486,3 +486,30 @@ def test_a_clock_whose_sleep_passes_no_time_is_a_fault() -> None:
     assert res.stop_reason == CLOCK_FAULT and res.faulted and not res.holds_object
     assert obj.commanded == [pytest.approx(0.1)]
     assert "step 0 lasted 0.0 s on the robot's clock after sleeping 0.4 s" in res.detail
+
+
+def test_steps_last_as_long_as_the_training_trials_by_default(make_trial) -> None:
+    # a library user got 1 s steps whatever the training ramps held (the CLI alone adapted)
+    from graspstate.predictor.gsp import GraspStatePredictor
+
+    trials = [make_trial("box", f"t{i}", seed=i, dt=0.4) for i in range(2)]  # 2 s steps
+    gsp = GraspStatePredictor(n_units=60).fit("box", trials)
+    obj = SpringObject()
+    res = ForceAdjuster(samples_per_step=4).run(gsp, "box", obj, obj, clock=ManualClock())
+    assert res.step_duration_s == 2.0 and res.step_duration_note is None
+    ends = res.trial.time_s[np.r_[np.flatnonzero(np.diff(res.trial.step)), -1]]
+    np.testing.assert_allclose(np.diff(ends), 2.0)
+    given = ForceAdjuster(samples_per_step=4, step_duration_s=0.5).run(
+        gsp, "box", obj, obj, clock=ManualClock())
+    assert given.step_duration_s == 0.5
+    assert "each step is held 0.5 s, but box's training steps lasted 2.00 s" in \
+        given.step_duration_note
+
+
+def test_held_step_duration_notes_training_trials_far_from_the_median() -> None:
+    from graspstate.control.force_adjuster import held_step_duration
+
+    assert held_step_duration(None, [], "box") == (1.0, None)
+    assert held_step_duration(None, [1.0, 1.1, 0.95], "box") == (1.0, None)
+    held, note = held_step_duration(None, [1.21, 0.40], "box")
+    assert held == 0.8 and "training steps lasted 0.40-1.21 s (median 0.80 s)" in note

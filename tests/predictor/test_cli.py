@@ -268,3 +268,18 @@ def test_train_reports_each_objects_force_ladder_and_warns_of_two(tmp_path, make
     assert objects["box"]["force_steps_N"] is None
     assert ("box: the readout was trained on trials with different force ladders"
             in captured.err and "the controller refuses such a readout" in captured.err)
+
+
+def test_train_warns_when_the_training_steps_lasted_very_differently(tmp_path, make_trial,
+                                                                      small_params, capsys):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial("cup", "t1", seed=1, dt=0.2),    # 1 s steps
+                   make_trial("cup", "t2", seed=2, dt=0.08)])  # 0.4 s steps
+    code = main(["train", str(ds.root), "--out", str(tmp_path / "m"), "--params",
+                 str(small_params), "--json"])
+    captured = capsys.readouterr()
+    assert code == 0
+    assert json.loads(captured.out)["objects"]["cup"]["step_duration_s"] == \
+        pytest.approx([1.0, 0.4])
+    assert ("cup: the training trials' steps lasted 0.40-1.00 s; `control --robot` holds "
+            "the median, 0.70 s, more than 25% off some of them") in captured.err

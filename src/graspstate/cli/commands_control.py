@@ -64,10 +64,6 @@ def _common_closed_loop(p: argparse.ArgumentParser, seed_default: int | None = 0
 ROBOT_DEFAULTS: dict[str, Any] = {"xela_url": "ws://127.0.0.1:5000", "xela_sensors": "1,2",
                                   "xela_wait": 5.0, "step_duration": None,
                                   "samples_per_step": 10, "trial_id": None}
-#: --step-duration when neither given nor known from the model's training trials
-DEFAULT_STEP_DURATION_S = 1.0
-#: a held step this much shorter or longer than the training ones gets a note
-STEP_DURATION_TOLERANCE = 0.25
 SIM_DEFAULTS: dict[str, Any] = {"trials": 3, "camera": False, "figure": None, "seed": 0}
 
 
@@ -90,8 +86,7 @@ def _configure_control(p: argparse.ArgumentParser) -> None:
                         f"(default {ROBOT_DEFAULTS['xela_wait']:g})")
     p.add_argument("--step-duration", type=float,
                    help="--robot: seconds each force step is held (default: as long as the "
-                        "steps of the object's training trials, else "
-                        f"{DEFAULT_STEP_DURATION_S:g})")
+                        "steps of the object's training trials, else 1)")
     p.add_argument("--samples-per-step", type=int,
                    help="--robot: sensor samples per step (the last one is the step's value; "
                         f"default {ROBOT_DEFAULTS['samples_per_step']})")
@@ -156,20 +151,6 @@ def _predictor(args: argparse.Namespace, ds: Any, objects: list[str]) -> Any:
 
         params = load_params(args.params)
     return fit_predictor(ds, objects, params)
-
-
-def robot_step_duration(given: float | None, trained: float | None, obj: str
-                        ) -> tuple[float, str | None]:
-    """The seconds each force step is held on the robot, and a note when they differ from
-    the training trials' by more than ``STEP_DURATION_TOLERANCE``: ``given`` (--step-duration)
-    if given, else the training trials' (to 0.01 s), else ``DEFAULT_STEP_DURATION_S``."""
-    if given is None:
-        return (round(trained, 2) if trained is not None else DEFAULT_STEP_DURATION_S), None
-    if trained is not None and abs(given - trained) > STEP_DURATION_TOLERANCE * trained:
-        return given, (f"each step is held {given:g} s, but {obj}'s training steps lasted "
-                       f"{trained:.2f} s: a step's settled reading depends on how long it is "
-                       "held (creep), so the readout sees readings unlike its training ones")
-    return given, None
 
 
 def _check_ladders(model: Any, objects: list[str], max_force_N: float) -> None:
@@ -248,7 +229,7 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     from graspstate.control.adapters.hsr import HsrGripper
     from graspstate.control.adapters.xela import XelaWebsocketSensor, max_age_for_step
     from graspstate.control.faults import SensorTimeout
-    from graspstate.control.force_adjuster import ForceAdjuster
+    from graspstate.control.force_adjuster import ForceAdjuster, held_step_duration
     from graspstate.control.interrupts import RecordedInterrupt, sigint_held
     from graspstate.data.store import Dataset
     from graspstate.robot import WallClock
@@ -285,7 +266,8 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     model = _predictor(args, ds, [obj])
     _check_ladders(model, [obj], args.max_force)
     trained_s = model.training_step_duration(obj)
-    step_s, step_note = robot_step_duration(args.step_duration, trained_s, obj)
+    step_s, step_note = held_step_duration(args.step_duration,
+                                           model.training_step_durations(obj), obj)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     check_name(trial_id, None, "--trial-id")  # before the ramp: after it the run is lost
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS

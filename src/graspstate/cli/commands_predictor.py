@@ -88,6 +88,7 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
 def _run_train(args: argparse.Namespace, out: Output) -> int:
     import numpy as np
 
+    from graspstate.control.force_adjuster import STEP_DURATION_TOLERANCE, held_step_duration
     from graspstate.evaluation.gsp import METRICS
     from graspstate.features import trial_states
     from graspstate.metrics import score
@@ -111,11 +112,19 @@ def _run_train(args: argparse.Namespace, out: Output) -> int:
             except InputError as exc:
                 ladder = None
                 out.info(f"{obj}: {exc.reason}; the controller refuses such a readout")
+            durations = gsp.training_step_durations(obj)
+            _, spread = held_step_duration(None, durations, obj)
+            if spread is not None:
+                out.info(f"{obj}: the training trials' steps lasted {min(durations):.2f}-"
+                         f"{max(durations):.2f} s; `control --robot` holds the median, "
+                         f"{float(np.median(durations)):.2f} s, more than "
+                         f"{STEP_DURATION_TOLERANCE:.0%} off some of them")
             report[obj] = {"trials": [t.trial_id for t in trials],
                            "n_pairs": gsp.readout(obj).n_samples_seen_,
                            "label_sources": dict(sources),
                            "train": {m: train_scores[m] for m in METRICS},
-                           "force_steps_N": None if ladder is None else list(ladder)}
+                           "force_steps_N": None if ladder is None else list(ladder),
+                           "step_duration_s": durations}
             advance(1)
     gsp.save(args.out)
     payload = {"model": str(args.out), "params": params, "dtype": args.dtype,

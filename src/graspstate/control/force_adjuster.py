@@ -117,6 +117,8 @@ class ControlResult:
     trial: Trial | None
     commands_N: list[float] = field(default_factory=list)
     clock_start_s: float = 0.0      # robot-clock time of the trial's t = 0
+    step_duration_s: float | None = None   # how long each step was held (s)
+    step_duration_note: str | None = None  # held far off the training trials' steps
 
     @property
     def faulted(self) -> bool:
@@ -182,6 +184,35 @@ class _FastScaler:
         return u
 
 
+#: seconds a force step is held when neither given nor known from the training trials
+DEFAULT_STEP_DURATION_S = 1.0
+#: a held step more than this share off a training trial's step duration gets a note
+STEP_DURATION_TOLERANCE = 0.25
+
+
+def held_step_duration(given: float | None, trained: Sequence[float], obj: str
+                       ) -> tuple[float, str | None]:
+    """The seconds each force step is held, and a note when that is more than
+    :data:`STEP_DURATION_TOLERANCE` off the step duration of any training trial
+    (``trained``, one per trial): ``given`` if not None, else the training trials' median (to
+    0.01 s), else :data:`DEFAULT_STEP_DURATION_S`. A step's settled reading depends on how
+    long it is held (creep), so the readout is fed readings like its training ones only
+    when its steps last about as long."""
+    if given is None:
+        held = round(float(np.median(trained)), 2) if trained else DEFAULT_STEP_DURATION_S
+    else:
+        held = float(given)
+    if not [d for d in trained if abs(held - d) > STEP_DURATION_TOLERANCE * d]:
+        return held, None
+    lo, hi = f"{min(trained):.2f}", f"{max(trained):.2f}"
+    lasted = (f"lasted {lo} s" if lo == hi else
+              f"lasted {lo}-{hi} s (median {float(np.median(trained)):.2f} s)")
+    return held, (f"each step is held {held:g} s, but {obj}'s training steps {lasted}: a "
+                  "step's settled reading depends on how long it is held (creep), so the "
+                  "readout sees readings unlike those of the training trials more than "
+                  f"{STEP_DURATION_TOLERANCE:.0%} off")
+
+
 def check_robot_parts(predictor: Any, gripper: Any, tactile: Any, camera: Any,
                       clock: Any) -> None:
     """A TypeError naming the part and the methods it lacks, before anything is commanded
@@ -207,8 +238,10 @@ class ForceAdjuster:
 
     Hyperparameters: ``force_steps_N`` (the ladder; None, the default: the one the object's
     readout was trained on, :meth:`ladder_for`, else 0.1..1.4 N), ``max_force_N``
-    (hard ceiling), ``step_duration_s`` and ``samples_per_step`` (sampling within a step on the
-    robot's clock), ``read_timeout_s`` (a sensor read slower than this is a fault),
+    (hard ceiling), ``step_duration_s`` (None, the default: as long as the object's training
+    trials held theirs, :meth:`step_duration_for`, else 1 s) and ``samples_per_step``
+    (sampling within a step on the robot's clock), ``read_timeout_s`` (a sensor read slower
+    than this is a fault),
     ``stuck_steps`` / ``stuck_tolerance_N`` (the measured force changing by less than the
     tolerance over that many steps while the command rose is a stuck reading),
     ``record_camera`` / ``camera_fps`` (read the camera at about that rate and write the frames
@@ -216,14 +249,14 @@ class ForceAdjuster:
     """
 
     def __init__(self, *, force_steps_N: Sequence[float] | None = None,
-                 max_force_N: float = 1.4, step_duration_s: float = 1.0,
+                 max_force_N: float = 1.4, step_duration_s: float | None = None,
                  samples_per_step: int = 10, read_timeout_s: float = 0.5,
                  stuck_steps: int = 3, stuck_tolerance_N: float = 0.01,
                  record_camera: bool = True, camera_fps: float = 15.0) -> None:
         self.force_steps_N = (None if force_steps_N is None
                               else tuple(float(f) for f in force_steps_N))
         self.max_force_N = float(max_force_N)
-        self.step_duration_s = float(step_duration_s)
+        self.step_duration_s = None if step_duration_s is None else float(step_duration_s)
         self.samples_per_step = int(samples_per_step)
         self.read_timeout_s = float(read_timeout_s)
         self.stuck_steps = int(stuck_steps)
@@ -256,16 +289,25 @@ class ForceAdjuster:
                 "the trained ones)", field="force_steps_N", value=list(ladder))
         return ladder
 
+    def step_duration_for(self, predictor: Any, object_name: str) -> tuple[float, str | None]:
+        """How long a run on ``object_name`` holds each force step, and a note when that is
+        far off the training trials' (:func:`held_step_duration`): ``step_duration_s``, or,
+        when None, the median of ``predictor.training_step_durations(object)`` when the
+        predictor says, else 1 s."""
+        durations_of = getattr(predictor, "training_step_durations", None)
+        trained = list(durations_of(object_name)) if durations_of is not None else []
+        return held_step_duration(self.step_duration_s, trained, object_name)
+
     # ------------------------------------------------------------------ run
     def run(self, predictor: StatePredictor, object_name: str, gripper: Gripper,
             tactile: TactileSensor, *, camera: Camera | None = None, clock: Clock | None = None,
             trial_id: str = "control_01", camera_dir: str | Path | None = None,
             extra: dict[str, Any] | None = None) -> ControlResult:
         """Run one ramp on the object now between the fingers; see the module doc."""
-        if self.samples_per_step < 1 or not (math.isfinite(self.step_duration_s)
-                                             and self.step_duration_s > 0):
+        step_s, step_note = self.step_duration_for(predictor, object_name)
+        if self.samples_per_step < 1 or not (math.isfinite(step_s) and step_s > 0):
             raise ValueError("samples_per_step must be >= 1 and step_duration_s finite and > 0"
-                             f", got {self.samples_per_step!r}, {self.step_duration_s!r}")
+                             f", got {self.samples_per_step!r}, {step_s!r}")
         if not self.read_timeout_s > 0:  # NaN never timed out; inf turns the check off
             raise ValueError(f"read_timeout_s must be > 0, got {self.read_timeout_s!r}")
         if self.record_camera and camera is not None and not (
@@ -277,7 +319,7 @@ class ForceAdjuster:
         predictor.use(object_name)
         predictor.reset()
         scaler = predictor.scaler(object_name)
-        run = _Run(self, ladder, gripper, tactile, camera, clock)
+        run = _Run(self, ladder, step_s, gripper, tactile, camera, clock)
         try:
             reason, detail = run.ramp(predictor, scaler)
         except KeyboardInterrupt:  # Ctrl-C on the robot: stop raising, keep the record
@@ -288,7 +330,8 @@ class ForceAdjuster:
                                                    max(run.commands, default=0.0)),
                                stop_reason=reason, detail=detail, steps=run.steps,
                                trial=None, commands_N=list(run.commands),
-                               clock_start_s=float(run.t0))
+                               clock_start_s=float(run.t0), step_duration_s=step_s,
+                               step_duration_note=step_note)
         # a second Ctrl-C while the record is built (the camera video is encoded here) must
         # not lose the run: held until it is complete, then raised with the result
         with sigint_held() as held:
@@ -302,10 +345,12 @@ class ForceAdjuster:
 class _Run:
     """State of one ramp: preallocated sample buffers and the per-step records."""
 
-    def __init__(self, cfg: ForceAdjuster, ladder: tuple[float, ...], gripper: Gripper,
-                 tactile: TactileSensor, camera: Camera | None, clock: Clock) -> None:
+    def __init__(self, cfg: ForceAdjuster, ladder: tuple[float, ...], step_s: float,
+                 gripper: Gripper, tactile: TactileSensor, camera: Camera | None,
+                 clock: Clock) -> None:
         self.cfg = cfg
         self.ladder = ladder
+        self.step_s = step_s
         self.gripper = gripper
         self.tactile = tactile
         self.camera = camera if cfg.record_camera else None
@@ -445,7 +490,7 @@ class _Run:
     # --------------------------------------------------------------- the ramp
     def ramp(self, predictor: StatePredictor, scaler: FeatureScaler) -> tuple[str, str]:
         cfg = self.cfg
-        dt = cfg.step_duration_s / cfg.samples_per_step
+        dt = self.step_s / cfg.samples_per_step
         raw = np.empty(3)
         scale = _FastScaler(scaler)
         for k, force in enumerate(self.ladder):
@@ -471,9 +516,9 @@ class _Run:
             except Exception as exc:  # any other failure of a sensor read
                 return SENSOR_FAULT, f"{type(exc).__name__}: {exc}"
             held = self.clock.now() - commanded_at
-            if not held >= MIN_HELD_SHARE * cfg.step_duration_s:  # NaN too
+            if not held >= MIN_HELD_SHARE * self.step_s:  # NaN too
                 return CLOCK_FAULT, (f"step {k} lasted {held!r} s on the robot's clock after "
-                                     f"sleeping {cfg.step_duration_s:g} s: a clock whose "
+                                     f"sleeping {self.step_s:g} s: a clock whose "
                                      "sleep does not pass time would run the ramp at once")
             if k == 0:
                 first = np.flatnonzero(self.step[: self.n] == 0)[:BASELINE_SAMPLES]
@@ -580,8 +625,9 @@ def control_record(result: ControlResult) -> dict[str, Any]:
     }
 
 
-__all__ = ["ACTUATOR_FAULT", "CLOCK_FAULT", "EXCESSIVE_BEFORE_APPROPRIATE", "EXCESSIVE_NEXT",
-           "FAULT_REASONS", "FORCE_STUCK", "INTERRUPTED", "PREDICTOR_FAULT", "REACHED_MAXIMUM",
-           "SENSOR_FAULT", "SENSOR_TIMEOUT", "SLIDING_AT_MAXIMUM", "ControlResult",
+__all__ = ["ACTUATOR_FAULT", "CLOCK_FAULT", "DEFAULT_STEP_DURATION_S",
+           "EXCESSIVE_BEFORE_APPROPRIATE", "EXCESSIVE_NEXT", "FAULT_REASONS", "FORCE_STUCK",
+           "INTERRUPTED", "PREDICTOR_FAULT", "REACHED_MAXIMUM", "SENSOR_FAULT",
+           "SENSOR_TIMEOUT", "SLIDING_AT_MAXIMUM", "STEP_DURATION_TOLERANCE", "ControlResult",
            "ForceAdjuster", "StatePredictor", "StepRecord", "check_robot_parts",
-           "control_record", "force_ladder", "settled_features"]
+           "control_record", "force_ladder", "held_step_duration", "settled_features"]

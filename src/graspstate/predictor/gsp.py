@@ -266,6 +266,10 @@ class GraspStatePredictor:
         durations = self._entry(obj).step_durations
         return float(np.median(durations)) if durations else None
 
+    def training_step_durations(self, obj: str) -> list[float]:
+        """The step duration (s) of each of the object's training trials whose is known."""
+        return list(self._entry(obj).step_durations)
+
     def training_first_contact(self, obj: str) -> dict[str, int]:
         """How many of the object's training trials touched ``left``, ``right`` or ``both``
         first (:func:`~graspstate.features.first_contact_finger`); with mirrored fingers each
