@@ -408,8 +408,9 @@ def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where:
         if abs(steps[k] - value) >= half / 2:
             raise InputError(f"commanded force on {topic} is between force steps, not "
                              f"within a quarter step of any (force_steps_N "
-                             f"{[float(f) for f in steps]}: another ladder?)", file=where,
-                             field="steps.data", value=value)
+                             f"{[float(f) for f in steps]}): another ladder, or a measured "
+                             "force? Step markers carry the commanded force or the step "
+                             "index", file=where, field="steps.data", value=value)
         return k
     raise InputError("step markers must be std_msgs integers or Float32/Float64", file=where,
                      field="steps.msgtype", value=msgtype)
