@@ -318,8 +318,9 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                "step_duration_note": step_note}
 
     def render(c: Console) -> None:
-        c.print(f"{obj}: {result.stop_reason} — holding {fmt(result.chosen_force_N, 1)} N "
-                f"(max commanded {result.max_commanded_N:.1f} N); {result.detail}")
+        c.print(f"{obj}: {result.stop_reason}: {result.detail} (chosen "
+                f"{fmt(result.chosen_force_N, 1)} N, max commanded "
+                f"{result.max_commanded_N:.1f} N)", markup=False)
         if step_note is not None:
             c.print(f"note: {step_note}", markup=False)
         if payload["first_contact_in_training"] is False:

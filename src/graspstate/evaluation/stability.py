@@ -104,8 +104,10 @@ def run_ground_truth(trial: Trial, root: str | Path | None = None
     human = trial.human_annotation
     if human is None:
         raise InputError("no ground truth to score this closed-loop run against (no "
-                         "simulator record, no human annotation); mark its video with "
-                         "graspstate annotate", file=root, field="trial",
+                         "simulator record, no human annotation); mark its two times "
+                         "with graspstate annotate, read off its video or, for a run "
+                         "without one, chosen against the step times graspstate features "
+                         "prints", file=root, field="trial",
                          value=f"{trial.object}/{trial.trial_id}")
     return (labels_from_times(step_times(trial), human.t_grasp_s, human.t_deform_s), None,
             "human annotation")
