@@ -114,3 +114,22 @@ def test_a_reservoir_too_large_for_this_machine_is_refused_before_it_is_built(tm
     with pytest.raises(ValueError, match=r"more than the 0\.0 GiB"):
         esn.EchoStateNetwork(n_units=300, dtype=np.float32)
     assert esn.EchoStateNetwork(n_units=50).n_units_ == 50  # 50²·0.184·64 B = 29 kB fits
+
+
+def test_numpy_scalars_are_numbers_and_a_misspelt_key_is_named():
+    import numpy as np
+
+    from graspstate.predictor.params import check_params, load_params
+
+    paper = load_params(None)
+    p = check_params({**paper, "n_units": np.int64(300), "ridge": np.float32(0.5),
+                      "seed": np.uint8(3), "mirror_fingers": np.bool_(False)})
+    assert (p["n_units"], p["seed"], p["mirror_fingers"]) == (300, 3, False)
+    assert type(p["n_units"]) is int and p["ridge"] == 0.5
+    with pytest.raises(InputError, match=r"n_units=np\.True_: must be an integer"):
+        check_params({**paper, "n_units": np.bool_(True)})
+    # a misspelt optional key was dropped and its default (true) trained instead
+    with pytest.raises(InputError, match=r"mirror_finger: unknown key; did you mean "
+                                         r"'mirror_fingers'\?"):
+        check_params({**paper, "mirror_finger": False})
+    assert check_params({**paper, "source": "tune", "rmse": 0.15}) == paper

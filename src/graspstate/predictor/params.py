@@ -19,16 +19,22 @@
   :mod:`graspstate.predictor.esn`). ReservoirPy 0.4's ``Reservoir`` defaults are 0.1 and no
   bias (``0``).
 
-Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are kept and ignored.
+Extra keys (e.g. ``"source"``, an Optuna study's ``"trial"``) are ignored, except one that
+looks like a misspelt key (``"mirror_finger"``), which is an error naming the key it
+resembles.
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
+import numbers
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from graspstate.data.atomic import atomic_write_json
 from graspstate.errors import FormatVersionError, InputError
@@ -76,6 +82,12 @@ def load_params(path: str | Path | None = None) -> dict[str, Any]:
 def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict[str, Any]:
     """The 9 required hyperparameters and the optional ones (``OPTIONAL_PARAMS``, defaults
     filled in) from ``obj``, type- and range-checked (InputError otherwise)."""
+    for key in obj:  # a misspelt optional key would be dropped and its default used
+        if key not in GSP_KEYS:
+            near = difflib.get_close_matches(str(key), GSP_KEYS, n=1, cutoff=0.8)
+            if near:
+                raise InputError(f"unknown key; did you mean {near[0]!r}?", file=file,
+                                 field=str(key))
     for key in PARAM_KEYS:
         if key not in obj:
             raise InputError("missing key", file=file, field=key)
@@ -95,10 +107,10 @@ def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict
                              value=obj[key], has_value=True)
         out[key] = obj[key]
     mirror = obj.get("mirror_fingers", OPTIONAL_PARAMS["mirror_fingers"])
-    if not isinstance(mirror, bool):
+    if not isinstance(mirror, bool | np.bool_):
         raise InputError("must be true or false", file=file, field="mirror_fingers",
                          value=mirror, has_value=True)
-    out["mirror_fingers"] = mirror
+    out["mirror_fingers"] = bool(mirror)
     with_defaults = {**OPTIONAL_PARAMS, **obj}
     out["input_connectivity"] = _float(with_defaults, "input_connectivity", file, 0.0, 1.0,
                                        True)
@@ -121,9 +133,10 @@ def save_params(path: str | Path, params: dict[str, Any], **extra: Any) -> None:
 
 
 def _int(obj: dict[str, Any], key: str, file: Any, low: int) -> int:
-    v = obj[key]
-    if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float)
-                                                          and v.is_integer())):
+    v = obj[key]  # NumPy integers and whole floats count; booleans do not
+    if isinstance(v, bool | np.bool_) or not (
+            isinstance(v, numbers.Integral)
+            or (isinstance(v, numbers.Real) and math.isfinite(v) and float(v).is_integer())):
         raise InputError("must be an integer", file=file, field=key, value=v, has_value=True)
     if int(v) < low:
         raise InputError(f"must be >= {low}", file=file, field=key, value=v)
@@ -132,8 +145,8 @@ def _int(obj: dict[str, Any], key: str, file: Any, low: int) -> int:
 
 def _float(obj: dict[str, Any], key: str, file: Any, low: float, high: float | None,
            low_open: bool) -> float:
-    v = obj[key]
-    if isinstance(v, bool) or not isinstance(v, int | float):
+    v = obj[key]  # NumPy scalars count; booleans do not
+    if isinstance(v, bool | np.bool_) or not isinstance(v, numbers.Real):
         raise InputError("must be a number", file=file, field=key, value=v, has_value=True)
     try:
         as_float = float(v)
