@@ -666,3 +666,10 @@ def test_the_ladder_of_an_unknown_object_says_so(trials):
     with pytest.raises(InputError, match=r"object='banana': no readout for this object") as e:
         gsp.training_ladder("banana")
     assert "ladders" not in str(e.value)
+
+
+def test_load_takes_the_compute_precision(tmp_path, trials):
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m")  # float32
+    assert np.dtype(GraspStatePredictor.load(tmp_path / "m").dtype) == np.float32
+    back = GraspStatePredictor.load(tmp_path / "m", dtype=np.float64)
+    assert np.dtype(back.dtype) == np.float64 and back.esn_.compute_dtype == np.float64

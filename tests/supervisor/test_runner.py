@@ -270,3 +270,11 @@ def test_a_server_that_answered_is_given_several_failures_in_a_row(ds: Dataset) 
     assert result["failure_reasons"] == {
         **{f"request failed: connection refused (call {n})": 1 for n in (2, 4, 5, 7, 8, 9)},
         stopped: 3}
+
+
+def test_one_object_name_as_a_string_is_that_object(ds: Dataset) -> None:
+    # objects="rice_ball" was read letter by letter: "objects='r': no such object"
+    summary = label_dataset(ds, HeuristicBackend(), shots=1, objects="rice_ball")
+    assert list(summary.per_object) == ["rice_ball"]
+    result = evaluate_sg(ds, HeuristicBackend(), shots=(1,), objects="paper_cup")
+    assert list(result["per_object"]) == ["paper_cup"]

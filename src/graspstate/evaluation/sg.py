@@ -106,6 +106,8 @@ def evaluate_sg(dataset: Dataset, backend: Backend, *, shots: Sequence[int] = (0
     if twice is not None:
         raise InputError("a number of references is given twice (each k is one row of "
                          "the table)", field="shots", value=twice)
+    if isinstance(objects, str):  # one name, not its letters
+        objects = [objects]
     objects = list(objects) if objects else dataset.objects()
     if not objects:
         raise InputError("no trials to evaluate (the dataset holds no object)",

@@ -510,10 +510,12 @@ class GraspStatePredictor:
         save_predictor(self, path)
 
     @classmethod
-    def load(cls, path: Any) -> GraspStatePredictor:
+    def load(cls, path: Any, dtype: Any = None) -> GraspStatePredictor:
+        """A saved predictor (:func:`~graspstate.predictor.io.load_predictor`); ``dtype``
+        (np.float32 or np.float64) overrides the saved compute precision."""
         from graspstate.predictor.io import load_predictor
 
-        return load_predictor(path)
+        return load_predictor(path, dtype=dtype)
 
     # used by io
     def _entries(self) -> dict[str, ObjectReadout]:

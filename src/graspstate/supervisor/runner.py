@@ -300,6 +300,8 @@ def label_dataset(dataset: Dataset, backend: Backend, *, shots: int,
     if concurrency < 1:
         raise InputError("must be >= 1", field="concurrency", value=concurrency)
     known = dataset.objects()
+    if isinstance(objects, str):  # one name, not its letters
+        objects = [objects]
     for obj in objects or []:
         if obj not in known:
             raise InputError("no such object in the dataset", file=dataset.root,
