@@ -191,3 +191,15 @@ def test_the_object_does_not_move_before_a_finger_touches_it():
             untouched += abs(m.object_x_mm - x)
         assert m.time_s < 5.0
     assert untouched == 0.0
+
+
+@pytest.mark.parametrize("seed", [-1, 5.7, True, "3"])
+def test_a_seed_that_is_no_integer_at_least_0_is_named(seed) -> None:
+    # 5.7 was taken as 5 and -1 reached NumPy's unnamed "expected non-negative integer"
+    from graspstate.sim import SimRobot, simulate_trial
+
+    with pytest.raises(ValueError, match=r"SimRobot seed must be an integer >= 0, got "):
+        SimRobot("rice_ball", seed=seed)
+    with pytest.raises(ValueError, match=r"seed must be an integer >= 0"):
+        simulate_trial("rice_ball", seed=seed, trial_id="t", render=False)
+    assert SimRobot("rice_ball", seed=np.int64(3)).seed == 3

@@ -12,6 +12,7 @@ sequence of calls.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,6 +78,15 @@ class SimCamera:
         return self._renderer.render(r.mechanics, r._camera_noise), r.now()
 
 
+def check_seed(seed: Any, what: str = "seed") -> int:
+    """``seed`` as an int: an integer >= 0 (NumPy integers too); else a ``ValueError``
+    naming ``what`` and the value (5.7 was taken as 5, -1 reached NumPy's own error)."""
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, numbers.Integral) \
+            or int(seed) < 0:
+        raise ValueError(f"{what} must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
 class SimRobot:
     """Simulated gripper + tactile + camera on one object, deterministic for ``seed``.
 
@@ -100,7 +110,7 @@ class SimRobot:
                  physics_dt_s: float = PHYSICS_DT_S) -> None:
         self.object = object_name if isinstance(object_name, ObjectParams) \
             else get_object(object_name)
-        self.seed = int(seed)
+        self.seed = check_seed(seed, "SimRobot seed")
         ss = np.random.SeedSequence(self.seed)
         cond_ss, drift_l, drift_r, tac_noise, force_noise, cam = ss.spawn(6)
         self.conditions: TrialConditions = draw_conditions(self.object,

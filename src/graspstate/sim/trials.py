@@ -28,7 +28,7 @@ from graspstate.data.trial import DEFAULT_FORCE_STEPS_N, HUMAN, Annotation, Tria
 from graspstate.features import step_last_indices
 from graspstate.sim.objects import PAPER_OBJECTS, get_object
 from graspstate.sim.physics import GAP_VISIBLE_MM
-from graspstate.sim.rig import SimRobot
+from graspstate.sim.rig import SimRobot, check_seed
 
 MODEL_VERSION = 3
 STEP_DURATION_S = 1.0
@@ -41,11 +41,8 @@ ANNOTATOR = "simulator"
 
 
 def check_dataset_seed(seed: int) -> int:
-    """``seed`` as an int; a ``ValueError`` naming it if it is negative."""
-    value = int(seed)
-    if value < 0:
-        raise ValueError(f"dataset seed must be >= 0, got {seed!r}")
-    return value
+    """``seed`` as an int; a ``ValueError`` naming it unless it is an integer >= 0."""
+    return check_seed(seed, "dataset seed")
 
 
 def trial_seed(seed: int, object_name: str, index: int, stream: int = DATASET_STREAM) -> int:
