@@ -475,3 +475,20 @@ def test_an_annotation_that_could_not_be_read_back_is_never_written(tmp_path, ma
         ds.add_annotation("rice_ball", "trial_01",
                           Annotation(1.0, 2.0, "human", "me", meta=[1]))  # type: ignore[arg-type]
     assert len(list(ds.trials("rice_ball"))) == 1
+
+
+def test_numpy_values_in_extra_are_stored_as_numbers_and_others_are_named(tmp_path,
+                                                                          make_trial):
+    ds = Dataset.create(tmp_path / "ds")
+    trial = make_trial()
+    trial.extra = {"temperature_C": np.float32(22.5), "run": np.int64(3),
+                   "offsets": np.array([1.0, 2.0])}
+    ds.add_trials([trial])  # was a bare TypeError from json
+    assert ds.load("rice_ball", "trial_01").extra == {"temperature_C": 22.5, "run": 3,
+                                                      "offsets": [1.0, 2.0]}
+    bad = make_trial(trial_id="trial_02")
+    bad.extra = {"where": Path("/tmp")}
+    with pytest.raises(InputError, match=r"rice_ball/trial_02: extra: cannot be written as "
+                                         r"JSON \(PosixPath is not JSON"):
+        ds.add_trials([bad])
+    assert ds.trial_ids("rice_ball") == ["trial_01"]

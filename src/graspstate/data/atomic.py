@@ -16,6 +16,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 
 def _current_umask() -> int:
     mask = os.umask(0o022)
@@ -86,8 +88,21 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def json_default(value: Any) -> Any:
+    """NumPy scalars and arrays as the Python numbers and lists they hold (``np.float32``,
+    ``np.int64`` in a trial's ``extra`` were a bare TypeError)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON: {value!r}")
+
+
 def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    """``obj`` as indented JSON, atomically; NumPy scalars and arrays are written as
+    numbers and lists."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=json_default)
+                      + "\n")
 
 
 @contextlib.contextmanager

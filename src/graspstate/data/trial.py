@@ -13,6 +13,7 @@ Array layout (one name for one thing across the package):
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
@@ -21,6 +22,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from graspstate.data.atomic import json_default
 from graspstate.errors import InputError
 
 FINGERS: tuple[str, str] = ("left", "right")
@@ -271,6 +273,14 @@ class Trial:
         if self.step[-1] >= len(self.force_steps_N):
             raise InputError(f"more steps than force_steps_N ({len(self.force_steps_N)})",
                              file=where, field="step", value=int(self.step[-1]))
+        if not isinstance(self.extra, dict):
+            raise InputError("must be a JSON object (a dict)", file=where, field="extra",
+                             value=type(self.extra).__name__)
+        try:  # what trial.json will hold: fail here, naming it, not inside the store's write
+            json.dumps(self.extra, default=json_default)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"cannot be written as JSON ({exc})", file=where,
+                             field="extra") from None
         for ann in self.annotations:
             check_annotation_fields(ann, where)
             check_annotation_times(ann.t_grasp_s, ann.t_deform_s, self.duration_s, where)
