@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -128,3 +130,15 @@ def test_features_of_real_xela_recordings_follow_the_documented_recipe(xela_samp
         assert (disp < 0).any()  # real drift below rest: clipping matters here
         expected = np.maximum(disp, 0.0).sum(axis=-1) / 16
         np.testing.assert_allclose(raw_step_features(trial)[:, :2], expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(6,), (2, 4), (2, 3, 1)])
+def test_the_scaler_takes_rows_of_three_features_only(shape):
+    # a (6,) array was read as two rows; (2, 4) failed inside numpy's reshape
+    from graspstate.features import FeatureScaler
+
+    with pytest.raises(ValueError, match=r"features must be rows of tactile_left, "
+                                         r"tactile_right, force_N: shape \(K, 3\) or \(3,\); "
+                                         rf"got shape {re.escape(str(shape))}"):
+        FeatureScaler().fit([np.zeros(shape)])
+    assert FeatureScaler().fit([np.ones(3), np.zeros((2, 3))]).high_.tolist() == [1, 1, 1]

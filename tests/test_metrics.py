@@ -39,10 +39,17 @@ def test_iou_empty_empty_is_one_and_disjoint_is_zero():
 def test_score_keys_and_length_mismatch():
     assert set(score([0, 1, 2], [0, 1, 2])) == {"accuracy", "f1", "iou_appropriate"}
     assert score([0, 1, 2], [0, 1, 2])["f1"] == 1.0
-    with pytest.raises(ValueError, match="differ in length"):
+    with pytest.raises(ValueError, match=r"differ in shape: \(2,\) != \(1,\)"):
         accuracy([0, 1], [0])
     with pytest.raises(ValueError, match="at least one step"):
         accuracy([], [])
+    # a (2, 2) truth against a (4,) prediction was raveled and scored; strings were numbers
+    with pytest.raises(ValueError, match=r"differ in shape: \(2, 2\) != \(4,\)"):
+        accuracy([[0, 1], [1, 2]], [0, 1, 1, 2])
+    with pytest.raises(ValueError, match="y_true must hold integer states, got dtype <U1"):
+        accuracy(["0", "1"], [0, 1])
+    with pytest.raises(ValueError, match=r"successes must be a whole number, got 3\.5"):
+        wilson_interval(3.5, 9)
 
 
 @pytest.mark.parametrize("k,n", [(0, 9), (7, 9), (8, 9), (9, 9), (63, 72), (1, 1), (5, 40)])

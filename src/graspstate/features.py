@@ -119,6 +119,18 @@ def first_contact_finger(raw: np.ndarray, level: float = FIRST_CONTACT_LEVEL,
     return "both"
 
 
+def _feature_rows(features: np.ndarray) -> np.ndarray:
+    """``features`` as rows (K, 3): a (K, 3) array or one (3,) row; other shapes (a (6,)
+    array was read as two rows) are a ValueError naming the shape."""
+    arr = np.asarray(features, dtype=np.float64)
+    if arr.shape == (N_FEATURES,):
+        return arr.reshape(1, N_FEATURES)
+    if arr.ndim != 2 or arr.shape[1] != N_FEATURES:
+        raise ValueError(f"features must be rows of {', '.join(FEATURE_NAMES)}: shape "
+                         f"(K, {N_FEATURES}) or ({N_FEATURES},); got shape {arr.shape}")
+    return arr
+
+
 @dataclass
 class FeatureScaler:
     """Min-max scaling to [0, 1] with bounds learned on training data, clipped outside.
@@ -130,8 +142,9 @@ class FeatureScaler:
     high_: np.ndarray | None = None
 
     def fit(self, features: Iterable[np.ndarray]) -> FeatureScaler:
-        stacked = np.vstack([np.asarray(f, dtype=np.float64).reshape(-1, N_FEATURES)
-                             for f in features])
+        """Bounds over every row of ``features``: arrays of rows (K, 3), or single rows (3,).
+        """
+        stacked = np.vstack([_feature_rows(f) for f in features])
         if stacked.shape[0] == 0:
             raise ValueError("FeatureScaler.fit needs at least one row")
         self.low_ = stacked.min(axis=0)

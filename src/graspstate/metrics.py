@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable
 
 import numpy as np
@@ -20,7 +21,9 @@ from graspstate.states import APPROPRIATE, N_STATES
 
 def _labels(y: np.ndarray, name: str) -> np.ndarray:
     arr = np.asarray(y).ravel()
-    if arr.dtype.kind not in "iub":
+    if arr.dtype.kind not in "iubf":  # strings ("1") and objects are no states
+        raise ValueError(f"{name} must hold integer states, got dtype {arr.dtype}")
+    if arr.dtype.kind == "f":
         as_float = arr.astype(np.float64)
         if not np.all(np.isfinite(as_float)) or np.any(as_float != np.rint(as_float)):
             bad = arr[~(np.isfinite(as_float) & (as_float == np.rint(as_float)))][0]
@@ -29,10 +32,11 @@ def _labels(y: np.ndarray, name: str) -> np.ndarray:
 
 
 def _pair(y_true: np.ndarray, y_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if np.shape(y_true) != np.shape(y_pred):  # before raveling: (2, 2) is no (4,)
+        raise ValueError(f"y_true and y_pred differ in shape: {np.shape(y_true)} != "
+                         f"{np.shape(y_pred)}")
     t = _labels(y_true, "y_true")
     p = _labels(y_pred, "y_pred")
-    if t.shape != p.shape:
-        raise ValueError(f"y_true and y_pred differ in length: {t.shape[0]} != {p.shape[0]}")
     if t.size == 0:
         raise ValueError("metrics need at least one step")
     return t, p
@@ -115,6 +119,9 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     It stays inside [0, 1] and is honest for the small counts of the paper's protocols
     (7 of 9 gives about 0.45-0.94). ``n = 0`` gives the uninformative (0, 1).
     """
+    for name, value in (("successes", successes), ("n", n)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise ValueError(f"{name} must be a whole number, got {value!r}")
     if n < 0 or not 0 <= successes <= max(n, 0):
         raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
     if not 0.0 < confidence < 1.0:

@@ -303,7 +303,11 @@ class ForceAdjuster:
             tactile: TactileSensor, *, camera: Camera | None = None, clock: Clock | None = None,
             trial_id: str = "control_01", camera_dir: str | Path | None = None,
             extra: dict[str, Any] | None = None) -> ControlResult:
-        """Run one ramp on the object now between the fingers; see the module doc."""
+        """Run one ramp on the object now between the fingers; see the module doc.
+
+        The predictor is switched to ``object_name`` and reset (``use``, ``reset``): after
+        the run it is still that object's, holding the ramp's last reservoir state.
+        """
         step_s, step_note = self.step_duration_for(predictor, object_name)
         if self.samples_per_step < 1 or not (math.isfinite(step_s) and step_s > 0):
             raise ValueError("samples_per_step must be >= 1 and step_duration_s finite and > 0"
