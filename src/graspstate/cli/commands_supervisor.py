@@ -104,7 +104,8 @@ def make_cli_backend(args: argparse.Namespace) -> Backend:
 # ---------------------------------------------------------------------- label
 def _configure_label(p: argparse.ArgumentParser) -> None:
     _backend_args(p)
-    p.add_argument("--shots", type=int, default=2, help="human-annotated references per object")
+    p.add_argument("--shots", type=int, default=2,
+                   help="human-annotated references per object (default 2)")
     p.add_argument("--references", nargs="+",
                    help="exactly --shots reference trial ids (default: the first "
                         "human-annotated ones)")

@@ -219,6 +219,7 @@ def xela_trial(left: str | Path, right: str | Path, *, object: str, trial_id: st
                          value=str(force_log))
     if force_log is not None:
         force, step = _force_from_log(Path(force_log), time_s, force_steps_N, lg.t0_s)
+        said.append(f"force_N and steps from the force log {Path(force_log).name}.")
         partial = partial_ramp_note(step, force, force_steps_N)
         if partial is not None:
             said.append(partial)
