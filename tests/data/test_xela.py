@@ -455,6 +455,7 @@ def test_a_step_level_force_log_with_long_steps_is_read(tmp_path):
     # each step's row holds through the step: interpolated, a step's settled (last) sample
     # had nearly the next step's force, so u_t's force was one step ahead
     np.testing.assert_array_equal(trial.force_N, np.asarray([0.1, 0.2, 0.3, 0.4])[trial.step])
+    assert "force_N and steps from the force log force.csv." in trial.notes
 
 
 def test_a_sampled_force_log_with_a_step_column_is_still_interpolated(tmp_path):
