@@ -336,3 +336,32 @@ def test_temperature_is_left_out_for_reasoning_models_unless_given(
     assert body["model"] == model and body.get("temperature") == sent
     assert ("temperature" in body) == (sent is not None)
     assert b.cache_identity()["temperature"] == sent
+
+
+def test_a_connection_dropped_after_the_request_is_no_unreachable_server(ds: Dataset) -> None:
+    # the SDK's APIConnectionError covers it too: it was an UnreachableError, which stops the
+    # labeller's sending at once, though the server had taken the request
+    import socket
+    import threading
+
+    accepted = []
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        accepted.append(1)
+        conn.recv(65536)
+        conn.close()  # no reply
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{srv.getsockname()[1]}/v1"
+    b = OpenAIChatBackend(api_key="sk-test", base_url=url, model="m", max_retries=0)
+    with pytest.raises(BackendError, match=r"the connection to the OpenAI-compatible server "
+                                           r"at .* failed") as err:
+        b.label(request(ds))
+    thread.join(timeout=5)
+    srv.close()
+    assert accepted == [1] and not isinstance(err.value, UnreachableError)

@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -9,7 +11,7 @@ from graspstate.data.store import Dataset
 from graspstate.data.trial import Annotation
 from graspstate.errors import InputError
 from graspstate.evaluation.sg import evaluate_sg
-from graspstate.supervisor.backends.base import UnreachableError
+from graspstate.supervisor.backends.base import BackendError, UnreachableError
 from graspstate.supervisor.backends.heuristic import HeuristicBackend
 from graspstate.supervisor.prompt import PROMPT_VERSION
 from graspstate.supervisor.runner import (
@@ -278,3 +280,47 @@ def test_one_object_name_as_a_string_is_that_object(ds: Dataset) -> None:
     assert list(summary.per_object) == ["rice_ball"]
     result = evaluate_sg(ds, HeuristicBackend(), shots=(1,), objects="paper_cup")
     assert list(result["per_object"]) == ["paper_cup"]
+
+
+class _Scripted(HeuristicBackend):
+    """Call n (1-based) does ``script[n]``: "down" (unreachable), "500" (an HTTP error), a
+    float (answer after that many seconds); calls past the script answer at once."""
+
+    def __init__(self, script: dict[int, object]) -> None:
+        super().__init__()
+        self.script = script
+        self.calls = 0
+        self._lock = threading.Lock()
+
+    def generate(self, request):  # type: ignore[no-untyped-def]
+        with self._lock:
+            self.calls += 1
+            n = self.calls
+        what = self.script.get(n, 0.0)
+        if what == "down":
+            time.sleep(0.05)
+            raise UnreachableError(f"connection refused (call {n})")
+        if what == "500":
+            raise BackendError("OpenAI-compatible server error 500: boom")
+        time.sleep(float(what))  # type: ignore[arg-type]
+        return super().generate(request)
+
+
+def test_an_http_error_between_refusals_is_an_answer(ds: Dataset) -> None:
+    # OK, refused, 500, refused, 500, refused: the server answered on calls 3 and 5, so
+    # "three refusals with no answer between" never happened (it stopped the run)
+    backend = _Scripted({2: "down", 3: "500", 4: "down", 5: "500", 6: "down"})
+    result = evaluate_sg(ds, backend, shots=(1,), objects=["rice_ball"], use_cache=False)
+    assert backend.calls == 12 and result["requests"] == 12
+    assert not any(r.startswith("not sent") for r in result["failure_reasons"])
+
+
+def test_a_refusal_while_others_are_in_flight_does_not_stop_a_server_that_answers(
+        ds: Dataset) -> None:
+    # concurrency 4: call 1 was refused first, before the other three (answered) came back,
+    # and the "never answered" rule stopped half the run
+    backend = _Scripted({1: "down", 2: 0.3, 3: 0.3, 4: 0.3})
+    result = evaluate_sg(ds, backend, shots=(1,), objects=["rice_ball"], use_cache=False,
+                         concurrency=4)
+    assert backend.calls == 12
+    assert list(result["failure_reasons"]) == ["request failed: connection refused (call 1)"]

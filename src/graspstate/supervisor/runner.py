@@ -125,11 +125,13 @@ class Labeller:
     """Labels one request at a time (thread-safe): cache first, then the backend.
 
     A server that cannot be reached (:class:`UnreachableError`, after the SDK's own retries)
-    stops the sending: at once when it has not answered once in this labeller's life (a
-    wrong ``--base-url``, a server not started), else after ``UNREACHABLE_IN_A_ROW`` such
-    failures in a row (it went away). Each request not sent after that fails at once, naming
-    the failure that stopped it, instead of spending the SDK's retries on it; cached replies
-    are still used. ``stopped`` holds that reason (None while sending).
+    stops the sending: when it has not answered once in this labeller's life and no other
+    request is in flight (a wrong ``--base-url``, a server not started), or after
+    ``UNREACHABLE_IN_A_ROW`` such failures with no answer between (it went away). Any answer
+    counts, an HTTP error status too. Each request not sent while stopped fails at once,
+    naming the failure that stopped it, instead of spending the SDK's retries on it; cached
+    replies are still used. An answer that arrives after the stop (a request in flight) means
+    the server is there: sending resumes. ``stopped`` holds the reason (None while sending).
     """
 
     def __init__(self, backend: Backend, cache: ResponseCache | None,
@@ -142,23 +144,36 @@ class Labeller:
         self.stopped: str | None = None
         self._answered = False
         self._unreachable_in_a_row = 0
+        self._in_flight = 0
         self._lock = threading.Lock()
 
     def _send(self, request: LabelRequest) -> BackendReply:
+        with self._lock:
+            self._in_flight += 1
         try:
             reply = self.backend.generate(request)
         except UnreachableError as exc:
             with self._lock:
+                self._in_flight -= 1
                 self._unreachable_in_a_row += 1
-                if self.stopped is None and (not self._answered or self._unreachable_in_a_row
-                                             >= UNREACHABLE_IN_A_ROW):
+                never = not self._answered and self._in_flight == 0
+                if self.stopped is None and (
+                        never or self._unreachable_in_a_row >= UNREACHABLE_IN_A_ROW):
                     self.stopped = f"sending stopped after the server could not be reached " \
                                    f"({exc})"
             raise
+        except BaseException:  # an HTTP error status is an answer: the server is there
+            self._heard()
+            raise
+        self._heard()
+        return reply
+
+    def _heard(self) -> None:
         with self._lock:
+            self._in_flight -= 1
             self._answered = True
             self._unreachable_in_a_row = 0
-        return reply
+            self.stopped = None
 
     def label(self, request: LabelRequest) -> Outcome:
         out = Outcome(None, None)

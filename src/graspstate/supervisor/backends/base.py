@@ -9,6 +9,7 @@ Transport failures that survive the SDK's own retries raise :class:`BackendError
 
 from __future__ import annotations
 
+import socket
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -43,22 +44,42 @@ class BackendError(RuntimeError):
 
 
 class UnreachableError(BackendError):
-    """No connection to the server could be made (refused, no route, unknown host), after
-    the SDK's retries; a timeout or an HTTP error status is a plain :class:`BackendError`.
+    """No connection to the server could be made (refused, unknown host:
+    :func:`is_connect_failure`), after the SDK's retries; a timeout, a connection dropped
+    after the request was sent, or an HTTP error status is a plain :class:`BackendError`.
     The runner stops sending when the server has not answered once in the run."""
+
+
+def _causes(exc: BaseException) -> list[BaseException]:
+    """``exc`` and the chain of causes under it (``__cause__``, else ``__context__``)."""
+    out: list[BaseException] = []
+    node: BaseException | None = exc
+    while node is not None and all(node is not e for e in out):
+        out.append(node)
+        node = node.__cause__ or node.__context__
+    return out
+
+
+def is_connect_failure(exc: BaseException) -> bool:
+    """No connection could be made: a refused connection, an unknown host, or the HTTP
+    client's connect-phase error (httpx/httpx2 ``ConnectError``) somewhere in the cause
+    chain. A connection dropped after the request was sent, or a timeout, is not one."""
+    for e in _causes(exc):
+        if isinstance(e, ConnectionRefusedError | socket.gaierror):
+            return True
+        if any(c.__name__ == "ConnectError" and c.__module__.split(".")[0] in
+               ("httpx", "httpx2", "httpcore") for c in type(e).__mro__):
+            return True
+    return False
 
 
 def innermost_reason(exc: BaseException) -> str:
     """The text of the deepest cause under ``exc`` (``[Errno 111] Connection refused`` under
     the SDK's bare "Connection error."), or ``exc``'s own text when no cause says more."""
-    seen: set[int] = set()
     text = str(exc) or type(exc).__name__
-    cause = exc.__cause__ or exc.__context__
-    while cause is not None and id(cause) not in seen:
-        seen.add(id(cause))
+    for cause in _causes(exc)[1:]:
         if str(cause):
             text = str(cause)
-        cause = cause.__cause__ or cause.__context__
     return text
 
 

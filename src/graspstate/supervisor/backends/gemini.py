@@ -51,6 +51,7 @@ from graspstate.supervisor.backends.base import (
     BackendReply,
     UnreachableError,
     innermost_reason,
+    is_connect_failure,
 )
 from graspstate.supervisor.backends.openai_chat import normalise_base_url
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
@@ -283,14 +284,14 @@ class GeminiBackend(Backend):
                 model=self.model, contents=contents, config=config))
         except genai_errors.APIError as exc:
             raise BackendError(f"Gemini API error {exc.code}: {exc.message}") from exc
-        except ConnectionError as exc:
-            raise self._unreachable(exc) from exc
         except OSError as exc:
+            if is_connect_failure(exc):
+                raise self._unreachable(exc) from exc
             raise BackendError(f"cannot reach the Gemini API: {exc}") from exc
         except Exception as exc:  # httpx/httpx2 timeouts and connection errors
             if type(exc).__module__.split(".")[0] not in ("httpx", "httpx2"):
                 raise
-            if any(c.__name__ == "ConnectError" for c in type(exc).__mro__):
+            if is_connect_failure(exc):
                 raise self._unreachable(exc) from exc
             raise BackendError(f"Gemini request failed: {type(exc).__name__}: {exc}") from exc
         cand = resp.candidates[0] if resp.candidates else None

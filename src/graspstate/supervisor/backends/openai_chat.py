@@ -52,6 +52,7 @@ from graspstate.supervisor.backends.base import (
     UnreachableError,
     base_url_problem,
     innermost_reason,
+    is_connect_failure,
 )
 from graspstate.supervisor.prompt import LabelRequest, TextPart, VideoPart, VideoRef
 from graspstate.supervisor.schema import LABEL_JSON_SCHEMA
@@ -227,9 +228,12 @@ class OpenAIChatBackend(Backend):
         except openai.APITimeoutError as exc:  # connected, but no reply in time
             raise BackendError(f"the OpenAI-compatible server did not answer in time: "
                                f"{exc}") from exc
-        except openai.APIConnectionError as exc:
-            raise UnreachableError(f"cannot reach the OpenAI-compatible server at "
-                                   f"{self.endpoint}: {innermost_reason(exc)}") from exc
+        except openai.APIConnectionError as exc:  # also a connection dropped mid-request
+            if is_connect_failure(exc):
+                raise UnreachableError(f"cannot reach the OpenAI-compatible server at "
+                                       f"{self.endpoint}: {innermost_reason(exc)}") from exc
+            raise BackendError(f"the connection to the OpenAI-compatible server at "
+                               f"{self.endpoint} failed: {innermost_reason(exc)}") from exc
         if not resp.choices:
             return BackendReply("", resp.model or self.model, 0, 0, "no_choices")
         choice = resp.choices[0]
