@@ -6,11 +6,17 @@ of one another (another step size, another start) are different ladders.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+#: relative tolerance of a rung: a ladder logged in float32 (0.10000000149 N) is the same
+#: ladder
+LADDER_RTOL = 1e-6
 
-def same_ladder(a: Sequence[float], b: Sequence[float], tol: float = 1e-9) -> bool:
-    return len(a) == len(b) and all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
+
+def same_ladder(a: Sequence[float], b: Sequence[float]) -> bool:
+    return len(a) == len(b) and all(math.isclose(x, y, rel_tol=LADDER_RTOL, abs_tol=1e-12)
+                                    for x, y in zip(a, b, strict=True))
 
 
 def is_ladder_prefix(short: Sequence[float], long: Sequence[float]) -> bool:
@@ -31,4 +37,4 @@ def merge_ladders(ladders: Sequence[Sequence[float]]) -> tuple[float, ...] | Non
 
 def ladder_text(ladder: Sequence[float]) -> str:
     """``[0.1, 0.2, 0.3] N``."""
-    return f"[{', '.join(f'{f:g}' for f in ladder)}] N"
+    return f"[{', '.join(f'{f:.7g}' for f in ladder)}] N"

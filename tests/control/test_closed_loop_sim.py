@@ -449,3 +449,19 @@ def test_cli_control_ramps_the_ladder_the_model_was_trained_on(trained, tmp_path
     commands = run.extra["control"]["commands_N"]
     assert commands == pytest.approx(ladder[:len(commands)])
     assert row["max_commanded_N"] <= 2.0
+
+
+def test_a_default_adjuster_runs_in_the_sim_with_the_training_step_duration(trained) -> None:
+    # next_step_truth divided ForceAdjuster().step_duration_s (None since the default follows
+    # the training trials) and crashed
+    ds, model = trained
+    seed = fresh_seeds(0, OBJ, 1, used_seeds(ds))[0]
+    trial = run_closed_loop_sim(model, OBJ, seed, trial_id="cl-d",
+                                adjuster=ForceAdjuster(samples_per_step=40,
+                                                       record_camera=False))
+    assert trial.extra["simulator"]["step_duration_s"] == 1.0  # the simulated trials' 1 s
+    assert trial.extra["control"]["step_duration_s"] == 1.0
+    assert trial.extra["control"]["step_duration_note"] is None
+    same = run_closed_loop_sim(model, OBJ, seed, trial_id="cl-e", adjuster=sim_adjuster())
+    assert same.extra["ground_truth"]["next_step_state"] == \
+        trial.extra["ground_truth"]["next_step_state"]

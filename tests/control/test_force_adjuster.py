@@ -484,8 +484,16 @@ def test_a_clock_whose_sleep_passes_no_time_is_a_fault() -> None:
     res = ForceAdjuster(samples_per_step=4, step_duration_s=0.4).run(
         pred, "sponge", obj, obj, clock=FrozenClock())
     assert res.stop_reason == CLOCK_FAULT and res.faulted and not res.holds_object
-    assert obj.commanded == [pytest.approx(0.1)]
-    assert "step 0 lasted 0.0 s on the robot's clock after sleeping 0.4 s" in res.detail
+    assert obj.commanded == pytest.approx([0.1, 0.2])  # checked from the second step on
+    assert "the robot's clock advanced 0.0 s over 2 steps of 0.4 s" in res.detail
+
+    class CoarseClock(ManualClock):  # now() ticks every 50 ms, a step lasts 40 ms
+        def now(self) -> float:
+            return math.floor(super().now() / 0.05 + 1e-9) * 0.05
+
+    coarse = ForceAdjuster(samples_per_step=4, step_duration_s=0.04).run(
+        pred, "sponge", SpringObject(), SpringObject(), clock=CoarseClock())
+    assert coarse.stop_reason != CLOCK_FAULT, coarse.detail
 
 
 def test_steps_last_as_long_as_the_training_trials_by_default(make_trial) -> None:
@@ -502,7 +510,7 @@ def test_steps_last_as_long_as_the_training_trials_by_default(make_trial) -> Non
     given = ForceAdjuster(samples_per_step=4, step_duration_s=0.5).run(
         gsp, "box", obj, obj, clock=ManualClock())
     assert given.step_duration_s == 0.5
-    assert "each step is held 0.5 s, but box's training steps lasted 2.00 s" in \
+    assert "each step is held 0.5 s, but box's training steps lasted 2 s" in \
         given.step_duration_note
 
 
@@ -512,4 +520,7 @@ def test_held_step_duration_notes_training_trials_far_from_the_median() -> None:
     assert held_step_duration(None, [], "box") == (1.0, None)
     assert held_step_duration(None, [1.0, 1.1, 0.95], "box") == (1.0, None)
     held, note = held_step_duration(None, [1.21, 0.40], "box")
-    assert held == 0.8 and "training steps lasted 0.40-1.21 s (median 0.80 s)" in note
+    assert held == 0.805 and "training steps lasted 0.4-1.21 s (median 0.805 s)" in note
+    # short steps: to 3 significant figures (rounding to 0.01 s made these 0.0 s)
+    assert held_step_duration(None, [0.004, 0.004], "box") == (0.004, None)
+    assert held_step_duration(None, [0.0149] * 3, "box") == (0.0149, None)

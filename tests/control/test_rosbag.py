@@ -253,6 +253,6 @@ def test_a_force_scaled_away_from_newtons_is_refused(tmp_path: Path) -> None:
     bag = tmp_path / "ramp.bag"
     write_bag(bag, kind="ros1")
     topics = TopicMap.load(_topics(tmp_path, force={"topic": "/grip_force", "scale": 1000}))
-    with pytest.raises(InputError, match=r"ramp\.bag#ramp: force_N=.*is 996 times their "
+    with pytest.raises(InputError, match=r"ramp\.bag#ramp: force_N=.*is 993 times their "
                                          r"commanded force_steps_N.*in mN\? divide by 1000"):
         read_rosbag(bag, topics)

@@ -75,7 +75,8 @@ INTERRUPTED = "interrupted"
 CLOCK_FAULT = "clock_fault"
 FAULT_REASONS = (SENSOR_FAULT, SENSOR_TIMEOUT, FORCE_STUCK, PREDICTOR_FAULT, ACTUATOR_FAULT,
                  INTERRUPTED, CLOCK_FAULT)
-#: a step held for less than this share of ``step_duration_s`` on the clock is a clock fault
+#: the clock advancing less than this share of ``step_duration_s`` per completed step, over
+#: the ramp so far, is a clock fault
 MIN_HELD_SHARE = 0.5
 
 
@@ -195,18 +196,18 @@ def held_step_duration(given: float | None, trained: Sequence[float], obj: str
     """The seconds each force step is held, and a note when that is more than
     :data:`STEP_DURATION_TOLERANCE` off the step duration of any training trial
     (``trained``, one per trial): ``given`` if not None, else the training trials' median (to
-    0.01 s), else :data:`DEFAULT_STEP_DURATION_S`. A step's settled reading depends on how
-    long it is held (creep), so the readout is fed readings like its training ones only
-    when its steps last about as long."""
-    if given is None:
-        held = round(float(np.median(trained)), 2) if trained else DEFAULT_STEP_DURATION_S
+    3 significant figures), else :data:`DEFAULT_STEP_DURATION_S`. A step's settled reading
+    depends on how long it is held (creep), so the readout is fed readings like its training
+    ones only when its steps last about as long."""
+    if given is None:  # to 3 significant figures (rounding to 0.01 s made 0.004 s steps 0)
+        held = float(f"{np.median(trained):.3g}") if trained else DEFAULT_STEP_DURATION_S
     else:
         held = float(given)
     if not [d for d in trained if abs(held - d) > STEP_DURATION_TOLERANCE * d]:
         return held, None
-    lo, hi = f"{min(trained):.2f}", f"{max(trained):.2f}"
+    lo, hi = f"{min(trained):.3g}", f"{max(trained):.3g}"
     lasted = (f"lasted {lo} s" if lo == hi else
-              f"lasted {lo}-{hi} s (median {float(np.median(trained)):.2f} s)")
+              f"lasted {lo}-{hi} s (median {float(np.median(trained)):.3g} s)")
     return held, (f"each step is held {held:g} s, but {obj}'s training steps {lasted}: a "
                   "step's settled reading depends on how long it is held (creep), so the "
                   "readout sees readings unlike those of the training trials more than "
@@ -505,7 +506,6 @@ class _Run:
             except Exception as exc:  # the robot SDK failed: stop where we are
                 return ACTUATOR_FAULT, f"{type(exc).__name__}: {exc}"
             first = self.n
-            commanded_at = self.clock.now()
             try:
                 try:
                     self.sample_step(k, dt)
@@ -519,11 +519,13 @@ class _Run:
                 return SENSOR_FAULT, str(exc)
             except Exception as exc:  # any other failure of a sensor read
                 return SENSOR_FAULT, f"{type(exc).__name__}: {exc}"
-            held = self.clock.now() - commanded_at
-            if not held >= MIN_HELD_SHARE * self.step_s:  # NaN too
-                return CLOCK_FAULT, (f"step {k} lasted {held!r} s on the robot's clock after "
-                                     f"sleeping {self.step_s:g} s: a clock whose "
-                                     "sleep does not pass time would run the ramp at once")
+            # from the run's start, over the steps before this one (a clock that ticks more
+            # coarsely than a step reads 0 s over the first step, not over the later ones)
+            elapsed = self.clock.now() - self.t0
+            if not elapsed >= MIN_HELD_SHARE * k * self.step_s:  # NaN too
+                return CLOCK_FAULT, (f"the robot's clock advanced {elapsed!r} s over {k + 1} "
+                                     f"steps of {self.step_s:g} s: a clock that does not "
+                                     "advance would run the ramp at once")
             if k == 0:
                 first = np.flatnonzero(self.step[: self.n] == 0)[:BASELINE_SAMPLES]
                 self.baseline = np.median(self.tac[first], axis=0)
@@ -619,6 +621,8 @@ def control_record(result: ControlResult) -> dict[str, Any]:
         "faulted": result.faulted,
         "commands_N": [float(c) for c in result.commands_N],
         "clock_start_s": float(result.clock_start_s),
+        "step_duration_s": result.step_duration_s,
+        "step_duration_note": result.step_duration_note,
         "steps": [{
             "step": s.step, "commanded_N": s.commanded_N, "measured_N": s.measured_N,
             "t_s": s.t_s, "u": [float(v) for v in s.u],

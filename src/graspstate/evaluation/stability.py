@@ -325,8 +325,9 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     # commands_N without a record, and the last prediction (made at step k − 1) is for step k
     executed = result.commands_N[:len(result.steps)]
     ladder = trial.force_steps_N  # the run's own (the adjuster's, cut at its maximum)
+    step_s = float(result.step_duration_s or STEP_DURATION_S)  # what the run held
     next_state, replay_gt = next_step_truth(get_object(object_name), seed, executed, adjuster,
-                                            ladder)
+                                            ladder, step_s)
     truth = {**gt, "t_grasp_s": t_grasp, "t_deform_s": t_deform,
              "grasp_step": _first(states, APPROPRIATE, above=True),
              "deform_step": _first(states, 2, above=False),
@@ -358,20 +359,21 @@ def run_closed_loop_sim(predictor: StatePredictor, object_name: str, seed: int, 
     trial.extra["ground_truth"] = truth
     trial.extra["transport"] = transport
     trial.extra["simulator"] = {"seed": int(seed), "stream": "fresh",
-                                "step_duration_s": adjuster.step_duration_s,
+                                "step_duration_s": step_s,
                                 "samples_per_step": adjuster.samples_per_step}
     return trial.validate()
 
 
 def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
-                    adjuster: ForceAdjuster, ladder: Sequence[float]
+                    adjuster: ForceAdjuster, ladder: Sequence[float], step_s: float
                     ) -> tuple[int | None, dict[str, Any] | None]:
     """Ground truth of the step the closed loop did not take (it stopped before it).
 
     The simulator is deterministic for a seed and a sequence of commands and sleeps (sensor
     reads do not move the physics), so a fresh :class:`SimRobot` with the same seed, given
     the same commands with the same sleeps and then the next force step, shows what that
-    step would have been. ``ladder``: the run's force steps (cut at its maximum). Returns
+    step would have been. ``ladder`` and ``step_s``: the run's force steps (cut at its
+    maximum) and how long it held each. Returns
     (state, replay ground truth), or (None, None) when the ramp had reached the top of the
     ladder.
     """
@@ -379,7 +381,7 @@ def next_step_truth(obj: Any, seed: int, commands_N: Sequence[float],
     if k == 0 or k >= len(ladder):
         return None, None
     robot = SimRobot(obj, seed=seed)
-    dt = adjuster.step_duration_s / adjuster.samples_per_step
+    dt = step_s / adjuster.samples_per_step
     for force in [*commands_N, ladder[k]]:
         robot.apply_force(force)
         for _ in range(adjuster.samples_per_step):
