@@ -487,7 +487,7 @@ def test_export_onto_a_file_is_refused_before_writing(tmp_path, make_trial, caps
 @pytest.mark.parametrize(("scale", "ladder", "hint"), [
     (1000.0, None, "in mN? divide by 1000"),
     (1.0, [round(0.05 * k, 2) for k in range(1, 15)], "another ladder than force_steps_N"),
-    (-1.0, None, ""),
+    (-1.0, None, "negative: a load cell reporting compression below 0? negate force_N"),
 ])
 def test_a_force_not_in_newtons_on_its_ladder_is_refused(tmp_path, make_trial, capsys, scale,
                                                          ladder, hint):
@@ -502,3 +502,13 @@ def test_a_force_not_in_newtons_on_its_ladder_is_refused(tmp_path, make_trial, c
     err = _import_error(out, tmp_path, capsys)
     assert "signals.csv: force_N=" in err and "times their commanded force_steps_N" in err
     assert hint in err and "force_N must be in newtons, on this ramp's ladder" in err
+
+
+def test_a_force_that_reads_0_n_until_a_late_contact_is_in_newtons(tmp_path, make_trial):
+    # only the steps in contact are judged: a ramp of 8 steps touching at step 6, 0 N before,
+    # was refused as 0.497 times its ladder
+    trial = make_trial(trial_id="trial_01", n_steps=8, grasp_step=6, deform_step=7)
+    trial.force_N = np.where(trial.step >= 6, trial.force_N, 0.0)
+    export_trial(trial, tmp_path / "src")
+    (back,) = import_csv(tmp_path / "src", tmp_path / "ds")
+    np.testing.assert_array_equal(back.force_N, trial.force_N)

@@ -293,7 +293,8 @@ def test_a_commanded_force_halfway_between_rungs_is_an_error(tmp_path: Path) -> 
     t = w.ramp(T0, n_steps=3, float_markers=True)  # 0.1, 0.2, 0.3 N
     w.idle(t, 5)
     w.close()
-    with pytest.raises(InputError, match=r"half\.bag: steps\.data=0\.(1|3).*not within a "
+    # (0.1, half a step below the ladder, is off it: "no step", its samples dropped)
+    with pytest.raises(InputError, match=r"half\.bag: steps\.data=0\.30*4?: .*not within a "
                                          r"quarter step of any.*another ladder"):
         read_rosbag(bag, _topics(force_steps_N=[0.2, 0.4, 0.6]))
 

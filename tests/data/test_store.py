@@ -492,3 +492,12 @@ def test_numpy_values_in_extra_are_stored_as_numbers_and_others_are_named(tmp_pa
                                          r"JSON \(PosixPath is not JSON"):
         ds.add_trials([bad])
     assert ds.trial_ids("rice_ball") == ["trial_01"]
+
+
+def test_an_annotation_meta_that_cannot_be_json_is_named(tmp_path, make_trial):
+    ds = Dataset.create(tmp_path / "ds")
+    ds.add_trials([make_trial()])
+    with pytest.raises(InputError, match=r"annotation\.meta: cannot be written as JSON"):
+        ds.add_annotation("rice_ball", "trial_01",
+                          Annotation(1.0, 2.0, "human", "me", meta={"refs": {"a"}}))
+    assert len(ds.load("rice_ball", "trial_01").annotations) == 1

@@ -673,3 +673,15 @@ def test_load_takes_the_compute_precision(tmp_path, trials):
     assert np.dtype(GraspStatePredictor.load(tmp_path / "m").dtype) == np.float32
     back = GraspStatePredictor.load(tmp_path / "m", dtype=np.float64)
     assert np.dtype(back.dtype) == np.float64 and back.esn_.compute_dtype == np.float64
+
+
+def test_a_model_saved_with_a_trial_twice_still_takes_new_trials(tmp_path, trials):
+    # an older version accepted fit([t0, t1, t0]); partial_fit re-checked the old trials and
+    # then refused every new one, naming t0
+    gsp = GraspStatePredictor(**SMALL).fit("cup", trials[:2])
+    entry = gsp._entries()["cup"]
+    entry.raw.append(entry.raw[0])  # as such an older model holds it
+    entry.states.append(entry.states[0])
+    entry.trial_ids.append("t0")
+    gsp.partial_fit("cup", trials[3])
+    assert gsp.trial_ids("cup") == ["t0", "t1", "t0", "t3"]

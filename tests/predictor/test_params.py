@@ -133,3 +133,4 @@ def test_numpy_scalars_are_numbers_and_a_misspelt_key_is_named():
                                          r"'mirror_fingers'\?"):
         check_params({**paper, "mirror_finger": False})
     assert check_params({**paper, "source": "tune", "rmse": 0.15}) == paper
+    assert check_params({**paper, "units": "SI", "seeds": [1, 2]}) == paper  # metadata

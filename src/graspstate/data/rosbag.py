@@ -30,7 +30,7 @@ A topic recorded from several publishers (ROS 1 stores one connection each) is r
 - ``steps``: force-step markers. An integer message (``std_msgs/Int8..Int64``,
   ``UInt8..UInt64``) is the step index; a ``Float32``/``Float64`` is the commanded force,
   mapped to the nearest force step (it must lie within a quarter step of it). A marker off
-  the ladder -- a negative index, or a commanded force more than half a step below the
+  the ladder -- a negative index, or a commanded force a quarter step or more below the
   first force step or above the last (e.g. the 0 N release command after a ramp) -- means
   "no step": it ends the current ramp, and tactile samples until the next marker on the
   ladder are dropped. A commanded force between two rungs, a quarter step or more from both
@@ -400,7 +400,7 @@ def step_index(msg: Any, msgtype: str, force_steps_N: Sequence[float], *, where:
         if not math.isfinite(value):
             raise InputError(f"commanded force on {topic} is not finite", file=where,
                              field="steps.data", value=value)
-        if value < steps.min() - half - 1e-9 or value > steps.max() + half + 1e-9:
+        if value <= steps.min() - half / 2 or value >= steps.max() + half / 2:
             return None  # below the first step or above the last: a release / other command
         k = int(np.argmin(np.abs(steps - value)))
         # a commanded force is a rung (float32 rounding aside); one a quarter step or more

@@ -130,6 +130,12 @@ def check_annotation_fields(ann: Annotation, file: str | Path | None = None) -> 
     if ann.meta is not None and not isinstance(ann.meta, dict):
         raise InputError("must be a JSON object", file=file, field="annotation.meta",
                          value=ann.meta)
+    if ann.meta is not None:
+        try:
+            json.dumps(ann.meta, default=json_default)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"cannot be written as JSON ({exc})", file=file,
+                             field="annotation.meta") from None
     return ann
 
 
@@ -287,35 +293,44 @@ class Trial:
         return self
 
 
-#: the settled force over the commanded one (median over the upper half of a ramp's steps)
-#: outside these is not a force in newtons on this ladder
+#: the settled force over the commanded one (median over the steps in contact) outside
+#: these is not a force in newtons on this ladder
 FORCE_RATIO_LIMITS = (0.55, 1.8)
+#: a step is in contact when its settled force is at least this share of its command
+CONTACT_FORCE_SHARE = 0.2
+#: fewer steps in contact than this: too little to judge the force's scale
+MIN_CONTACT_STEPS = 2
 
 
 def check_force_scale(trial: Trial, file: str | Path | None) -> None:
     """An :class:`InputError` naming ``force_N`` when the measured force cannot be the
-    commanded ladder's in newtons: over the upper half of the trial's steps (the object held),
-    the median of each step's settled (last) force over its commanded step lies outside
+    commanded ladder's in newtons: over the steps in contact (settled force, the step's last
+    sample, at least :data:`CONTACT_FORCE_SHARE` of the command in size; a gripper may read
+    0 N before it touches), the median of settled force over commanded step lies outside
     :data:`FORCE_RATIO_LIMITS`. A force in mN reads 1000 times the ladder, a ramp of 0.2 N
-    steps stored with the default 0.1 N ladder twice; both trained and evaluated as if
-    right, and only the controller then went wrong."""
+    steps stored with the default 0.1 N ladder twice, a load cell reporting compression as
+    negative below 0; all trained and evaluated as if right, and only the controller then
+    went wrong. Fewer than :data:`MIN_CONTACT_STEPS` steps in contact are not judged."""
     step = np.asarray(trial.step)
     ends = np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
-    k = step[ends]
-    if k.size < 2:
+    commanded = np.asarray(trial.force_steps_N, dtype=np.float64)[step[ends]]
+    settled = np.asarray(trial.force_N, dtype=np.float64)[ends]
+    contact = np.abs(settled) >= CONTACT_FORCE_SHARE * commanded
+    if int(contact.sum()) < MIN_CONTACT_STEPS:
         return
-    upper = k >= (int(k.max()) + 1) // 2
-    commanded = np.asarray(trial.force_steps_N, dtype=np.float64)[k[upper]]
-    measured = np.asarray(trial.force_N, dtype=np.float64)[ends[upper]]
-    ratio = float(np.median(measured / commanded))
+    k = step[ends][contact]
+    measured = settled[contact]
+    ratio = float(np.median(measured / commanded[contact]))
     low, high = FORCE_RATIO_LIMITS
     if low <= ratio <= high:
         return
     hint = ("; in mN? divide by 1000" if 300 <= ratio <= 3000 else
-            "; in kN? multiply by 1000" if 1 / 3000 <= ratio <= 1 / 300 else
-            "; another ladder than force_steps_N?" if 0 < ratio < 10 else "")
-    raise InputError(f"the settled force of steps {int(k[upper][0])}..{int(k[-1])} is "
-                     f"{ratio:.3g} times their commanded force_steps_N (median; "
+            "; another ladder than force_steps_N?" if 0 < ratio < 10 else
+            "; negative: a load cell reporting compression below 0? negate force_N"
+            if ratio < 0 else "")
+    raise InputError(f"the settled force of the {k.size} steps in contact ({int(k[0])}.."
+                     f"{int(k[-1])}) is {ratio:.3g} times their commanded force_steps_N "
+                     f"(median; "
                      f"{low:.2g}..{high:g} expected){hint}: force_N must be in newtons, on "
                      "this ramp's ladder", file=file, field="force_N",
                      value=float(np.median(measured)))

@@ -369,7 +369,10 @@ class GraspStatePredictor:
         if entry is None:
             entry = ObjectReadout(FeatureScaler().fit(self._with_mirrors([raw])),
                                   RidgeReadout(self.ridge, self.encoding))
-        _check_no_repeat([*entry.trial_ids, trial.trial_id], [*entry.raw, raw], obj)
+        if any(tid == trial.trial_id and np.array_equal(r, raw)  # only the new trial: an
+               for tid, r in zip(entry.trial_ids, entry.raw, strict=True)):  # old model's own
+            raise InputError(f"this trial is already in the readout of {obj!r} (each trial "
+                             "counts once)", field="trial_id", value=trial.trial_id)
         old_scaler = entry.scaler
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
         lengths = (len(entry.ladders), len(entry.step_durations), len(entry.raw))

@@ -84,7 +84,9 @@ def check_params(obj: dict[str, Any], *, file: str | Path | None = None) -> dict
     filled in) from ``obj``, type- and range-checked (InputError otherwise)."""
     for key in obj:  # a misspelt optional key would be dropped and its default used
         if key not in GSP_KEYS:
-            near = difflib.get_close_matches(str(key), GSP_KEYS, n=1, cutoff=0.8)
+            # 0.9: "mirror_finger" (0.96) is caught, metadata such as "units" (0.83 against
+            # "n_units") or "seeds" (0.89) is not
+            near = difflib.get_close_matches(str(key), GSP_KEYS, n=1, cutoff=0.9)
             if near:
                 raise InputError(f"unknown key; did you mean {near[0]!r}?", file=file,
                                  field=str(key))
