@@ -685,3 +685,20 @@ def test_a_model_saved_with_a_trial_twice_still_takes_new_trials(tmp_path, trial
     entry.trial_ids.append("t0")
     gsp.partial_fit("cup", trials[3])
     assert gsp.trial_ids("cup") == ["t0", "t1", "t0", "t3"]
+
+
+def test_a_ladder_logged_in_float32_is_the_same_ladder(trials):
+    # 0.10000000149 N from a float32 logger differed by up to 4.8e-8 and made the readout
+    # "trained on two ladders" (printed identically by :g)
+    from dataclasses import replace
+
+    from graspstate.data.trial import DEFAULT_FORCE_STEPS_N
+    from graspstate.ladder import ladder_text, same_ladder
+
+    f32 = tuple(float(np.float32(f)) for f in DEFAULT_FORCE_STEPS_N)
+    assert f32 != DEFAULT_FORCE_STEPS_N and same_ladder(f32, DEFAULT_FORCE_STEPS_N)
+    gsp = GraspStatePredictor(**SMALL).fit(
+        "cup", [trials[0], replace(trials[1], force_steps_N=f32)])
+    assert same_ladder(gsp.training_ladder("cup"), DEFAULT_FORCE_STEPS_N)
+    assert not same_ladder([0.1, 0.2], [0.1, 0.2000005])
+    assert ladder_text([0.1, 0.2000005]) == "[0.1, 0.2000005] N"
