@@ -213,3 +213,91 @@ def test_help_of_params_names_exactly_the_keys_taken_from_it(tmp_path, capsys):
     assert code == 0
     payload = json.loads(capsys.readouterr().out)
     assert {k: payload["best_params"][k] for k in custom} == custom
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in __import__("pathlib").Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = __import__("pathlib").Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not __import__("pathlib").Path("/proc/self/stat").exists(),
+                    reason="reads /proc")
+@pytest.mark.parametrize("how", ["sigterm to the parent", "ctrl-c to the group"])
+def test_a_stopped_tune_stops_its_workers_and_leaves_no_trial_running(tmp_path, tune_dataset,
+                                                                      how):
+    # `timeout`, SLURM and systemd stop a job with SIGTERM: it killed the parent only, and
+    # both workers went on filling the study with no one to stop them. A terminal's Ctrl-C
+    # (SIGINT to the whole group) printed a traceback per worker and could leave trials
+    # RUNNING, interrupted inside the journal write
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    journal = tmp_path / "study.journal"
+    log = (tmp_path / "stderr.txt").open("wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "graspstate.cli", "tune", str(tune_dataset), "--trials",
+         "100000", "--workers", "2", "--storage", str(journal), "--study", "s",
+         "--out", str(tmp_path / "out"), "--quiet"],
+        stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.2)
+            workers = [c for c in _children(proc.pid)
+                       if "spawn_main" in __import__("pathlib").Path(  # not resource_tracker
+                           f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")]
+        assert len(workers) == 2, "the workers never started"
+        time.sleep(2.0)  # let them run trials
+        if how == "sigterm to the parent":
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, (tmp_path / "stderr.txt").read_text()
+        assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
+        gone = time.monotonic() + 15
+        while any(_alive(w) for w in workers) and time.monotonic() < gone:
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "a worker outlived the stopped tune"
+    finally:  # never leave a worker behind, whatever failed
+        for pid in [proc.pid, *workers]:
+            with __import__("contextlib").suppress(ProcessLookupError):
+                __import__("os").kill(pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        log.close()
+    store = open_storage(str(journal))
+    trials = optuna.load_study(study_name="s", storage=store.storage).get_trials()
+    store.close()
+    assert not [t.number for t in trials if t.state == TrialState.RUNNING]
+
+
+def test_no_more_workers_than_new_trials(tmp_path, tune_dataset, capsys):
+    # --workers 64 for 3 trials spawned 64 processes on a 2-core machine
+    code = main(["tune", str(tune_dataset), "--trials", "2", "--workers", "6",
+                 "--storage", str(tmp_path / "j.journal"), "--study", "w",
+                 "--out", str(tmp_path / "out"), "--json", "--quiet"])
+    captured = capsys.readouterr()
+    assert code == 0
+    payload = json.loads(captured.out)
+    assert payload["workers"] == 2 and payload["n_trials"] == 2

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import re
 import time
 from pathlib import Path
@@ -96,8 +98,17 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     prepare_study(request, objective.fingerprint())  # opens (a journal: creates) the storage
     out_dir.mkdir(parents=True, exist_ok=True)
     before = summarize(storage, args.study, base)
+    # no more workers than new trials (64 workers for 3 trials spawned 64 processes)
+    to_run = max(0, args.trials - before.n_trials - before.n_running)
+    workers = max(1, min(args.workers, to_run))
+    if workers != request.workers:
+        request = dataclasses.replace(request, workers=workers)
+    cores = os.cpu_count() or 1
+    if workers > cores:
+        out.info(f"{workers} workers on {cores} cores: they will share the cores, and each "
+                 "trial takes that much longer")
     out.info(f"study {args.study!r} on {describe(storage)}: "
-             f"{_plan(before.n_trials, before.n_running, args.trials, args.workers)}; "
+             f"{_plan(before.n_trials, before.n_running, args.trials, workers)}; "
              f"{objective.describe()}")
 
     started = time.perf_counter()
@@ -142,7 +153,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
         "exact_radius": exact_rmse,
         "best_trial": summary.best_trial, "best_params": summary.best_params,
         "paper_params": paper, "study": args.study, "storage": describe(storage),
-        "workers": args.workers, "seed": args.seed, "elapsed_s": elapsed,
+        "workers": workers, "seed": args.seed, "elapsed_s": elapsed,
         "params_file": str(params_file) if summary.best_params is not None else None,
         "history_png": str(png), "objective": objective.describe(),
     }

@@ -26,9 +26,10 @@ import math
 import multiprocessing
 import os
 import signal
+import threading
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -155,6 +156,8 @@ def run_worker(config: WorkerConfig) -> int:
         study.pruner = make_pruner()
         ran = 0
         while True:
+            if _STOP.is_set():  # a spawned worker asked to stop: after its trial, not in it
+                return ran
             trial = _claim_trial(store, study, config.n_trials)
             if trial is None:
                 return ran
@@ -250,8 +253,41 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+#: set in a spawned worker by SIGINT or SIGTERM: it finishes and records its trial, then stops
+_STOP = threading.Event()
+
+
+def _request_stop(signum: int, frame: Any) -> None:
+    _STOP.set()
+
+
 def _worker_main(config: WorkerConfig) -> None:
+    """A spawned worker. SIGINT (a terminal's Ctrl-C reaches every process of the group, and
+    the parent forwards its own) and SIGTERM make it stop after the trial it is running, once
+    that trial is recorded: an interrupt inside the journal write had left trials RUNNING and
+    printed a traceback per worker. The parent kills a worker that does not stop in time."""
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
     run_worker(config)
+
+
+def _sigterm_as_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (``timeout``, SLURM, systemd) raises KeyboardInterrupt here while the block
+    runs, so a stopped tune takes its Ctrl-C path: the workers are stopped, not orphaned to
+    go on filling the study. A no-op off the main thread (signals cannot be set there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @dataclass(frozen=True)
@@ -327,7 +363,7 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
     if request.workers == 1:
         # the objective's matrices are small (N x 628): BLAS threads only add spin-waiting,
         # which on a busy 2-core machine made 60 trials take 20 s instead of 1 s
-        with threadpool_limits(limits=1, user_api="blas"):
+        with threadpool_limits(limits=1, user_api="blas"), sigterm_interrupts():
             run_worker(configs[0])
         return [0]
     ctx = multiprocessing.get_context("spawn")
@@ -347,15 +383,18 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
                 os.environ[k] = v
     store = open_storage(request.storage) if on_poll is not None else None
     try:
-        while any(p.is_alive() for p in procs):
-            for p in procs:
-                p.join(timeout=poll_s / len(procs))
-            if store is not None and on_poll is not None:
-                study = optuna.load_study(study_name=request.study_name, storage=store.storage)
-                on_poll(count_trials(study, FINISHED_STATES))
+        with sigterm_interrupts():
+            while any(p.is_alive() for p in procs):
+                for p in procs:
+                    p.join(timeout=poll_s / len(procs))
+                if store is not None and on_poll is not None:
+                    study = optuna.load_study(study_name=request.study_name,
+                                              storage=store.storage)
+                    on_poll(count_trials(study, FINISHED_STATES))
     except BaseException:
-        # Ctrl-C: let each worker record its running trial as FAIL (it sees the same SIGINT;
-        # send it for the case only this process got one), then stop whoever still runs.
+        # Ctrl-C or SIGTERM: ask each worker to stop after its running trial (it may have
+        # seen the terminal's SIGINT already; send it for the case only this process got
+        # one), then kill whoever still runs.
         for p in procs:
             if p.is_alive() and p.pid is not None:
                 with contextlib.suppress(ProcessLookupError):
@@ -365,7 +404,7 @@ def run_workers(request: TuneRequest, on_poll: Callable[[int], None] | None = No
             p.join(timeout=max(0.0, deadline - time.monotonic()))
         for p in procs:
             if p.is_alive():
-                p.terminate()
+                p.kill()  # its trial, left RUNNING, is failed as orphaned by the next run
             p.join()
         raise
     finally:
