@@ -83,7 +83,8 @@ def test_budget_already_met_runs_nothing(tmp_path):
 def test_joining_a_study_made_on_other_data_is_refused(tmp_path):
     journal = tmp_path / "j.journal"
     prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["a"]})
-    with pytest.raises(InputError, match="different data"):
+    with pytest.raises(InputError, match=r"made on other data \(objects: the study's "
+                                         r"\[\"a\"\], this run's \[\"b\"\]\)"):
         prepare_study(_request(tmp_path, journal, n_trials=1, workers=1), {"objects": ["b"]})
 
 
@@ -177,7 +178,9 @@ def test_mirror_setting_is_part_of_what_a_study_searches(tmp_path):
     prepare_study(old, {"objects": ["a"]})
     plain = replace(old, base_params=dict(old.base_params, mirror_fingers=False))
     prepare_study(plain, {"objects": ["a"]})
-    with pytest.raises(InputError, match="different fixed"):
+    # it said "made with a different fixed": the key and both values are named now
+    with pytest.raises(InputError, match=r"with other unsearched parameters \(mirror_fingers: "
+                                         r"the study's none, this run's true\)"):
         prepare_study(replace(old, base_params=dict(old.base_params, mirror_fingers=True)),
                       {"objects": ["a"]})
 
@@ -231,7 +234,7 @@ def test_two_runs_starting_one_study_on_other_data_at_once_cannot_both_join(tmp_
         t.start()
     for t in threads:
         t.join()
-    assert len(errors) == 1 and "different data" in str(errors[0])
+    assert len(errors) == 1 and "made on other data" in str(errors[0])
 
 
 @pytest.mark.parametrize("spec", ["mysql://tuner:s3cretpw@h/db", "sqlite://tuner:s3cretpw@h/x",

@@ -1084,3 +1084,14 @@ def test_previous_version_keys_are_recomputed_on_postgresql(postgres_url):
         with admin.begin() as conn:
             conn.execute(sqlalchemy.text(f"DROP SCHEMA {schema} CASCADE"))
         admin.dispose()
+
+
+def test_a_survey_with_no_answers_yet_says_so_and_draws_no_chart(tmp_path, capsys):
+    # it printed "trials rated appropriate by more than 90%: 0 of 0" and --png drew blank
+    # axes from -0.045 to 0.045
+    db = tmp_path / "s.sqlite"
+    open_db(db).dispose()
+    assert main(["survey", "report", "--db", str(db)]) == 0
+    assert "survey: no answers yet (0 participants)" in capsys.readouterr().out
+    assert main(["survey", "report", "--db", str(db), "--png", str(tmp_path / "s.png")]) == 2
+    assert "--png=" in _error_line(capsys) and not (tmp_path / "s.png").exists()

@@ -118,12 +118,18 @@ def _run_report(args: argparse.Namespace, out: Output) -> int:
         writer.writerows(rows)
         atomic_write_bytes(args.ratings_csv, buf.getvalue().encode("utf-8"))
         results["ratings_csv"] = str(args.ratings_csv)
+    if args.png and not results["trials"]:  # a blank chart with made-up axes
+        raise InputError("the survey has no answers yet: nothing to plot", file=args.db,
+                         field="--png", value=str(args.png))
     if args.png:
         from graspstate.web.survey_figure import plot_survey
 
         results["png"] = str(plot_survey(results, args.png))
 
     def render(console: Console) -> None:
+        if not results["trials"]:
+            console.print("survey: no answers yet (0 participants)")
+            return
         table = Table(title=f"survey: {results['participants']} participants")
         for col in ("object", "trial", "sliding", "appropriate", "excessive", "appropriate %"):
             table.add_column(col, justify="right")

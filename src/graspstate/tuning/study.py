@@ -22,6 +22,7 @@ PostgreSQL by heartbeat, on a journal by :func:`fail_orphaned_trials`.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import multiprocessing
 import os
@@ -329,19 +330,42 @@ def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optun
                     study.set_user_attr(key, expected[key])
             else:
                 for key, value in expected.items():
-                    if _normalise(attrs.get(key)) != _normalise(value):
+                    theirs, ours = _normalise(attrs.get(key)), _normalise(value)
+                    if theirs != ours:
                         raise InputError(
-                            f"study {request.study_name!r} on this storage was made with a "
-                            f"different {key}; use another --study name",
-                            field="--study", value=request.study_name)
+                            f"study {request.study_name!r} on this storage was made "
+                            f"{STUDY_PARTS[key]} ({_first_difference(theirs, ours)}); use "
+                            "another --study name", field="--study", value=request.study_name)
         return study
     finally:
         store.close()
 
 
-def _normalise(obj: Any) -> Any:
-    import json
+#: what each recorded part of a study is, for the refusal to join one that differs
+STUDY_PARTS = {"format": "by another study format", "data": "on other data",
+               "space": "with another search space",
+               "fixed": "with other unsearched parameters"}
 
+
+_ABSENT = object()
+
+
+def _first_difference(theirs: Any, ours: Any, path: str = "") -> str:
+    """``key: the study's X, this run's Y`` for the first place two JSON values differ."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        for key in sorted(set(theirs) | set(ours)):
+            a, b = theirs.get(key, _ABSENT), ours.get(key, _ABSENT)
+            if a != b:
+                return _first_difference(a, b, f"{path}.{key}" if path else str(key))
+
+    def show(v: Any) -> str:
+        text = "none" if v is _ABSENT else json.dumps(v)
+        return text if len(text) <= 80 else text[:77] + "..."
+
+    return f"{path or 'value'}: the study's {show(theirs)}, this run's {show(ours)}"
+
+
+def _normalise(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True, default=str))
 
 
