@@ -1095,3 +1095,13 @@ def test_a_survey_with_no_answers_yet_says_so_and_draws_no_chart(tmp_path, capsy
     assert "survey: no answers yet (0 participants)" in capsys.readouterr().out
     assert main(["survey", "report", "--db", str(db), "--png", str(tmp_path / "s.png")]) == 2
     assert "--png=" in _error_line(capsys) and not (tmp_path / "s.png").exists()
+
+
+def test_new_participant_after_a_saved_submission_enables_submit_again(server):
+    # Submit stayed disabled after "New participant": the next person had to reload
+    with urllib.request.urlopen(server + "/", timeout=5) as resp:
+        page = resp.read().decode()
+    shots = _run_page(page, [*_filled(dict.fromkeys(KEYS, 1)), "submit", "fresh"],
+                      [{"status": 200, "payload": {"participant_id": 1, "answers": 4}}])
+    assert shots[-2]["disabled"] is True and "New participant" in shots[-2]["text"]
+    assert shots[-1]["disabled"] is False and shots[-1]["text"] == ""

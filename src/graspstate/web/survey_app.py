@@ -239,6 +239,7 @@ restoreDraft();
 // a participant who left without submitting leaves a draft: the next one starts afresh here
 document.getElementById('fresh').addEventListener('click', () => {{
   clearDraft(); form.reset(); done.textContent = '';
+  form.querySelector('button[type=submit]').disabled = false;  // after a saved submission
 }});
 form.addEventListener('input', saveDraft); form.addEventListener('change', saveDraft);
 function reason(detail) {{  // the API's message: a string, or FastAPI's list of field errors
@@ -274,7 +275,8 @@ form.addEventListener('submit', async (e) => {{
     form.reset();
     done.textContent = (reply && reply.already_recorded
       ? 'Thank you! Your answers had already been saved.'
-      : 'Thank you! Your answers are saved.') + ' (Next participant: reload the page.)';
+      : 'Thank you! Your answers are saved.')
+      + ' (Next participant: press "New participant" or reload the page.)';
     return;
   }}
   button.disabled = false;
