@@ -45,6 +45,7 @@ from graspstate.data.trial import (
     Trial,
     check_annotation_fields,
     check_annotation_times,
+    check_extra_json,
     created_at_time,
 )
 from graspstate.errors import FormatVersionError, InputError
@@ -200,6 +201,7 @@ class Dataset:
         seen: set[tuple[str, str]] = set()
         for trial, src in zip(trials, sources, strict=True):
             trial.validate(src)
+            check_extra_json(trial, src)
             key = (trial.object, trial.trial_id)
             if key in seen:
                 raise InputError("trial id appears twice in this import",

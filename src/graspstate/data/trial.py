@@ -114,6 +114,19 @@ class Annotation:
         return check_annotation_fields(ann, file)
 
 
+def check_extra_json(trial: Trial, file: str | Path | None = None) -> None:
+    """``trial.extra`` can be written as JSON (NumPy values count as numbers): checked by the
+    store before it writes, naming the trial, rather than failing inside the write. (Not in
+    :meth:`Trial.validate`: encoding a closed-loop run's record took a controller's ramp
+    tens of microseconds per step.)"""
+    try:
+        json.dumps(trial.extra, default=json_default)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"cannot be written as JSON ({exc})",
+                         file=file if file is not None else f"{trial.object}/{trial.trial_id}",
+                         field="extra") from None
+
+
 def check_annotation_fields(ann: Annotation, file: str | Path | None = None) -> Annotation:
     """``source`` is ``human`` or ``supervisor:<backend>:<model>``, ``reasoning`` a string or
     None, ``meta`` a dict or None: what :meth:`Annotation.from_json` reads back, checked
@@ -282,11 +295,6 @@ class Trial:
         if not isinstance(self.extra, dict):
             raise InputError("must be a JSON object (a dict)", file=where, field="extra",
                              value=type(self.extra).__name__)
-        try:  # what trial.json will hold: fail here, naming it, not inside the store's write
-            json.dumps(self.extra, default=json_default)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"cannot be written as JSON ({exc})", file=where,
-                             field="extra") from None
         for ann in self.annotations:
             check_annotation_fields(ann, where)
             check_annotation_times(ann.t_grasp_s, ann.t_deform_s, self.duration_s, where)
