@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+from pathlib import Path
 
 import optuna
 import pytest
@@ -217,7 +220,7 @@ def test_help_of_params_names_exactly_the_keys_taken_from_it(tmp_path, capsys):
 
 def _children(pid: int) -> list[int]:
     out = []
-    for stat in __import__("pathlib").Path("/proc").glob("[0-9]*/stat"):
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rsplit(")", 1)[1].split()
         except (OSError, IndexError):
@@ -228,17 +231,15 @@ def _children(pid: int) -> list[int]:
 
 
 def _alive(pid: int) -> bool:
-    import os
-
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    stat = __import__("pathlib").Path(f"/proc/{pid}/stat")
+    stat = Path(f"/proc/{pid}/stat")
     return stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
 
 
-@pytest.mark.skipif(not __import__("pathlib").Path("/proc/self/stat").exists(),
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(),
                     reason="reads /proc")
 @pytest.mark.parametrize("how", ["sigterm to the parent", "ctrl-c to the group"])
 def test_a_stopped_tune_stops_its_workers_and_leaves_no_trial_running(tmp_path, tune_dataset,
@@ -247,7 +248,6 @@ def test_a_stopped_tune_stops_its_workers_and_leaves_no_trial_running(tmp_path, 
     # both workers went on filling the study with no one to stop them. A terminal's Ctrl-C
     # (SIGINT to the whole group) printed a traceback per worker and could leave trials
     # RUNNING, interrupted inside the journal write
-    import os
     import signal
     import subprocess
     import sys
@@ -266,7 +266,7 @@ def test_a_stopped_tune_stops_its_workers_and_leaves_no_trial_running(tmp_path, 
         while time.monotonic() < deadline and len(workers) < 2:
             time.sleep(0.2)
             workers = [c for c in _children(proc.pid)
-                       if "spawn_main" in __import__("pathlib").Path(  # not resource_tracker
+                       if "spawn_main" in Path(  # not resource_tracker
                            f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")]
         assert len(workers) == 2, "the workers never started"
         time.sleep(2.0)  # let them run trials
@@ -282,8 +282,8 @@ def test_a_stopped_tune_stops_its_workers_and_leaves_no_trial_running(tmp_path, 
         assert not any(_alive(w) for w in workers), "a worker outlived the stopped tune"
     finally:  # never leave a worker behind, whatever failed
         for pid in [proc.pid, *workers]:
-            with __import__("contextlib").suppress(ProcessLookupError):
-                __import__("os").kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         proc.wait(timeout=10)
         log.close()
     store = open_storage(str(journal))
