@@ -257,3 +257,23 @@ def test_describe_hides_every_kind_of_url_password():
         "postgresql:///db?host=/tmp&password=***")
     assert describe("postgresql://h:5432/db") == "postgresql://h:5432/db"
     assert describe("/a/b:c/study.journal") == "/a/b:c/study.journal"
+
+
+def test_joining_a_study_fails_its_dead_workers_trials_before_the_plan_is_told(tmp_path):
+    # "242 trials already, 2 running, 6 new": the 2 were orphans, failed only once a worker
+    # claimed its first trial, so the run then ran 8
+    from graspstate.tuning.study import summarize
+
+    journal = tmp_path / "j.journal"
+    request = _request(tmp_path, journal, n_trials=5, workers=1)
+    prepare_study(request, {"objects": ["a"]})
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    store = open_storage(str(journal))
+    study = optuna.load_study(study_name="s", storage=store.storage)
+    study.ask().set_user_attr("worker", f"{os.uname().nodename}:{gone.pid}")
+    store.close()
+    assert summarize(str(journal), "s", BASE_PARAMS).n_running == 1
+    prepare_study(request, {"objects": ["a"]})  # the next run joins
+    after = summarize(str(journal), "s", BASE_PARAMS)
+    assert (after.n_running, after.n_failed) == (0, 1)

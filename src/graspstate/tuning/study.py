@@ -336,6 +336,8 @@ def prepare_study(request: TuneRequest, fingerprint: Mapping[str, Any]) -> optun
                             f"study {request.study_name!r} on this storage was made "
                             f"{STUDY_PARTS[key]} ({_first_difference(theirs, ours)}); use "
                             "another --study name", field="--study", value=request.study_name)
+                if not store.is_postgres:  # dead workers' trials: not counted as running
+                    fail_orphaned_trials(study, store.storage)
         return study
     finally:
         store.close()
