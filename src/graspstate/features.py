@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from graspstate.data.trial import Annotation, Trial
+from graspstate.data.trial import Annotation, Trial, step_last_indices
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
 
 BASELINE_SAMPLES = 10
@@ -51,14 +51,6 @@ def tactile_displacement(trial: Trial) -> np.ndarray:
 def clean_tactile(displacement_z: np.ndarray) -> np.ndarray:
     """Paper's cleaning of z (..., 2, 16) -> (..., 2): clip negatives to 0, mean of 16 taxels."""
     return np.clip(displacement_z, 0.0, None).mean(axis=-1)
-
-
-def step_last_indices(step: np.ndarray) -> np.ndarray:
-    """Index of the last sample of each step 0..K-1 (steps are contiguous and in order)."""
-    step = np.asarray(step)
-    if step.size == 0:
-        return np.zeros(0, dtype=np.intp)
-    return np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
 
 
 def step_times(trial: Trial) -> np.ndarray:

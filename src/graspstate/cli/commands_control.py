@@ -266,8 +266,8 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
     model = _predictor(args, ds, [obj])
     _check_ladders(model, [obj], args.max_force)
     trained_s = model.training_step_duration(obj)
-    step_s, step_note = held_step_duration(args.step_duration,
-                                           model.training_step_durations(obj), obj)
+    # before the adjuster: the XELA client's frame age and the read timeout depend on it
+    step_s, _ = held_step_duration(args.step_duration, model.training_step_durations(obj), obj)
     trial_id = args.trial_id or "cl-hsr-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     check_name(trial_id, None, "--trial-id")  # before the ramp: after it the run is lost
     with Dataset.writing(runs_root) as runs:  # a failed run leaves no empty RUNS
@@ -315,14 +315,14 @@ def _real_robot(args: argparse.Namespace, out: Output) -> int:
                "recorded": result.trial is not None, **result.control_record(),
                **_first_contact(result.trial, model, obj),
                "step_duration_s": step_s, "training_step_duration_s": trained_s,
-               "step_duration_note": step_note}
+               "step_duration_note": result.step_duration_note}
 
     def render(c: Console) -> None:
         c.print(f"{obj}: {result.stop_reason}: {result.detail} (chosen "
                 f"{fmt(result.chosen_force_N, 1)} N, max commanded "
                 f"{result.max_commanded_N:.1f} N)", markup=False)
-        if step_note is not None:
-            c.print(f"note: {step_note}", markup=False)
+        if result.step_duration_note is not None:
+            c.print(f"note: {result.step_duration_note}", markup=False)
         if payload["first_contact_in_training"] is False:
             c.print(f"note: {first_touch(payload['first_contact_finger'])}, which no "
                     f"training trial of {obj} did: the prediction extrapolated")

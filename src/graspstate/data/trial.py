@@ -119,12 +119,15 @@ def check_extra_json(trial: Trial, file: str | Path | None = None) -> None:
     store before it writes, naming the trial, rather than failing inside the write. (Not in
     :meth:`Trial.validate`: encoding a closed-loop run's record took a controller's ramp
     tens of microseconds per step.)"""
+    _check_json(trial.extra, file if file is not None else f"{trial.object}/{trial.trial_id}",
+                "extra")
+
+
+def _check_json(value: Any, file: str | Path | None, field: str) -> None:
     try:
-        json.dumps(trial.extra, default=json_default)
+        json.dumps(value, default=json_default)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"cannot be written as JSON ({exc})",
-                         file=file if file is not None else f"{trial.object}/{trial.trial_id}",
-                         field="extra") from None
+        raise InputError(f"cannot be written as JSON ({exc})", file=file, field=field) from None
 
 
 def check_annotation_fields(ann: Annotation, file: str | Path | None = None) -> Annotation:
@@ -144,11 +147,7 @@ def check_annotation_fields(ann: Annotation, file: str | Path | None = None) -> 
         raise InputError("must be a JSON object", file=file, field="annotation.meta",
                          value=ann.meta)
     if ann.meta is not None:
-        try:
-            json.dumps(ann.meta, default=json_default)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"cannot be written as JSON ({exc})", file=file,
-                             field="annotation.meta") from None
+        _check_json(ann.meta, file, "annotation.meta")
     return ann
 
 
@@ -310,6 +309,14 @@ CONTACT_FORCE_SHARE = 0.2
 MIN_CONTACT_STEPS = 2
 
 
+def step_last_indices(step: np.ndarray) -> np.ndarray:
+    """Index of the last sample of each step 0..K-1 (steps are contiguous and in order)."""
+    step = np.asarray(step)
+    if step.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    return np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
+
+
 def check_force_scale(trial: Trial, file: str | Path | None) -> None:
     """An :class:`InputError` naming ``force_N`` when the measured force cannot be the
     commanded ladder's in newtons: over the steps in contact (settled force, the step's last
@@ -320,7 +327,7 @@ def check_force_scale(trial: Trial, file: str | Path | None) -> None:
     negative below 0; all trained and evaluated as if right, and only the controller then
     went wrong. Fewer than :data:`MIN_CONTACT_STEPS` steps in contact are not judged."""
     step = np.asarray(trial.step)
-    ends = np.append(np.flatnonzero(step[1:] != step[:-1]), step.size - 1)
+    ends = step_last_indices(step)
     commanded = np.asarray(trial.force_steps_N, dtype=np.float64)[step[ends]]
     settled = np.asarray(trial.force_N, dtype=np.float64)[ends]
     contact = np.abs(settled) >= CONTACT_FORCE_SHARE * commanded

@@ -95,16 +95,14 @@ def check_finite_features(raw: np.ndarray, where: str) -> None:
                          field=FEATURE_NAMES[j], value=float(raw[k, j]))
 
 
-def _check_no_repeat(ids: Sequence[str], raws: Sequence[np.ndarray], obj: str) -> None:
-    """The same trial (same id and the same step features) given twice, e.g. a notebook
-    cell run again, is an :class:`InputError`; two trials that only share an id (from two
-    datasets) are two trials."""
-    seen: dict[str, list[np.ndarray]] = {}
-    for tid, raw in zip(ids, raws, strict=True):
-        if any(np.array_equal(raw, r) for r in seen.get(tid, ())):
-            raise InputError(f"this trial is already in the readout of {obj!r} (each trial "
-                             "counts once)", field="trial_id", value=tid)
-        seen.setdefault(tid, []).append(raw)
+def _check_new_trial(obj: str, ids: Sequence[str], raws: Sequence[np.ndarray], tid: str,
+                     raw: np.ndarray) -> None:
+    """The same trial (same id and the same step features) as one of ``ids``/``raws``, e.g. a
+    notebook cell run again, is an :class:`InputError`; two trials that only share an id (from
+    two datasets) are two trials."""
+    if any(t == tid and np.array_equal(r, raw) for t, r in zip(ids, raws, strict=True)):
+        raise InputError(f"this trial is already in the readout of {obj!r} (each trial "
+                         "counts once)", field="trial_id", value=tid)
 
 
 def step_duration_s(trial: Trial) -> float | None:
@@ -338,7 +336,8 @@ class GraspStatePredictor:
                                  "(excessive)", file=f"{obj} trial #{i}", field="states",
                                  value=np.asarray(s_).tolist())
         ids = list(trial_ids) if trial_ids is not None else [f"#{i}" for i in range(len(raws))]
-        _check_no_repeat(ids, raws, obj)
+        for i, (tid, raw) in enumerate(zip(ids, raws, strict=True)):
+            _check_new_trial(obj, ids[:i], raws[:i], tid, raw)
         entry = ObjectReadout(scaler if scaler is not None else FeatureScaler(),
                               RidgeReadout(self.ridge, self.encoding),
                               [np.asarray(r, dtype=np.float64) for r in raws],
@@ -369,10 +368,8 @@ class GraspStatePredictor:
         if entry is None:
             entry = ObjectReadout(FeatureScaler().fit(self._with_mirrors([raw])),
                                   RidgeReadout(self.ridge, self.encoding))
-        if any(tid == trial.trial_id and np.array_equal(r, raw)  # only the new trial: an
-               for tid, r in zip(entry.trial_ids, entry.raw, strict=True)):  # old model's own
-            raise InputError(f"this trial is already in the readout of {obj!r} (each trial "
-                             "counts once)", field="trial_id", value=trial.trial_id)
+        # only the new trial (an older model may hold a trial twice itself)
+        _check_new_trial(obj, entry.trial_ids, entry.raw, trial.trial_id, raw)
         old_scaler = entry.scaler
         old_low, old_high = entry.scaler.low_, entry.scaler.high_
         lengths = (len(entry.ladders), len(entry.step_durations), len(entry.raw))
