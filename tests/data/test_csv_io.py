@@ -191,6 +191,15 @@ def test_bad_metadata_fails_with_named_field_and_leaves_dataset_unchanged(
     assert snapshot(ds_path) == before
 
 
+def test_a_field_given_twice_in_trial_json_is_named(tmp_path, src, capsys):
+    text = _meta(src).read_text()
+    _meta(src).write_text(text.replace('"object":', '"object": "paper_cup", "object":', 1))
+    assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "trial.json: object: given twice in one JSON object" in err
+    assert not (tmp_path / "ds").exists()
+
+
 def test_empty_trial_json_is_named(tmp_path, src, capsys):
     _meta(src).write_text("")
     assert main(["import", "csv", str(src), "--dataset", str(tmp_path / "ds"), "-q"]) == 2

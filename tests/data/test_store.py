@@ -241,6 +241,16 @@ BROKEN_TRIALS = [
     ("annotations not a list", _write("annotations.json",
                                       b'{"format_version": 1, "annotations": 5}'),
      "annotations.json", "annotations=5: must be a JSON list"),
+    # json keeps the last of repeated keys: a hand edit that added a second t_grasp_s
+    # would silently have become the label
+    ("repeated key in annotations.json",
+     _write("annotations.json", b'{"format": "graspstate-annotations", "format_version": 1, '
+            b'"annotations": [{"t_grasp_s": 3.2, "t_deform_s": 8.1, "t_grasp_s": 4.0, '
+            b'"source": "human"}]}'),
+     "annotations.json", r"t_grasp_s: given twice in one JSON object \(3.2 and 4.0\)"),
+    ("repeated key in trial.json", _write("trial.json", b'{"object": "rice_ball", '
+                                                         b'"object": "sandwich"}'),
+     "trial.json", r'object: given twice in one JSON object \("rice_ball" and "sandwich"\)'),
 ]
 
 

@@ -200,6 +200,12 @@ def test_incompatible_version_fails_clearly(tmp_path, trials):
         GraspStatePredictor.load(tmp_path / "m")
     with pytest.raises(InputError, match="not a GSP model"):
         GraspStatePredictor.load(tmp_path)
+    GraspStatePredictor(**SMALL).fit("cup", trials[:2]).save(tmp_path / "m2")
+    meta_path = tmp_path / "m2" / "gsp.json"
+    text = meta_path.read_text()
+    meta_path.write_text(text.replace('"format":', '"format": "x", "format":', 1))
+    with pytest.raises(InputError, match=r"gsp.json: format: given twice"):
+        GraspStatePredictor.load(tmp_path / "m2")
 
 
 def _tamper(folder, **arrays):

@@ -134,3 +134,13 @@ def test_numpy_scalars_are_numbers_and_a_misspelt_key_is_named():
         check_params({**paper, "mirror_finger": False})
     assert check_params({**paper, "source": "tune", "rmse": 0.15}) == paper
     assert check_params({**paper, "units": "SI", "seeds": [1, 2]}) == paper  # metadata
+
+
+def test_a_key_given_twice_is_refused_not_silently_the_last(tmp_path):
+    obj = {"format": "graspstate-gsp-params", "format_version": 1, **load_params(None)}
+    text = json.dumps(obj).replace('"ridge": 0.0045', '"ridge": 0.0045, "ridge": 0.5')
+    (tmp_path / "p.json").write_text(text)
+    with pytest.raises(InputError, match=r"ridge: given twice in one JSON object "
+                                         r"\(0.0045 and 0.5\); keep one") as err:
+        load_params(tmp_path / "p.json")
+    assert err.value.file == str(tmp_path / "p.json")

@@ -49,6 +49,8 @@ def test_parse_accepts_a_json_code_fence() -> None:
     (answer(t_grasp=1.3), "t_grasp"),
     (answer(t_deform="00:09.0"), "after the end"),
     (answer(t_grasp="00:03.3", t_deform="00:01.3"), "before t_grasp"),
+    ('{"reasoning": "r", "t_grasp": "00:01.3", "t_deform": "00:03.3", "t_grasp": "00:02.0"}',
+     r"gives 't_grasp' twice \('00:01.3' and '00:02.0'\)"),
 ])
 def test_parse_rejects_with_a_reason(text: str, reason: str) -> None:
     with pytest.raises(LabelError, match=reason):

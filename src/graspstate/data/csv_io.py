@@ -27,6 +27,7 @@ from graspstate.data.atomic import (
     fsync_file,
     stage_dir,
 )
+from graspstate.data.jsontext import RepeatedKeyError, loads_unique_keys
 from graspstate.data.store import Dataset
 from graspstate.data.tabular import check_seconds, read_numeric_csv, read_text
 from graspstate.data.trial import (
@@ -131,9 +132,11 @@ def _read_meta(path: Path) -> dict[str, Any]:
     if not text.strip():
         raise InputError("file is empty", file=path)
     try:
-        meta = json.loads(text)
+        meta = loads_unique_keys(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", file=path) from None
+    except RepeatedKeyError as exc:
+        raise InputError(str(exc), file=path, field=exc.key) from None
     if not isinstance(meta, dict):
         raise InputError("must hold a JSON object", file=path)
     for key in ("object", "trial_id", "tactile_units"):

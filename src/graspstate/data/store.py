@@ -37,6 +37,7 @@ from graspstate.data.atomic import (
     fsync_file,
     stage_dir,
 )
+from graspstate.data.jsontext import RepeatedKeyError, loads_unique_keys
 from graspstate.data.npz import read_npz
 from graspstate.data.tabular import read_text
 from graspstate.data.trial import (
@@ -384,10 +385,12 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not text.strip():
         raise InputError("file is empty", file=path)
     try:
-        doc = json.loads(text)
+        doc = loads_unique_keys(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}",
                          file=path) from exc
+    except RepeatedKeyError as exc:
+        raise InputError(str(exc), file=path, field=exc.key) from None
     if not isinstance(doc, dict):
         raise InputError("must hold a JSON object", file=path)
     return doc

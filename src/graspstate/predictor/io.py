@@ -44,6 +44,7 @@ import scipy.sparse as sp
 
 from graspstate import __version__
 from graspstate.data.atomic import atomic_write_bytes, atomic_write_json
+from graspstate.data.jsontext import RepeatedKeyError, loads_unique_keys
 from graspstate.data.npz import read_npz
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.features import N_FEATURES, FeatureScaler
@@ -106,9 +107,11 @@ def load_predictor(path: str | Path, dtype: Any = None) -> GraspStatePredictor:
     if not meta_path.is_file():
         raise InputError(f"not a GSP model folder (no {JSON_NAME})", file=folder)
     try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        meta = loads_unique_keys(meta_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc.msg})", file=meta_path) from None
+    except RepeatedKeyError as exc:
+        raise InputError(str(exc), file=meta_path, field=exc.key) from None
     except UnicodeDecodeError:
         raise InputError("not UTF-8 text", file=meta_path) from None
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from graspstate.data.atomic import atomic_write_json
+from graspstate.data.jsontext import RepeatedKeyError, loads_unique_keys
 from graspstate.errors import FormatVersionError, InputError
 from graspstate.predictor.esn import reservoir_too_large
 
@@ -62,11 +63,13 @@ def load_params(path: str | Path | None = None) -> dict[str, Any]:
     """Read and check a hyperparameter file (None: the paper's); returns ``GSP_KEYS``."""
     file = paper_params_path() if path is None else Path(path)
     try:
-        obj = json.loads(file.read_text(encoding="utf-8"))
+        obj = loads_unique_keys(file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("no such file", file=file) from None
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc.msg}, line {exc.lineno})", file=file) from None
+    except RepeatedKeyError as exc:
+        raise InputError(str(exc), file=file, field=exc.key) from None
     if not isinstance(obj, dict):
         raise InputError("must be a JSON object", file=file)
     if obj.get("format", PARAMS_FORMAT) != PARAMS_FORMAT:

@@ -16,6 +16,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
+from graspstate.data.jsontext import RepeatedKeyError, loads_unique_keys
+
 SCHEMA_VERSION = "label-1"
 TIME_PATTERN = re.compile(r"^(\d{1,3}):([0-5]\d(?:\.\d{1,3})?)$")
 END_TOLERANCE_S = 0.05
@@ -80,10 +82,13 @@ def parse_label(text: str, duration_s: float) -> ParsedLabel:
     if not text or not text.strip():
         raise LabelError("the answer was empty; return the JSON object")
     try:
-        obj = json.loads(_strip_fences(text))
+        obj = loads_unique_keys(_strip_fences(text))
     except json.JSONDecodeError as exc:
         raise LabelError(f"the answer is not valid JSON ({exc.msg} at character {exc.pos})"
                          ) from exc
+    except RepeatedKeyError as exc:
+        raise LabelError(f"the answer gives {exc.key!r} twice ({exc.first!r} and "
+                         f"{exc.second!r}); give each field once") from None
     try:
         ans = LabelAnswer.model_validate(obj)
     except ValidationError as exc:
