@@ -117,7 +117,9 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
         halfwidth = z * sqrt(p (1 - p) / n + z^2 / 4n^2) / (1 + z^2 / n)
 
     It stays inside [0, 1] and is honest for the small counts of the paper's protocols
-    (7 of 9 gives about 0.45-0.94). ``n = 0`` gives the uninformative (0, 1).
+    (7 of 9 gives about 0.45-0.94). ``n = 0`` gives the uninformative (0, 1). At
+    ``successes = 0`` the lower bound is exactly 0 and at ``successes = n`` the upper bound is
+    exactly 1, as in exact arithmetic (the float formula can miss them by an ulp).
     """
     for name, value in (("successes", successes), ("n", n)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -135,4 +137,6 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2.0 * n)) / denom
     half = z * np.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denom
-    return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+    lo = 0.0 if successes == 0 else max(0.0, float(centre - half))
+    hi = 1.0 if successes == n else min(1.0, float(centre + half))
+    return lo, hi
