@@ -24,7 +24,8 @@ Safety:
   maximum and every command is checked before it leaves;
 - a sensor read that raises, returns a wrong shape or a non-finite value, or takes longer
   than ``read_timeout_s`` on the robot's clock, a force reading that stays stuck while the
-  command rises, a predictor output that is not finite, and Ctrl-C all stop the ramp at once: the
+  command rises, a predictor output that is not finite, a clock that reads NaN or does not
+  advance, and Ctrl-C all stop the ramp at once: the
   force is not raised again, the gripper keeps the last commanded level (never more) and
   the result is marked as a fault, so nothing downstream transports the object.
 
@@ -347,6 +348,10 @@ class ForceAdjuster:
         return result
 
 
+class _ClockReadingFault(Exception):
+    """The robot's clock gave a reading that is not a finite number (NaN, inf)."""
+
+
 class _Run:
     """State of one ramp: preallocated sample buffers and the per-step records."""
 
@@ -412,6 +417,7 @@ class _Run:
         to the buffers once per step (also when a read fails, so the record keeps them).
         """
         now, sleep = self.clock.now, self.clock.sleep
+        isfinite = math.isfinite
         read, read_force = self.tactile.read, self.gripper.read_force
         timeout, t0, tac_buf = self.cfg.read_timeout_s, self.t0, self.tac
         camera = self.camera
@@ -433,6 +439,8 @@ class _Run:
                                       f"{TACTILE_SHAPE}")
                 force = read_force()
                 end = now()
+                if not isfinite(end):
+                    raise _ClockReadingFault(f"the robot's clock read {end!r} during step {k}")
                 if end - start > timeout:
                     raise SensorTimeout(f"sensor reads took {end - start:.3f} s "
                                         f"(limit {timeout:g} s)")
@@ -498,6 +506,8 @@ class _Run:
         dt = self.step_s / cfg.samples_per_step
         raw = np.empty(3)
         scale = _FastScaler(scaler)
+        if not math.isfinite(self.t0):  # nothing to time the samples by: command nothing
+            return CLOCK_FAULT, f"the robot's clock read {self.t0!r} at the start of the ramp"
         for k, force in enumerate(self.ladder):
             try:
                 self.command(force)
@@ -513,6 +523,8 @@ class _Run:
                     self.trim_non_finite(first)
                     raise
                 self.check_step(first)
+            except _ClockReadingFault as exc:
+                return CLOCK_FAULT, str(exc)
             except SensorTimeout as exc:
                 return SENSOR_TIMEOUT, str(exc)
             except SensorFault as exc:
