@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspstate.features import FeatureScaler
+from graspstate.control.force_adjuster import ForceAdjuster
+from graspstate.features import FeatureScaler, step_times
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
 
 
@@ -84,3 +85,32 @@ class ThresholdPredictor:
 
 def force_scaler() -> FeatureScaler:
     return FeatureScaler(np.array([0.0, 0.0, 0.1]), np.array([1000.0, 1000.0, 1.4]))
+
+
+def with_ground_truth(trial, seed: int, gt_grasp_step: int, gt_deform_step: int,
+                      success: bool):
+    """Simulator-like ground truth on a closed-loop trial: the boundaries half a step before
+    the given steps (None when the ramp never reached them), and the transport outcome."""
+    times = step_times(trial)
+
+    def t_at(k: int) -> float | None:
+        return float(times[k] - 0.05) if k < times.size else None
+
+    trial.extra["ground_truth"] = {"t_grasp_s": t_at(gt_grasp_step),
+                                   "t_deform_s": t_at(gt_deform_step), "seed": seed}
+    trial.extra["transport"] = {"success": success}
+    return trial
+
+
+def scaled_force(f: float) -> float:
+    """A force in N as the fakes' scaled u_t force (0.1 N -> 0, 1.4 N -> 1)."""
+    return (f - 0.1) / 1.3
+
+
+def run_ramp(obj: SpringObject, predictor: ThresholdPredictor, *, sensor=None, gripper=None,
+             camera=None, clock=None, **kw):
+    """One ramp of 4 samples per 0.4 s step on the fakes (``obj`` as gripper and sensor
+    unless given), on a manual clock unless given."""
+    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, **kw)
+    return adjuster.run(predictor, "sponge", gripper or obj, sensor or obj, camera=camera,
+                        clock=clock or ManualClock())

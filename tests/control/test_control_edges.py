@@ -34,18 +34,15 @@ from graspstate.features import step_times
 from graspstate.sim import get_object
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
 
-from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
-
-
-def _scaled(f: float) -> float:
-    return (f - 0.1) / 1.3
-
-
-def _run(obj: SpringObject, predictor: ThresholdPredictor, *, sensor=None, gripper=None,
-         camera=None, clock=None, **kw):
-    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, **kw)
-    return adjuster.run(predictor, "sponge", gripper or obj, sensor or obj, camera=camera,
-                        clock=clock or ManualClock())
+from .fakes import (
+    ManualClock,
+    SpringObject,
+    ThresholdPredictor,
+    force_scaler,
+    run_ramp,
+    scaled_force,
+    with_ground_truth,
+)
 
 
 # ------------------------------------------------------------------ the ladder
@@ -63,7 +60,7 @@ def test_every_command_is_checked_against_the_maximum_even_if_the_ladder_was_not
     leaves: a ladder that (by a bug) still holds 1.5 N never sends it."""
     monkeypatch.setattr(force_adjuster, "force_ladder", lambda steps, top: (0.1, 0.2, 1.5))
     obj = SpringObject()
-    res = _run(obj, ThresholdPredictor(0.0, 6.0, force_scaler()))
+    res = run_ramp(obj, ThresholdPredictor(0.0, 6.0, force_scaler()))
     assert res.stop_reason == ACTUATOR_FAULT and res.faulted
     assert "refusing to command 1.5 N" in res.detail
     assert obj.commanded == pytest.approx([0.1, 0.2])
@@ -97,8 +94,8 @@ def test_a_stuck_force_stops_after_exactly_stuck_steps_flat_steps(freeze_after: 
     rose. Frozen from the start: readings of steps 0..3 are flat, so the ramp stops at step 3
     (4 commands); frozen from the 10th read (inside step 2): steps 2..5 are flat, 6 commands."""
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(5.0), force_scaler())
-    res = _run(obj, pred, gripper=_FrozenForce(obj, freeze_after), stuck_steps=3)
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(5.0), force_scaler())
+    res = run_ramp(obj, pred, gripper=_FrozenForce(obj, freeze_after), stuck_steps=3)
     assert res.stop_reason == FORCE_STUCK and res.faulted
     assert len(obj.commanded) == n_commands
     assert "over 3 steps" in res.detail
@@ -123,7 +120,7 @@ class _Camera:
 def test_a_camera_read_slower_than_the_timeout_stops_the_ramp() -> None:
     obj, clock = SpringObject(), ManualClock()
     pred = ThresholdPredictor(0.0, 6.0, force_scaler())
-    res = _run(obj, pred, camera=_Camera(clock, cost_s=1.0), clock=clock, read_timeout_s=0.5)
+    res = run_ramp(obj, pred, camera=_Camera(clock, cost_s=1.0), clock=clock, read_timeout_s=0.5)
     assert res.stop_reason == SENSOR_TIMEOUT and res.faulted
     assert "camera read took 1.000 s (limit 0.5 s)" in res.detail
     assert obj.commanded == pytest.approx([0.1])
@@ -200,7 +197,7 @@ def test_a_predicted_state_outside_the_three_is_a_predictor_fault(bad_state: int
             state, scores = super().step(u_t)
             return (bad_state if len(self.inputs) == 3 else state), scores
 
-    res = _run(obj, OutOfRange(_scaled(0.35), _scaled(0.95), force_scaler()))
+    res = run_ramp(obj, OutOfRange(scaled_force(0.35), scaled_force(0.95), force_scaler()))
     assert res.stop_reason == PREDICTOR_FAULT and res.faulted
     assert f"state={bad_state}" in res.detail
     assert obj.commanded == pytest.approx([0.1, 0.2, 0.3])
@@ -229,20 +226,12 @@ def _closed_loop(seed: int, *, deform_N: float, gt_grasp_step: int, gt_deform_st
                 raise ConnectionError("unplugged")
             return obj.read()
 
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(deform_N), force_scaler())
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(deform_N), force_scaler())
     res = ForceAdjuster(samples_per_step=3, step_duration_s=0.3).run(
         pred, "rice_ball", obj, Unplugged(), clock=ManualClock(), trial_id=f"cl-{seed}")
     trial = res.trial
     assert trial is not None
-    times = step_times(trial)
-
-    def t_at(k: int) -> float | None:
-        return float(times[k] - 0.05) if k < times.size else None
-
-    trial.extra["ground_truth"] = {"t_grasp_s": t_at(gt_grasp_step),
-                                   "t_deform_s": t_at(gt_deform_step), "seed": seed}
-    trial.extra["transport"] = {"success": success}
-    return trial
+    return with_ground_truth(trial, seed, gt_grasp_step, gt_deform_step, success)
 
 
 def test_a_faulted_run_is_never_in_the_appropriate_interval() -> None:

@@ -25,23 +25,20 @@ from graspstate.data.store import Dataset
 from graspstate.features import raw_step_features
 from graspstate.states import APPROPRIATE, EXCESSIVE, SLIDING
 
-from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
-
-
-def _scaled(f: float) -> float:
-    return (f - 0.1) / 1.3
-
-
-def _run(obj: SpringObject, predictor: ThresholdPredictor, *, sensor=None, gripper=None,
-         **kw):
-    adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, **kw)
-    return adjuster.run(predictor, "sponge", gripper or obj, sensor or obj, clock=ManualClock())
+from .fakes import (
+    ManualClock,
+    SpringObject,
+    ThresholdPredictor,
+    force_scaler,
+    run_ramp,
+    scaled_force,
+)
 
 
 def test_stops_when_next_step_is_excessive_and_holds_current_level() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.85), force_scaler())
-    res = _run(obj, pred)
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.85), force_scaler())
+    res = run_ramp(obj, pred)
     assert res.stop_reason == EXCESSIVE_NEXT and not res.faulted
     assert res.chosen_force_N == pytest.approx(0.8)
     assert obj.commanded == pytest.approx([0.1 * k for k in range(1, 9)])
@@ -53,8 +50,8 @@ def test_stops_when_next_step_is_excessive_and_holds_current_level() -> None:
 def test_online_u_equals_the_offline_features_of_the_recorded_trial(tmp_path: Path) -> None:
     obj = SpringObject(seed=3)
     scaler = force_scaler()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), scaler)
-    res = _run(obj, pred)
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), scaler)
+    res = run_ramp(obj, pred)
     trial = res.trial
     assert trial is not None
     trial.validate()
@@ -75,7 +72,7 @@ def test_online_u_equals_the_offline_features_of_the_recorded_trial(tmp_path: Pa
 def test_sliding_at_the_maximum_is_reported() -> None:
     obj = SpringObject()
     pred = ThresholdPredictor(5.0, 6.0, force_scaler())  # never leaves sliding
-    res = _run(obj, pred)
+    res = run_ramp(obj, pred)
     assert res.stop_reason == SLIDING_AT_MAXIMUM
     assert res.chosen_force_N == pytest.approx(1.4) and max(obj.commanded) <= 1.4
     assert not res.holds_object  # it would slip: not lifted
@@ -84,7 +81,7 @@ def test_sliding_at_the_maximum_is_reported() -> None:
 def test_excessive_predicted_at_the_first_step_is_not_carried() -> None:
     obj = SpringObject()
     pred = ThresholdPredictor(-1.0, -0.5, force_scaler())  # excessive from the start
-    res = _run(obj, pred)
+    res = run_ramp(obj, pred)
     assert res.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE
     assert obj.commanded == [pytest.approx(0.1)] and len(res.steps) == 1
     assert res.chosen_force_N == pytest.approx(0.1) and not res.holds_object
@@ -93,14 +90,14 @@ def test_excessive_predicted_at_the_first_step_is_not_carried() -> None:
 def test_reached_maximum_without_excess() -> None:
     obj = SpringObject()
     pred = ThresholdPredictor(0.0, 6.0, force_scaler())
-    res = _run(obj, pred)
+    res = run_ramp(obj, pred)
     assert res.stop_reason == REACHED_MAXIMUM and res.chosen_force_N == pytest.approx(1.4)
 
 
 def test_ladder_is_cut_at_a_lower_maximum() -> None:
     obj = SpringObject()
     pred = ThresholdPredictor(0.0, 6.0, force_scaler())
-    res = _run(obj, pred, max_force_N=0.65)
+    res = run_ramp(obj, pred, max_force_N=0.65)
     assert max(obj.commanded) <= 0.65 and res.max_commanded_N == pytest.approx(0.6)
     assert res.trial is not None and len(res.trial.force_steps_N) == 6
     assert force_ladder([0.1, 0.2, 0.3], 0.2) == (0.1, 0.2)
@@ -222,8 +219,8 @@ def _assert_safe_stop(obj: SpringObject, res, reason: str, max_n: float = 1.4) -
 
 def test_fault_dropout_stops_safely() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
-    res = _run(obj, pred, sensor=DropoutSensor(obj, 4 * 3 + 2, ConnectionError("unplugged")))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
+    res = run_ramp(obj, pred, sensor=DropoutSensor(obj, 4 * 3 + 2, ConnectionError("unplugged")))
     _assert_safe_stop(obj, res, SENSOR_FAULT)
     assert obj.commanded[-1] == pytest.approx(0.4) and "unplugged" in res.detail
     assert res.trial is not None and res.trial.extra["control"]["faulted"] is True
@@ -231,23 +228,23 @@ def test_fault_dropout_stops_safely() -> None:
 
 def test_fault_nan_reading_stops_safely() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
-    res = _run(obj, pred, sensor=NaNSensor(obj, 9, RuntimeError()))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
+    res = run_ramp(obj, pred, sensor=NaNSensor(obj, 9, RuntimeError()))
     _assert_safe_stop(obj, res, SENSOR_FAULT)
     assert res.trial is not None and np.all(np.isfinite(res.trial.tactile))
 
 
 def test_fault_nan_force_stops_safely() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
-    res = _run(obj, pred, gripper=StuckForceGripper(obj, 6, value=math.nan))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
+    res = run_ramp(obj, pred, gripper=StuckForceGripper(obj, 6, value=math.nan))
     _assert_safe_stop(obj, res, SENSOR_FAULT)
 
 
 def test_fault_timeout_stops_safely() -> None:
     obj = SpringObject()
     clock = ManualClock()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
     adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, read_timeout_s=0.5)
     res = adjuster.run(pred, "sponge", obj, SlowSensor(obj, clock, 10), clock=clock)
     _assert_safe_stop(obj, res, SENSOR_TIMEOUT)
@@ -256,16 +253,16 @@ def test_fault_timeout_stops_safely() -> None:
 @pytest.mark.parametrize("freeze_after", [0, 9, 21])
 def test_fault_stuck_force_reading_stops_safely(freeze_after: int) -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(5.0), force_scaler())
-    res = _run(obj, pred, gripper=StuckForceGripper(obj, freeze_after))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(5.0), force_scaler())
+    res = run_ramp(obj, pred, gripper=StuckForceGripper(obj, freeze_after))
     _assert_safe_stop(obj, res, FORCE_STUCK)
     assert len(obj.commanded) <= freeze_after // 4 + 1 + 3 + 1
 
 
 def test_ctrl_c_stops_safely_and_keeps_the_record() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
-    res = _run(obj, pred, sensor=DropoutSensor(obj, 4 * 5 + 1, KeyboardInterrupt()))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
+    res = run_ramp(obj, pred, sensor=DropoutSensor(obj, 4 * 5 + 1, KeyboardInterrupt()))
     _assert_safe_stop(obj, res, "interrupted")
     assert res.trial is not None and res.trial.n_samples == 21  # the sample before Ctrl-C too
 
@@ -280,7 +277,7 @@ def test_fault_predictor_nan_stops_safely() -> None:
                 scores = scores * np.nan
             return state, scores
 
-    res = _run(obj, Broken(_scaled(0.35), _scaled(0.95), force_scaler()))
+    res = run_ramp(obj, Broken(scaled_force(0.35), scaled_force(0.95), force_scaler()))
     _assert_safe_stop(obj, res, PREDICTOR_FAULT)
     assert len(obj.commanded) == 3
 
@@ -289,8 +286,8 @@ def test_a_jump_from_sliding_to_excessive_is_told_apart() -> None:
     """No level between the two thresholds: the prediction goes sliding -> excessive, so no
     force was ever foreseen as appropriate; the ramp holds where it is and says so."""
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.55), _scaled(0.55), force_scaler())
-    res = _run(obj, pred)
+    pred = ThresholdPredictor(scaled_force(0.55), scaled_force(0.55), force_scaler())
+    res = run_ramp(obj, pred)
     assert res.stop_reason == EXCESSIVE_BEFORE_APPROPRIATE and not res.faulted
     assert APPROPRIATE not in res.predicted_states
     assert res.predicted_states[-1] == EXCESSIVE
@@ -303,8 +300,8 @@ def test_top_of_a_lowered_ladder_predicted_sliding_is_not_carried() -> None:
     0.6 N says the (absent) 0.7 N step would be appropriate. The held 0.6 N was foreseen as
     sliding, so the ramp must not report a carryable hold."""
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.65), _scaled(5.0), force_scaler())
-    res = _run(obj, pred, max_force_N=0.6)
+    pred = ThresholdPredictor(scaled_force(0.65), scaled_force(5.0), force_scaler())
+    res = run_ramp(obj, pred, max_force_N=0.6)
     assert res.predicted_states[-2] == SLIDING and res.predicted_states[-1] == APPROPRIATE
     assert res.stop_reason == SLIDING_AT_MAXIMUM and not res.holds_object
     assert res.chosen_force_N == pytest.approx(0.6) and max(obj.commanded) <= 0.6
@@ -312,8 +309,8 @@ def test_top_of_a_lowered_ladder_predicted_sliding_is_not_carried() -> None:
 
 def test_top_of_the_ladder_predicted_appropriate_is_carried() -> None:
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.55), _scaled(5.0), force_scaler())
-    res = _run(obj, pred, max_force_N=0.6)
+    pred = ThresholdPredictor(scaled_force(0.55), scaled_force(5.0), force_scaler())
+    res = run_ramp(obj, pred, max_force_N=0.6)
     assert res.predicted_states[-2] == APPROPRIATE
     assert res.stop_reason == REACHED_MAXIMUM and res.holds_object
 
@@ -340,8 +337,8 @@ def test_non_finite_sample_before_a_mid_step_fault_is_not_recorded(error: BaseEx
     safe stop with a valid record of the samples before the NaN (it used to raise
     InputError from Trial.validate and lose the run)."""
     obj = SpringObject()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
-    res = _run(obj, pred, sensor=NaNThenDropoutSensor(obj, 10, 10, error))
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
+    res = run_ramp(obj, pred, sensor=NaNThenDropoutSensor(obj, 10, 10, error))
     _assert_safe_stop(obj, res, reason)
     assert obj.commanded[-1] == pytest.approx(0.3)
     assert res.trial is not None and res.trial.n_samples == 9
@@ -361,7 +358,7 @@ def test_non_finite_force_before_a_timeout_is_not_recorded() -> None:
                 clock.sleep(2.0)
             return self.inner.read_force()
 
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.95), force_scaler())
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.95), force_scaler())
     adjuster = ForceAdjuster(samples_per_step=4, step_duration_s=0.4, read_timeout_s=0.5)
     res = adjuster.run(pred, "sponge", Gripper(obj, 0), obj, clock=clock)
     _assert_safe_stop(obj, res, SENSOR_TIMEOUT)
@@ -388,7 +385,7 @@ class FailsAfterSending:
 def test_a_command_that_raised_after_sending_counts_in_max_commanded() -> None:
     obj = SpringObject()
     pred = ThresholdPredictor(0.0, 6.0, force_scaler())
-    res = _run(obj, pred, gripper=FailsAfterSending(obj, fail_at=4))
+    res = run_ramp(obj, pred, gripper=FailsAfterSending(obj, fail_at=4))
     assert res.stop_reason == ACTUATOR_FAULT and "Timed out" in res.detail
     assert obj.commanded[-1] == pytest.approx(0.4)            # the gripper got it
     assert res.max_commanded_N == pytest.approx(0.4)          # was 0.3: understated
@@ -458,13 +455,13 @@ def test_a_robot_part_missing_a_method_is_refused_before_any_command() -> None:
             self.commanded.append(newtons)
 
     obj, gripper = SpringObject(), NoReadForce()
-    pred = ThresholdPredictor(_scaled(0.35), _scaled(0.85), force_scaler())
+    pred = ThresholdPredictor(scaled_force(0.35), scaled_force(0.85), force_scaler())
     with pytest.raises(TypeError, match=r"gripper NoReadForce is not a graspstate\.robot\."
                                         r"Gripper: it has no read_force"):
-        _run(obj, pred, gripper=gripper)
+        run_ramp(obj, pred, gripper=gripper)
     assert gripper.commanded == []
     with pytest.raises(TypeError, match=r"tactile object is not a .*TactileSensor.*read"):
-        _run(obj, pred, sensor=object())
+        run_ramp(obj, pred, sensor=object())
     with pytest.raises(ValueError, match="camera_fps must be finite and > 0, got 0"):
         ForceAdjuster(camera_fps=0).run(pred, "sponge", obj, obj, camera=obj,
                                         clock=ManualClock())

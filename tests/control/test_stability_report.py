@@ -14,7 +14,7 @@ from graspstate.data.store import Dataset
 from graspstate.evaluation.stability import PAPER_TABLE, closed_loop_pairs, stability_report
 from graspstate.features import step_times
 
-from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler
+from .fakes import ManualClock, SpringObject, ThresholdPredictor, force_scaler, with_ground_truth
 
 
 def _closed_loop(obj_name: str, seed: int, deform_N: float, gt_grasp_step: int,
@@ -24,14 +24,7 @@ def _closed_loop(obj_name: str, seed: int, deform_N: float, gt_grasp_step: int,
     res = ForceAdjuster(samples_per_step=3, step_duration_s=0.3).run(
         pred, obj_name, obj, obj, clock=ManualClock(), trial_id=f"cl-{seed}")
     trial = res.trial
-    times = step_times(trial)
-    # ground truth: boundaries half a step before the given steps (or never reached)
-    def t_at(k: int) -> float | None:
-        return float(times[k] - 0.05) if k < times.size else None
-    trial.extra["ground_truth"] = {"t_grasp_s": t_at(gt_grasp_step),
-                                   "t_deform_s": t_at(gt_deform_step), "seed": seed}
-    trial.extra["transport"] = {"success": success}
-    return trial
+    return with_ground_truth(trial, seed, gt_grasp_step, gt_deform_step, success)
 
 
 def test_report_matches_sklearn_on_the_one_step_ahead_pairs(tmp_path: Path) -> None:
